@@ -1,0 +1,32 @@
+# Both targets create or reuse .venv and install everything they need, system packages included.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+DEMO_OUT ?= demo_out
+
+.PHONY: demo test sysdeps clean bench
+
+sysdeps:
+	@if command -v apt-get >/dev/null 2>&1 && ! ldconfig -p | grep -q libusb-1.0.so.0; then \
+	  echo "installing system packages (libusb-1.0-0 for open3d, EGL/GL for off-screen rendering)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0 libgl1 libegl1 libgomp1; \
+	fi
+
+$(STAMP): pyproject.toml | sysdeps
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]"
+	@touch $@
+
+demo: sysdeps $(STAMP)
+	$(VENV)/bin/damagemap demo --out $(DEMO_OUT)
+
+test: sysdeps $(STAMP)
+	$(PY) -m pytest -q -n 2 -p no:cacheprovider
+
+bench: sysdeps $(STAMP)
+	$(PY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(DEMO_OUT) .pytest_cache build *.egg-info

@@ -1,0 +1,3 @@
+from damagemap.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""field stage (see DESIGN.md)."""

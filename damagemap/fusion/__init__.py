@@ -1,0 +1,1 @@
+"""fusion stage (see DESIGN.md)."""

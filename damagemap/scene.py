@@ -1,0 +1,277 @@
+"""Scene folder I/O (nerfstudio's transforms.json convention, see DESIGN.md "Contracts").
+
+A scene folder holds ``transforms.json``, the images it names, and optionally ``masks/<stem>.png``
+(crack probability, 8- or 16-bit) and ``depth/<stem>.npy`` (float32 z-depth in scene units; 0 or
+non-finite = no surface) or ``depth/<stem>.png`` (16-bit, millimetres). Held-out views, when
+present, are a scene folder of their own under ``test/``.
+
+Poses in transforms.json are camera-to-world in OpenGL axes (see :mod:`damagemap.cameras`).
+Extension keys: ``"units": "m"`` when the frame is metric, ``"scale_source"``.
+Every problem with a file raises :class:`~damagemap.errors.InputError` naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from damagemap.atomic import write_json
+from damagemap.cameras import CAMERA_MODELS, Camera, check_pose
+from damagemap.errors import InputError
+
+INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
+DISTORTION_KEYS = ("k1", "k2", "p1", "p2")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image of a scene: its camera and where its files are."""
+
+    name: str  # image stem, the key for masks/ and depth/
+    image_path: Path
+    camera: Camera
+
+
+@dataclass
+class Scene:
+    """A loaded scene folder. ``units`` is "m" for a metric scene, else "scene units"."""
+
+    root: Path
+    frames: list[Frame]
+    units: str = "scene units"
+    scale_source: str = "unknown"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def is_metric(self) -> bool:
+        return self.units == "m"
+
+    @property
+    def cameras(self) -> list[Camera]:
+        return [f.camera for f in self.frames]
+
+    def mask_path(self, frame: Frame, masks_dir: Path | None = None) -> Path:
+        return Path(masks_dir or self.root / "masks") / f"{frame.name}.png"
+
+    def depth_path(self, frame: Frame, depth_dir: Path | None = None) -> Path | None:
+        base = Path(depth_dir or self.root / "depth")
+        for ext in (".npy", ".png"):
+            if (base / f"{frame.name}{ext}").exists():
+                return base / f"{frame.name}{ext}"
+        return None
+
+
+def _number(d: dict, key: str, where: str) -> float:
+    try:
+        value = float(d[key])
+    except KeyError:
+        raise InputError(f"missing '{key}' ({where})") from None
+    except (TypeError, ValueError):
+        raise InputError(f"'{key}' is not a number ({where})") from None
+    if not math.isfinite(value):
+        raise InputError(f"'{key}' is not finite ({where})")
+    return value
+
+
+def _camera_from_entries(shared: dict, frame: dict, where: str) -> Camera:
+    merged = {**shared, **{k: v for k, v in frame.items() if k in INTRINSIC_KEYS + DISTORTION_KEYS + ("camera_model",)}}
+    model = str(merged.get("camera_model", "PINHOLE")).upper()
+    if model == "SIMPLE_PINHOLE":
+        model = "PINHOLE"
+    if model not in CAMERA_MODELS:
+        raise InputError(f"unknown camera_model {merged.get('camera_model')!r} ({where}); supported: {', '.join(CAMERA_MODELS)}")
+    fx = _number(merged, "fl_x", where)
+    fy = _number(merged, "fl_y", where) if "fl_y" in merged else fx
+    w, h = int(_number(merged, "w", where)), int(_number(merged, "h", where))
+    cx = _number(merged, "cx", where) if "cx" in merged else w / 2.0
+    cy = _number(merged, "cy", where) if "cy" in merged else h / 2.0
+    dist = tuple(_number(merged, k, where) if k in merged else 0.0 for k in DISTORTION_KEYS)
+    if "transform_matrix" not in frame:
+        raise InputError(f"missing 'transform_matrix' ({where})")
+    try:
+        pose = np.array(frame["transform_matrix"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"'transform_matrix' is not a numeric matrix ({where})") from None
+    pose = check_pose(pose, source=where)
+    return Camera(w, h, fx, fy, cx, cy, pose, model=model, distortion=dist if model == "OPENCV" else (0.0,) * 4)
+
+
+def load_scene(root: str | Path, *, require_images: bool = True) -> Scene:
+    """Read ``root/transforms.json`` (``root`` may also be the json file itself).
+
+    Frames whose image is missing are skipped with a warning (``require_images=False`` keeps them,
+    e.g. to render cameras that have no photo). A scene left with no frame is an error.
+    """
+    root = Path(root)
+    path = root if root.suffix == ".json" else root / "transforms.json"
+    if not path.exists():
+        raise InputError("transforms.json not found", path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"not valid JSON ({err})", path) from None
+    if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
+        raise InputError("expected an object with a 'frames' list", path)
+    base = path.parent
+    frames: list[Frame] = []
+    missing: list[str] = []
+    for i, entry in enumerate(data["frames"]):
+        if not isinstance(entry, dict) or "file_path" not in entry:
+            raise InputError(f"frame {i} has no 'file_path'", path)
+        where = f"frame {i} '{entry['file_path']}'"
+        try:
+            camera = _camera_from_entries(data, entry, where)
+        except InputError as err:
+            raise InputError(str(err), path) from None
+        image_path = (base / entry["file_path"]).resolve()
+        if not image_path.exists() and image_path.suffix == "":
+            candidates = sorted(image_path.parent.glob(image_path.name + ".*"))
+            image_path = candidates[0] if candidates else image_path
+        if require_images and not image_path.exists():
+            missing.append(str(entry["file_path"]))
+            continue
+        frames.append(Frame(Path(entry["file_path"]).stem, image_path, camera))
+    if missing:
+        warnings.warn(f"{path}: skipped {len(missing)} frame(s) whose image is missing: {', '.join(missing[:5])}"
+                      + (" ..." if len(missing) > 5 else ""), stacklevel=2)
+    if not frames:
+        raise InputError("no usable frames (every image is missing)" if missing else "no frames", path)
+    names = [f.name for f in frames]
+    if len(set(names)) != len(names):
+        raise InputError("two frames share an image stem; masks/ and depth/ need unique stems", path)
+    meta = {k: v for k, v in data.items() if k != "frames"}
+    return Scene(base, frames, units="m" if data.get("units") == "m" else "scene units",
+                 scale_source=str(data.get("scale_source", "unknown")), meta=meta)
+
+
+def camera_to_entries(camera: Camera) -> dict[str, Any]:
+    """The transforms.json keys of a camera's intrinsics."""
+    d: dict[str, Any] = {"camera_model": camera.model, "fl_x": camera.fx, "fl_y": camera.fy,
+                         "cx": camera.cx, "cy": camera.cy, "w": camera.width, "h": camera.height}
+    if camera.model == "OPENCV":
+        d.update(zip(DISTORTION_KEYS, camera.distortion))
+    return d
+
+
+def write_transforms(path: str | Path, cameras: list[Camera], file_paths: list[str], *, units: str | None = None,
+                     scale_source: str = "unknown", extra: dict[str, Any] | None = None) -> None:
+    """Write a transforms.json atomically. Intrinsics shared by all cameras go to the top level."""
+    if len(cameras) != len(file_paths):
+        raise ValueError("cameras and file_paths differ in length")
+    entries = [camera_to_entries(c) for c in cameras]
+    shared = {k: v for k, v in entries[0].items() if all(e.get(k) == v for e in entries)} if entries else {}
+    data: dict[str, Any] = dict(shared)
+    if units == "m":
+        data["units"] = "m"
+    data["scale_source"] = scale_source
+    data.update(extra or {})
+    data["frames"] = [
+        {"file_path": fp, **{k: v for k, v in e.items() if k not in shared},
+         "transform_matrix": c.world_from_camera.tolist()}
+        for c, fp, e in zip(cameras, file_paths, entries)
+    ]
+    write_json(path, data)
+
+
+# ---- images, masks, depth --------------------------------------------------------------------
+def _open_image(path: Path):
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.exists():
+        raise InputError("file not found", path)
+    try:
+        img = Image.open(path)
+        img.load()
+    except (UnidentifiedImageError, OSError, SyntaxError) as err:
+        raise InputError(f"unreadable image ({err.__class__.__name__})", path) from None
+    return img
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB. Grey, RGBA, palette and 16-bit images are converted."""
+    path = Path(path)
+    img = _open_image(path)
+    if img.mode in ("I;16", "I;16B", "I", "F"):
+        arr = np.asarray(img, dtype=np.float64)
+        arr = np.clip(arr / max(arr.max(), 1.0) * 255.0, 0, 255).astype(np.uint8)
+        return np.repeat(arr[..., None], 3, axis=-1)
+    return np.asarray(img.convert("RGB"))
+
+
+def read_probability_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W) float32 in [0, 1] from an 8- or 16-bit PNG (colour images use their first channel)."""
+    path = Path(path)
+    img = _open_image(path)
+    arr = np.asarray(img)
+    if arr.ndim == 3:
+        arr = arr[..., 0]
+    if arr.dtype == np.uint8:
+        prob = arr.astype(np.float32) / 255.0
+    elif arr.dtype in (np.uint16, np.int32, np.int16) or img.mode.startswith("I"):
+        prob = arr.astype(np.float32) / 65535.0
+    elif arr.dtype == bool:
+        prob = arr.astype(np.float32)
+    else:
+        raise InputError(f"unsupported mask pixel type {arr.dtype}", path)
+    if shape is not None and prob.shape != tuple(shape):
+        raise InputError(f"mask is {prob.shape[1]}x{prob.shape[0]}, its image is {shape[1]}x{shape[0]}", path)
+    return np.clip(prob, 0.0, 1.0)
+
+
+def read_depth(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W) float32 z-depth in scene units, NaN where there is no surface.
+
+    ``.npy`` holds z-depth in scene units; a 16-bit ``.png`` holds millimetres (0 = none).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError("depth map not found", path)
+    if path.suffix == ".npy":
+        try:
+            depth = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as err:
+            raise InputError(f"unreadable .npy ({err})", path) from None
+        if depth.ndim == 3 and depth.shape[-1] == 1:
+            depth = depth[..., 0]
+        if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.number):
+            raise InputError(f"expected a 2-D numeric depth array, got shape {depth.shape} {depth.dtype}", path)
+        depth = depth.astype(np.float32)
+    elif path.suffix == ".png":
+        arr = np.asarray(_open_image(path))
+        if arr.ndim != 2 or arr.dtype != np.uint16:
+            raise InputError("a depth PNG must be single-channel 16-bit (millimetres)", path)
+        depth = arr.astype(np.float32) / 1000.0
+    else:
+        raise InputError("depth maps must be .npy (scene units) or 16-bit .png (mm)", path)
+    if shape is not None and depth.shape != tuple(shape):
+        raise InputError(f"depth map is {depth.shape[1]}x{depth.shape[0]}, its image is {shape[1]}x{shape[0]}", path)
+    depth = depth.copy()
+    depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+    return depth
+
+
+def write_probability_png(path: str | Path, prob: np.ndarray, *, bits: int = 8) -> None:
+    """Write a (H, W) probability in [0, 1] as an 8- or 16-bit PNG, atomically."""
+    from PIL import Image
+
+    from damagemap.atomic import atomic_path
+
+    p = np.clip(np.nan_to_num(np.asarray(prob, dtype=np.float64)), 0.0, 1.0)
+    arr = (np.round(p * 255.0).astype(np.uint8) if bits == 8 else np.round(p * 65535.0).astype(np.uint16))
+    with atomic_path(path) as tmp:
+        Image.fromarray(arr).save(tmp, format="PNG")
+
+
+def write_image(path: str | Path, rgb: np.ndarray) -> None:
+    from PIL import Image
+
+    from damagemap.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(tmp, format="PNG")

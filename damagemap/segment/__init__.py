@@ -1,0 +1,1 @@
+"""segment stage (see DESIGN.md)."""
