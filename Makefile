@@ -6,11 +6,16 @@ DEMO_OUT ?= demo_out
 
 .PHONY: demo test sysdeps clean bench
 
+# System packages: libusb-1.0-0 (open3d), EGL/GL (off-screen rendering), cloudcompare (the
+# second PLY reader the tests use, run headless). Installed only when one is missing.
+SYSPKGS := libusb-1.0-0 libgl1 libegl1 libgomp1 cloudcompare
+
 sysdeps:
-	@if command -v apt-get >/dev/null 2>&1 && ! ldconfig -p | grep -q libusb-1.0.so.0; then \
-	  echo "installing system packages (libusb-1.0-0 for open3d, EGL/GL for off-screen rendering)"; \
+	@missing=""; for p in $(SYSPKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing system packages:$$missing"; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0 libgl1 libegl1 libgomp1; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
 	fi
 
 $(STAMP): pyproject.toml | sysdeps
