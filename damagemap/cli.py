@@ -28,6 +28,42 @@ def _root() -> None:
 # Each verb: parse options, call one library function, print a short summary. Add new verbs above
 # the "end of verbs" line.
 
+@app.command("extract")
+def extract_cmd(
+    scene: Path = typer.Argument(..., help="Scene folder with transforms.json and images."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; files replaced atomically)."),
+    masks: Optional[Path] = typer.Option(None, help="Crack-probability masks folder [default: SCENE/masks]."),
+    depth: Optional[Path] = typer.Option(None, help="Depth maps folder (.npy z-depth or 16-bit mm PNG) [default: SCENE/depth]."),
+    run: Optional[Path] = typer.Option(None, help="Trained field run folder: its rendered depth replaces --depth."),
+    voxel_mm: Optional[float] = typer.Option(None, help="Voxel size of the cloud in mm [default: ground sampling distance]."),
+    device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
+) -> None:
+    """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
+    from damagemap.extract import ExtractParams, extract
+
+    params = ExtractParams(voxel_m=None if voxel_mm is None else voxel_mm / 1000.0)
+    res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
+                  log=lambda stage: typer.echo(f"- {stage}"))
+    k = 1000.0 if res.units == "m" else 1.0
+    unit = "mm" if res.units == "m" else "scene units"
+    typer.echo(f"{res.n_points:,} points, {res.n_crack_points:,} crack points, {len(res.cracks)} cracks -> {out}")
+    for c in res.cracks:
+        typer.echo(f"  crack {c['id']}: length {c['length_m'] * k:.1f} {unit}, mean width {c['mean_width_m'] * k:.2f}"
+                   f" {unit}, max {c['max_width_m'] * k:.2f} {unit}, class {c['width_class']}")
+
+
+@app.command("demo")
+def demo_cmd(
+    out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Output folder."),
+    scene: str = typer.Option("pier", help="Toy scene kind: pier or wall."),
+    seed: int = typer.Option(0, help="Random seed of the toy scene."),
+) -> None:
+    """Make a toy scene and run every stage on it, printing measured vs true crack geometry."""
+    from damagemap.demo import demo
+
+    demo(out, kind=scene, seed=seed, log=typer.echo)
+
+
 # ---- end of verbs -----------------------------------------------------------------------------
 
 

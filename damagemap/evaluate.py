@@ -1,0 +1,139 @@
+"""Measured cracks against ground truth (the synthetic scenes' gt.json).
+
+The one place where accuracy is computed, used by ``demo``, the tests and the benchmarks.
+
+A measured crack *matches* a true crack when the median distance from its polyline vertices to
+the true polyline is below ``max_distance_m``; each true crack takes at most one measured crack
+(greedy, closest first). Unmatched measured cracks are false positives, unmatched true cracks are
+misses. Errors: length error relative to the true length; width errors absolute, in metres.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+def _densify(polyline: np.ndarray, step: float) -> np.ndarray:
+    pts = [polyline[:1]]
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+        t = np.arange(1, n + 1)[:, None] / n
+        pts.append(a + (b - a) * t)
+    return np.vstack(pts)
+
+
+def polyline_distance(measured: np.ndarray, true: np.ndarray, *, step: float = 5e-4) -> float:
+    """Median distance (scene units) from ``measured`` (K, 3) vertices to the ``true`` (M, 3) polyline."""
+    from scipy.spatial import cKDTree
+
+    measured, true = np.asarray(measured, float), np.asarray(true, float)
+    if len(measured) == 0 or len(true) == 0:
+        return float("inf")
+    d, _ = cKDTree(_densify(true, step)).query(measured)
+    return float(np.median(d))
+
+
+@dataclass
+class CrackMatch:
+    true_id: int
+    measured_id: int | None
+    distance_m: float
+    true_length_m: float
+    length_m: float | None
+    true_mean_width_m: float
+    mean_width_m: float | None
+    true_max_width_m: float
+    max_width_m: float | None
+
+    @property
+    def length_error_rel(self) -> float | None:
+        return None if self.length_m is None else (self.length_m - self.true_length_m) / self.true_length_m
+
+    @property
+    def mean_width_error_m(self) -> float | None:
+        return None if self.mean_width_m is None else self.mean_width_m - self.true_mean_width_m
+
+
+@dataclass
+class Evaluation:
+    matches: list[CrackMatch]
+    false_ids: list[int]
+
+    @property
+    def found(self) -> int:
+        return sum(m.measured_id is not None for m in self.matches)
+
+    @property
+    def missed(self) -> int:
+        return len(self.matches) - self.found
+
+    def median_abs_length_error_rel(self) -> float:
+        e = [abs(m.length_error_rel) for m in self.matches if m.measured_id is not None]
+        return float(np.median(e)) if e else float("nan")
+
+    def median_abs_mean_width_error_m(self) -> float:
+        e = [abs(m.mean_width_error_m) for m in self.matches if m.measured_id is not None]
+        return float(np.median(e)) if e else float("nan")
+
+    def to_dict(self) -> dict:
+        return {"found": self.found, "missed": self.missed, "false": len(self.false_ids),
+                "false_ids": self.false_ids,
+                "median_abs_length_error_rel": self.median_abs_length_error_rel(),
+                "median_abs_mean_width_error_m": self.median_abs_mean_width_error_m(),
+                "matches": [asdict(m) | {"length_error_rel": m.length_error_rel,
+                                         "mean_width_error_m": m.mean_width_error_m} for m in self.matches]}
+
+
+def evaluate_cracks(measured: list[dict], truth: list[dict], *, max_distance_m: float = 0.01) -> Evaluation:
+    """Match measured cracks (cracks.json entries) to true ones (gt.json entries)."""
+    pairs = []
+    for i, t in enumerate(truth):
+        for j, m in enumerate(measured):
+            d = polyline_distance(np.asarray(m["polyline"]), np.asarray(t["polyline"]))
+            if d <= max_distance_m:
+                pairs.append((d, i, j))
+    pairs.sort()
+    taken_t, taken_m, best = set(), set(), {}
+    for d, i, j in pairs:
+        if i not in taken_t and j not in taken_m:
+            taken_t.add(i), taken_m.add(j)
+            best[i] = (j, d)
+    matches = []
+    for i, t in enumerate(truth):
+        j, d = best.get(i, (None, float("inf")))
+        m = measured[j] if j is not None else {}
+        matches.append(CrackMatch(
+            true_id=int(t["id"]), measured_id=None if j is None else int(m["id"]), distance_m=d,
+            true_length_m=float(t["length_m"]), length_m=m.get("length_m"),
+            true_mean_width_m=float(t["mean_width_m"]), mean_width_m=m.get("mean_width_m"),
+            true_max_width_m=float(t["max_width_m"]), max_width_m=m.get("max_width_m")))
+    false_ids = [int(m["id"]) for j, m in enumerate(measured) if j not in taken_m]
+    return Evaluation(matches, false_ids)
+
+
+def evaluate_files(cracks_json: str | Path, gt_json: str | Path, **kwargs) -> Evaluation:
+    measured = json.loads(Path(cracks_json).read_text())["cracks"]
+    truth = json.loads(Path(gt_json).read_text())["cracks"]
+    return evaluate_cracks(measured, truth, **kwargs)
+
+
+def format_table(ev: Evaluation, *, units_mm: bool = True) -> str:
+    """A plain-text table of true vs measured length and width per crack (mm)."""
+    k = 1000.0 if units_mm else 1.0
+    rows = [f"{'crack':>5} {'true L':>8} {'meas L':>8} {'err %':>6} {'true w':>7} {'meas w':>7} {'err':>6}"
+            f" {'true wmax':>9} {'meas wmax':>9}"]
+    for m in ev.matches:
+        if m.measured_id is None:
+            rows.append(f"{m.true_id:>5} {m.true_length_m * k:8.1f} {'MISSED':>8}")
+            continue
+        rows.append(f"{m.true_id:>5} {m.true_length_m * k:8.1f} {m.length_m * k:8.1f} {m.length_error_rel * 100:6.2f}"
+                    f" {m.true_mean_width_m * k:7.2f} {m.mean_width_m * k:7.2f} {m.mean_width_error_m * k:+6.2f}"
+                    f" {m.true_max_width_m * k:9.2f} {m.max_width_m * k:9.2f}")
+    rows.append(f"found {ev.found}/{len(ev.matches)}, false {len(ev.false_ids)}; median |length error| "
+                f"{ev.median_abs_length_error_rel() * 100:.2f} %, median |mean-width error| "
+                f"{ev.median_abs_mean_width_error_m() * k:.3f} {'mm' if units_mm else 'm'}")
+    return "\n".join(rows)

@@ -1,0 +1,128 @@
+"""``extract``: a scene with crack masks and depth (given maps or a trained field) -> outputs.
+
+Inputs: a scene folder (transforms.json + images), crack-probability masks (``masks/<stem>.png``),
+and either z-depth maps (``depth/<stem>.npy`` or 16-bit mm PNG) or a field run folder whose
+rendered depth replaces them. Outputs, all in the scene frame and units, written together through
+a staging folder (a failure leaves ``out`` as it was):
+
+- ``cloud.ply``  dense semantic point cloud: x y z, nx ny nz, red green blue, scalar_crack_prob,
+  scalar_views, scalar_crack_id (-1 = none), scalar_confidence, scalar_prob_spread, scalar_support
+- ``cracks.ply`` the crack points only, same properties
+- ``cracks.json`` / ``cracks.csv`` one entry per crack (see :mod:`damagemap.export.tables`)
+- ``summary.json`` scene, settings, counts and per-stage timings (read by ``report``)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from damagemap.errors import InputError
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ExtractParams:
+    """Settings of the dense cloud and the voting (measurement has its own MeasureParams)."""
+
+    voxel_m: float | None = None  # voxel size of the merged cloud (m); None = median ground sampling distance
+    stride: int = 1  # back-project every stride-th pixel of each depth map
+    depth_tol_rel: float = 0.01  # visibility: depth tolerance as a fraction of the depth
+    depth_tol_px: float = 3.0  # visibility: depth tolerance in ground-sampling distances
+    min_cos: float = 0.2  # views at a grazing angle (cos below this) do not vote
+    min_accumulation: float = 0.5  # field depth only: rays less opaque than this give no point
+
+
+@dataclass
+class ExtractResult:
+    out_dir: Path
+    n_points: int
+    n_crack_points: int
+    cracks: list[dict]
+    units: str
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def _timed(timings: dict, name: str, log: Progress | None):
+    class _T:
+        def __enter__(self):
+            if log:
+                log(name)
+            self.t = time.perf_counter()
+
+        def __exit__(self, *exc):
+            timings[name] = round(time.perf_counter() - self.t, 3)
+
+    return _T()
+
+
+def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path | None = None,
+            depth_dir: str | Path | None = None, run_dir: str | Path | None = None,
+            params: ExtractParams = ExtractParams(), measure_params: Any = None, device: str = "cpu",
+            log: Progress | None = None) -> ExtractResult:
+    """Fuse masks onto a dense cloud, find and measure the cracks, write the outputs to ``out_dir``."""
+    from damagemap.atomic import staged_dir, write_json
+    from damagemap.export.ply import write_ply
+    from damagemap.export.tables import write_cracks_csv, write_cracks_json
+    from damagemap.fusion import load_views, points_from_depth, vote
+    from damagemap.measure import MeasureParams, measure_cracks
+    from damagemap.scene import load_scene
+
+    measure_params = measure_params or MeasureParams()
+    timings: dict[str, float] = {}
+    scene_dir = Path(scene_dir)
+    with _timed(timings, "load", log):
+        scene = load_scene(scene_dir)
+        masks = Path(masks_dir) if masks_dir else scene.root / "masks"
+        if not masks.is_dir():
+            raise InputError("masks folder not found (give --masks or run `damagemap segment`)", masks)
+        if run_dir is None:
+            depth = Path(depth_dir) if depth_dir else scene.root / "depth"
+            if not depth.is_dir():
+                raise InputError("depth folder not found (give --depth, or --run with a trained field)", depth)
+            views = load_views(scene, masks_dir=masks, depth_dir=depth)
+        else:
+            views = load_views(scene, masks_dir=masks, depth_dir=None)
+    if run_dir is not None:
+        from damagemap.field import render_depth_maps
+
+        with _timed(timings, "render depth", log):
+            depths, _acc = render_depth_maps(Path(run_dir), views.cameras, device=device,
+                                             min_accumulation=params.min_accumulation)
+            views.depths = depths
+    with _timed(timings, "dense points", log):
+        cloud = points_from_depth(views, voxel_m=params.voxel_m, stride=params.stride)
+    with _timed(timings, "voting", log):
+        votes = vote(cloud.points, cloud.normals, views, depth_tol_rel=params.depth_tol_rel,
+                     depth_tol_px=params.depth_tol_px, min_cos=params.min_cos)
+    with _timed(timings, "measure", log):
+        result = measure_cracks(cloud, votes, views, params=measure_params)
+    cracks = [c.to_dict() for c in result.cracks]
+    crack_id = np.asarray(result.point_crack_id, dtype=np.int32)
+
+    units = scene.units
+    settings = {"extract": asdict(params), "measure": asdict(measure_params),
+                "depth_source": "field" if run_dir else "depth maps", "run": str(run_dir) if run_dir else None,
+                "masks": str(masks)}
+    comments = [f"damagemap extract; units: {units}; frame: scene ({scene.root.name})"]
+    scalars = {"crack_prob": votes.prob, "views": votes.views, "crack_id": crack_id,
+               "confidence": votes.confidence, "prob_spread": votes.spread, "support": cloud.support}
+    with _timed(timings, "write", log), staged_dir(out_dir) as stage:
+        write_ply(stage / "cloud.ply", cloud.points, normals=cloud.normals, colors=cloud.colors,
+                  scalars=scalars, comments=comments)
+        sel = crack_id >= 0
+        write_ply(stage / "cracks.ply", cloud.points[sel], normals=cloud.normals[sel], colors=cloud.colors[sel],
+                  scalars={k: np.asarray(v)[sel] for k, v in scalars.items()}, comments=comments)
+        write_cracks_json(stage / "cracks.json", cracks, units=units, scene=str(scene.root), params=settings)
+        write_cracks_csv(stage / "cracks.csv", cracks, units=units)
+        summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
+                   "scale_source": scene.scale_source, "n_points": int(len(cloud.points)),
+                   "spacing_m": float(cloud.spacing_m), "n_crack_points": int(sel.sum()),
+                   "n_cracks": len(cracks), "settings": settings, "timings_s": timings}
+        write_json(stage / "summary.json", summary)
+    return ExtractResult(Path(out_dir), int(len(cloud.points)), int(sel.sum()), cracks, units, timings)
