@@ -64,6 +64,22 @@ def demo_cmd(
     demo(out, kind=scene, seed=seed, log=typer.echo)
 
 
+@app.command("import-cameras")
+def import_cameras_cmd(
+    src: Path = typer.Argument(..., help="COLMAP model folder (text or binary), Metashape cameras .xml, or nerfstudio transforms.json."),
+    out: Path = typer.Option(..., "--out", help="Scene folder to write (transforms.json)."),
+    images: Optional[Path] = typer.Option(None, help="Folder the source's image names are relative to (guessed if omitted)."),
+    copy_images: bool = typer.Option(False, "--copy-images", help="Copy the images into OUT/images."),
+) -> None:
+    """Convert camera poses a user already has into a damagemap scene folder."""
+    from damagemap.sfm import import_cameras
+
+    poses = import_cameras(src, out, images=images, copy_images=copy_images)
+    offset = "" if poses.world_offset is None else f", re-centred by {[round(v, 3) for v in poses.world_offset]}"
+    typer.echo(f"{len(poses.cameras)} cameras -> {out / 'transforms.json'} (units: {poses.units}, "
+               f"scale: {poses.scale_source}{offset})")
+
+
 # ---- end of verbs -----------------------------------------------------------------------------
 
 
