@@ -1,0 +1,156 @@
+"""Dense point cloud from per-view depth maps.
+
+:func:`points_from_depth` back-projects every view's z-depth map with
+:meth:`Camera.depth_to_points`, estimates a normal per pixel from the depth map's local geometry
+(cross product of the steps to the neighbouring back-projected pixels, using on each axis the
+shorter of the forward and backward steps so a depth edge does not bend the normal), orients it
+towards its camera, then merges all views on a voxel grid of edge ``voxel_m``: one point per
+occupied voxel, position/normal/colour averaged (normals renormalised), ``support`` = number of
+depth samples merged into it.
+
+All arithmetic is done relative to the mean camera centre (geo-referenced ~6e6 m frames keep
+sub-millimetre precision) and the offset is added back: ``DenseCloud.points`` is float64 in the
+scene frame.
+
+The voxel merge is numpy (``np.unique`` on integer voxel keys + ``np.bincount``), not Open3D's
+``t.geometry.PointCloud.voxel_down_sample``: Open3D only offers a mean reduction, so it cannot
+report how many samples each voxel merged (``support``). Both use the same grid
+(``floor(p / voxel_m)``); a test holds the merged positions equal to Open3D's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from damagemap.errors import InputError
+from damagemap.fusion.views import ViewSet
+
+NO_COLOR = 128  # grey for clouds made without images
+
+
+@dataclass
+class DenseCloud:
+    """``points`` (N, 3) float64 scene frame; ``normals`` (N, 3) float32 unit, facing the cameras;
+    ``colors`` (N, 3) uint8 RGB; ``spacing_m`` voxel edge in scene units (metres in a metric
+    scene); ``support`` (N,) int32 depth samples merged into each point."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    colors: np.ndarray
+    spacing_m: float
+    support: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.points)
+        for key, shape in (("points", (n, 3)), ("normals", (n, 3)), ("colors", (n, 3)), ("support", (n,))):
+            if np.shape(getattr(self, key)) != shape:
+                raise ValueError(f"DenseCloud.{key} must be {shape}, got {np.shape(getattr(self, key))}")
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def _pick_step(forward: np.ndarray, backward: np.ndarray) -> np.ndarray:
+    """Per pixel the shorter finite one of two (h, w, 3) steps (NaN where neither is finite)."""
+    lf = np.linalg.norm(forward, axis=-1)
+    lb = np.linalg.norm(backward, axis=-1)
+    lf = np.where(np.isfinite(lf), lf, np.inf)
+    lb = np.where(np.isfinite(lb), lb, np.inf)
+    step = np.where((lf <= lb)[..., None], forward, backward)
+    step[~np.isfinite(np.minimum(lf, lb))] = np.nan
+    return step
+
+
+def grid_normals(grid: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Unit normals (h, w, 3) of an (h, w, 3) grid of back-projected points (NaN = no depth),
+    oriented towards the camera centre ``center`` (3,); NaN where no normal can be formed."""
+    nan = np.full_like(grid[:, :1], np.nan)
+    right = np.concatenate([grid[:, 1:] - grid[:, :-1], nan], axis=1)
+    left = np.concatenate([nan, grid[:, 1:] - grid[:, :-1]], axis=1)
+    nan_row = np.full_like(grid[:1], np.nan)
+    down = np.concatenate([grid[1:] - grid[:-1], nan_row], axis=0)
+    up = np.concatenate([nan_row, grid[1:] - grid[:-1]], axis=0)
+    normal = np.cross(_pick_step(right, left), _pick_step(down, up))
+    length = np.linalg.norm(normal, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normal = normal / length
+    normal[~(length[..., 0] > 0)] = np.nan
+    facing = np.einsum("hwc,hwc->hw", normal, center - grid)
+    return np.where((facing < 0)[..., None], -normal, normal)
+
+
+def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int):
+    """Back-projected points (m, 3) in the local frame, unit normals (m, 3), colours (m, 3) of view i."""
+    cam = views.cameras[i]
+    pose = cam.world_from_camera.copy()
+    pose[:3, 3] -= offset
+    cam = cam.with_pose(pose)
+    pts, pix = cam.depth_to_points(views.depths[i], stride=stride)
+    rows, cols = pix[:, 0] // stride, pix[:, 1] // stride
+    h, w = -(-cam.height // stride), -(-cam.width // stride)
+    grid = np.full((h, w, 3), np.nan)
+    grid[rows, cols] = pts
+    normals = grid_normals(grid, cam.center)[rows, cols]
+    ok = np.all(np.isfinite(normals), axis=1)
+    if views.colors is not None:
+        colors = views.colors[i][pix[ok, 0], pix[ok, 1]].astype(np.float64)
+    else:
+        colors = np.full((int(ok.sum()), 3), float(NO_COLOR))
+    return pts[ok], normals[ok], colors
+
+
+def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, voxel_m: float):
+    """Merge (M, 3) points on the grid ``floor(p / voxel_m)``: returns mean positions (K, 3),
+    renormalised mean normals (K, 3; voxels whose normals cancel are dropped), mean colours
+    (K, 3) and counts (K,). Output order: voxel keys ascending."""
+    if not voxel_m > 0:
+        raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
+    if len(points) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0**62:
+        linear = keys[:, 0] + dims[0] * (keys[:, 1] + dims[1] * keys[:, 2])
+        _, inverse, counts = np.unique(linear, return_inverse=True, return_counts=True)
+    else:  # extents beyond 2^62 voxels: slower row-wise unique
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+
+    def mean(values: np.ndarray) -> np.ndarray:
+        return np.stack([np.bincount(inverse, weights=values[:, c], minlength=len(counts)) for c in range(3)],
+                        axis=1) / counts[:, None]
+
+    pos, nrm, col = mean(points), mean(normals), mean(colors)
+    length = np.linalg.norm(nrm, axis=1)
+    ok = length > 1e-3
+    return pos[ok], nrm[ok] / length[ok, None], col[ok], counts[ok]
+
+
+def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: int = 1) -> DenseCloud:
+    """Fuse every view's depth map into one :class:`DenseCloud` (see the module docstring).
+
+    ``voxel_m`` defaults to the views' median ground sampling distance times ``stride`` (points
+    at least as dense as the sampled pixels on the surface, so thin cracks do not alias);
+    ``stride`` back-projects every ``stride``-th pixel in each direction.
+    """
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    if voxel_m is None:
+        voxel_m = views.median_gsd() * stride
+        if not np.isfinite(voxel_m):
+            raise InputError(f"no depth map of the {len(views)} view(s) holds any surface (all 0 or non-finite)")
+    if not (voxel_m > 0 and np.isfinite(voxel_m)):
+        raise ValueError(f"voxel_m must be a positive number, got {voxel_m}")
+    offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
+    samples = [_view_samples(views, i, offset, stride) for i in range(len(views))]
+    if samples:
+        pts, nrm, col = (np.concatenate([s[k] for s in samples]) for k in range(3))
+    else:
+        pts, nrm, col = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+    pos, nrm, col, counts = voxel_merge(pts, nrm, col, float(voxel_m))
+    return DenseCloud(points=pos + offset, normals=nrm.astype(np.float32),
+                      colors=np.clip(np.round(col), 0, 255).astype(np.uint8), spacing_m=float(voxel_m),
+                      support=counts.astype(np.int32))

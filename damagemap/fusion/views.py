@@ -1,0 +1,123 @@
+"""The images of a scene prepared for voting: cameras, crack probabilities, depth maps, colours.
+
+A :class:`ViewSet` holds, per view ``i`` (all lists have the same length ``V``):
+
+- ``cameras[i]``: :class:`damagemap.cameras.Camera` (OpenGL camera-to-world, pixel-corner origin);
+- ``probs[i]``: (H, W) float32 crack probability in [0, 1];
+- ``depths[i]``: (H, W) float32 z-depth in scene units, NaN where there is no surface;
+- ``colors[i]``: (H, W, 3) uint8 RGB, or ``colors is None`` when colours were not loaded;
+- ``names[i]``: the image stem (key of ``masks/`` and ``depth/``).
+
+``(H, W)`` is ``(camera.height, camera.width)`` of that view. :func:`load_views` reads a scene
+folder with the readers of :mod:`damagemap.scene`; a missing or mis-sized file raises
+:class:`~damagemap.errors.InputError` naming it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.cameras import Camera
+from damagemap.errors import InputError
+from damagemap.scene import Scene, read_depth, read_image, read_probability_png
+
+
+@dataclass
+class ViewSet:
+    """Per-view cameras, probabilities, depths and optional colours (see the module docstring)."""
+
+    cameras: list[Camera]
+    probs: list[np.ndarray]
+    depths: list[np.ndarray]
+    colors: list[np.ndarray] | None
+    names: list[str]
+
+    def __post_init__(self) -> None:
+        n = len(self.cameras)
+        lists = {"probs": self.probs, "depths": self.depths, "names": self.names}
+        if self.colors is not None:
+            lists["colors"] = self.colors
+        for key, values in lists.items():
+            if len(values) != n:
+                raise ValueError(f"ViewSet.{key} has {len(values)} entries, cameras has {n}")
+        self.probs = [np.asarray(p, dtype=np.float32) for p in self.probs]
+        self.depths = [np.asarray(d, dtype=np.float32) for d in self.depths]
+        for i, cam in enumerate(self.cameras):
+            shape = (cam.height, cam.width)
+            if self.probs[i].shape != shape:
+                raise ValueError(f"ViewSet.probs[{i}] ('{self.names[i]}') is {self.probs[i].shape}, camera is {shape}")
+            if self.depths[i].shape != shape:
+                raise ValueError(f"ViewSet.depths[{i}] ('{self.names[i]}') is {self.depths[i].shape}, camera is {shape}")
+            if self.colors is not None and self.colors[i].shape != shape + (3,):
+                raise ValueError(f"ViewSet.colors[{i}] ('{self.names[i]}') is {self.colors[i].shape}, "
+                                 f"expected {shape + (3,)}")
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+    def median_gsd(self) -> float:
+        """Median over views of the ground sampling distance (scene units per pixel) at each
+        view's median depth; NaN when no view has any depth."""
+        values = []
+        for cam, depth in zip(self.cameras, self.depths):
+            finite = depth[np.isfinite(depth) & (depth > 0)]
+            if finite.size:
+                values.append(float(cam.ground_sampling_distance(np.median(finite))))
+        return float(np.median(values)) if values else float("nan")
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(height, width) of an image file, read from its header only."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.exists():
+        raise InputError("image not found", path)
+    try:
+        with Image.open(path) as img:
+            width, height = img.size
+    except (UnidentifiedImageError, OSError) as err:
+        raise InputError(f"unreadable image ({err.__class__.__name__})", path) from None
+    return height, width
+
+
+def load_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path | None = None,
+               with_colors: bool = True) -> ViewSet:
+    """Load every frame's crack probability (``masks/<stem>.png``), depth (``depth/<stem>.npy``
+    or ``.png``) and, with ``with_colors``, its image.
+
+    ``masks_dir`` / ``depth_dir`` default to ``scene.root / "masks"`` and ``scene.root / "depth"``.
+    Every file must have the size of its image (and camera); a missing mask or depth map for a
+    frame, or a size mismatch, raises :class:`InputError` naming the file. Only when
+    ``depth_dir`` is None and the scene has no ``depth/`` folder at all are the depths left
+    all-NaN, to be filled by the caller (e.g. depth rendered from a trained field).
+    """
+    no_depth = depth_dir is None and not (scene.root / "depth").is_dir()
+    cameras, probs, depths, names = [], [], [], []
+    colors: list[np.ndarray] | None = [] if with_colors else None
+    for frame in scene.frames:
+        cam = frame.camera
+        shape = (cam.height, cam.width)
+        if colors is not None:
+            rgb = read_image(frame.image_path)
+            if rgb.shape[:2] != shape:
+                raise InputError(f"image is {rgb.shape[1]}x{rgb.shape[0]}, its camera says {cam.width}x{cam.height}",
+                                 frame.image_path)
+            colors.append(rgb)
+        elif frame.image_path.exists() and _image_size(frame.image_path) != shape:
+            h, w = _image_size(frame.image_path)
+            raise InputError(f"image is {w}x{h}, its camera says {cam.width}x{cam.height}", frame.image_path)
+        mask_path = scene.mask_path(frame, masks_dir)
+        if not mask_path.exists():
+            raise InputError(f"no crack-probability mask for frame '{frame.name}'", mask_path)
+        depth_path = None if no_depth else scene.depth_path(frame, depth_dir)
+        if depth_path is None and not no_depth:
+            expected = Path(depth_dir or scene.root / "depth") / f"{frame.name}.npy"
+            raise InputError(f"no depth map for frame '{frame.name}' (.npy or 16-bit .png)", expected)
+        probs.append(read_probability_png(mask_path, shape))
+        depths.append(np.full(shape, np.nan, np.float32) if no_depth else read_depth(depth_path, shape))
+        cameras.append(cam)
+        names.append(frame.name)
+    return ViewSet(cameras=cameras, probs=probs, depths=depths, colors=colors, names=names)

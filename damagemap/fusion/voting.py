@@ -1,0 +1,272 @@
+"""Multi-view crack-probability voting onto arbitrary points.
+
+Symbols (N points, V views):
+
+- ``points`` (N, 3) float64 world coordinates in scene units (any magnitude: they are recentred on
+  the cameras' mean centre before any arithmetic, so geo-referenced ~6e6 m frames keep precision);
+- ``normals`` (N, 3) surface normals facing the cameras (need not be unit; a zero row is never
+  seen), or ``None``: orientation unknown, every view gets ``cos = 1`` (no angle weighting, no
+  grazing cut).
+
+For a point X and view v with z-depth ``z`` and pixel ``uv`` (pixel-corner origin), the view counts
+when ``z > 0``, ``0 <= u < W``, ``0 <= v < H``, ``cos >= min_cos`` where ``cos`` is the cosine
+between the normal and the unit direction from X to the camera centre, and
+
+    |z - D(uv)| <= max(depth_tol_rel * z, depth_tol_px * GSD(z) / cos)
+
+with ``D`` the view's depth map read at the nearest pixel (never interpolated across a depth edge)
+and ``GSD(z) = z / sqrt(fx fy)`` the size of a pixel on a fronto-parallel surface. The per-view
+probability is the mask sampled **bilinearly** at ``uv`` (1-px cracks keep their integral), then
+clamped to ``prob_clamp``. Its weight is ``cos / GSD(z)``: pixels that are smaller on the surface
+and seen more frontally count more.
+
+Aggregation is the weighted mean (see the package docstring for why not log-odds). With
+``n_eff = (sum w)^2 / sum w^2`` (effective number of views) and ``spread`` the weighted standard
+deviation of the per-view probabilities (at most 0.5 for values in [0, 1]):
+
+    confidence = (1 - exp(-n_eff)) * (1 - 2 * spread)        in [0, 1]
+
+A point seen by no view gets prob 0, views 0, weight 0, spread 0, confidence 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from damagemap.cameras import Camera
+from damagemap.fusion.views import ViewSet
+
+DEFAULT_CHUNK = 1 << 18
+
+
+@dataclass
+class PerViewSamples:
+    """Sparse (COO) record of every accepted (point, view) pair, M entries.
+
+    ``point`` (M,) int64 index into the voted points; ``view`` (M,) int32 index into the ViewSet;
+    ``prob`` (M,) float32 clamped, bilinearly sampled probability; ``weight`` (M,) float32 > 0.
+    """
+
+    point: np.ndarray
+    view: np.ndarray
+    prob: np.ndarray
+    weight: np.ndarray
+
+
+@dataclass
+class VoteResult:
+    """Per point (N,): ``prob`` float32 weighted-mean probability in [0, 1]; ``views`` int32 number
+    of views that saw it; ``weight`` float32 sum of weights (1 / scene unit); ``confidence``
+    float32 in [0, 1]; ``spread`` float32 weighted std of the per-view probabilities;
+    ``per_view`` the sparse record when asked for (``keep_per_view=True``), else None."""
+
+    prob: np.ndarray
+    views: np.ndarray
+    weight: np.ndarray
+    confidence: np.ndarray
+    spread: np.ndarray
+    per_view: PerViewSamples | None = None
+
+
+# ---- sampling ------------------------------------------------------------------------------
+def sample_bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear sample of an (H, W) image at continuous pixel coordinates (pixel-corner origin:
+    pixel (i, j) has its centre at (j + 0.5, i + 0.5)); outside the centres the edge value is
+    repeated. Returns float32 of the shape of ``u``."""
+    h, w = image.shape
+    x = np.asarray(u, dtype=np.float64) - 0.5
+    y = np.asarray(v, dtype=np.float64) - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    ax, ay = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    x0i = np.clip(x0, 0, w - 1).astype(np.intp)
+    x1i = np.clip(x0 + 1, 0, w - 1).astype(np.intp)
+    y0i = np.clip(y0, 0, h - 1).astype(np.intp)
+    y1i = np.clip(y0 + 1, 0, h - 1).astype(np.intp)
+    top = image[y0i, x0i] * (1 - ax) + image[y0i, x1i] * ax
+    bottom = image[y1i, x0i] * (1 - ax) + image[y1i, x1i] * ax
+    return (top * (1 - ay) + bottom * ay).astype(np.float32)
+
+
+def _unit_normals(normals: np.ndarray | None, n: int) -> np.ndarray | None:
+    if normals is None:
+        return None
+    normals = np.asarray(normals, dtype=np.float64)
+    if normals.shape != (n, 3):
+        raise ValueError(f"normals must be ({n}, 3) like points, got {normals.shape}")
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    ok = np.isfinite(length) & (length > 0)
+    return np.where(ok, normals / np.where(ok, length, 1.0), 0.0)
+
+
+def _view_samples(points: np.ndarray, normals: np.ndarray | None, cam: Camera, prob: np.ndarray,
+                  depth: np.ndarray, *, depth_tol_rel: float, depth_tol_px: float, min_cos: float,
+                  prob_clamp: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The one voting kernel: which of ``points`` (n, 3; same frame as ``cam``) one view sees.
+
+    Returns ``idx`` (k,) indices into ``points``, ``p`` (k,) float32 clamped probabilities and
+    ``w`` (k,) float32 weights (> 0) of the accepted points.
+    """
+    uv, z = cam.project(points)
+    h, w = prob.shape
+    u, v = uv[:, 0], uv[:, 1]
+    idx = np.flatnonzero((z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h))
+    u, v, z = u[idx], v[idx], z[idx]
+    if normals is None:
+        cos = np.ones(idx.size)
+    else:
+        to_cam = cam.center - points[idx]
+        cos = np.einsum("ij,ij->i", normals[idx], to_cam) / np.linalg.norm(to_cam, axis=1)
+    gsd = cam.ground_sampling_distance(z)
+    rows = np.minimum(v.astype(np.intp), h - 1)
+    cols = np.minimum(u.astype(np.intp), w - 1)
+    surface = depth[rows, cols]
+    tol = np.maximum(depth_tol_rel * z, depth_tol_px * gsd / np.maximum(cos, max(min_cos, 1e-6)))
+    keep = (cos >= min_cos) & (cos > 0) & (np.abs(z - surface) <= tol)  # NaN depth fails
+    idx, u, v = idx[keep], u[keep], v[keep]
+    p = np.clip(sample_bilinear(prob, u, v), prob_clamp[0], prob_clamp[1])
+    weight = (cos[keep] / gsd[keep]).astype(np.float32)
+    return idx, p.astype(np.float32), weight
+
+
+# ---- aggregation ---------------------------------------------------------------------------
+class _Accumulator:
+    """Streaming weighted mean / std / effective count over (point, prob, weight) samples."""
+
+    def __init__(self, n: int):
+        self.sw = np.zeros(n)
+        self.sw2 = np.zeros(n)
+        self.swp = np.zeros(n)
+        self.swp2 = np.zeros(n)
+        self.count = np.zeros(n, dtype=np.int32)
+
+    def add(self, idx: np.ndarray, p: np.ndarray, w: np.ndarray) -> None:
+        """Add samples; ``idx`` must not repeat within one call (one view at a time)."""
+        w = w.astype(np.float64)
+        pw = p * w
+        self.sw[idx] += w
+        self.sw2[idx] += w * w
+        self.swp[idx] += pw
+        self.swp2[idx] += pw * p
+        self.count[idx] += (w > 0).astype(np.int32)
+
+    def result(self, per_view: PerViewSamples | None = None) -> VoteResult:
+        seen = self.sw > 0
+        safe = np.where(seen, self.sw, 1.0)
+        mean = np.where(seen, self.swp / safe, 0.0)
+        var = np.where(seen, self.swp2 / safe - mean * mean, 0.0)
+        spread = np.sqrt(np.clip(var, 0.0, 0.25))
+        with np.errstate(all="ignore"):  # w^2 may under/overflow for extreme weights
+            n_eff = self.sw * self.sw / self.sw2
+        n_eff = np.clip(np.where(np.isfinite(n_eff), n_eff, 1.0), 1.0, np.maximum(self.count, 1))
+        n_eff = np.where(seen, n_eff, 0.0)
+        confidence = np.clip((1.0 - np.exp(-n_eff)) * (1.0 - 2.0 * spread), 0.0, 1.0)
+        return VoteResult(prob=np.clip(mean, 0.0, 1.0).astype(np.float32), views=self.count.copy(),
+                          weight=self.sw.astype(np.float32), confidence=confidence.astype(np.float32),
+                          spread=spread.astype(np.float32), per_view=per_view)
+
+
+def aggregate(probs: np.ndarray, weights: np.ndarray) -> VoteResult:
+    """Aggregate dense per-view samples: ``probs`` (V, N) in [0, 1] (NaN = not seen) and
+    ``weights`` (V, N) >= 0 (a zero weight is the same as not seen), as :func:`vote` does."""
+    probs = np.asarray(probs, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    if probs.shape != weights.shape or probs.ndim != 2:
+        raise ValueError(f"probs and weights must both be (V, N), got {probs.shape} and {weights.shape}")
+    acc = _Accumulator(probs.shape[1])
+    for p, w in zip(probs, weights):
+        idx = np.flatnonzero(np.isfinite(p) & np.isfinite(w) & (w > 0))
+        acc.add(idx, p[idx], w[idx])
+    return acc.result()
+
+
+# ---- public entry points -------------------------------------------------------------------
+def _local_frame(points: np.ndarray, views: ViewSet) -> tuple[np.ndarray, list[Camera]]:
+    """Recentre on the mean camera centre: returns the offset (3,) and cameras shifted by it."""
+    offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
+    cams = []
+    for cam in views.cameras:
+        pose = cam.world_from_camera.copy()
+        pose[:3, 3] -= offset
+        cams.append(cam.with_pose(pose))
+    return offset, cams
+
+
+def _check_points(points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {points.shape}")
+    return points
+
+
+def _iter_samples(points, normals, views: ViewSet, *, chunk: int, **options):
+    """Yield (view index, point indices, probs, weights) over all views and point chunks."""
+    points = _check_points(points)
+    normals = _unit_normals(normals, len(points))
+    if chunk < 1:
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    offset, cams = _local_frame(points, views)
+    for start in range(0, len(points), chunk):
+        local = points[start:start + chunk] - offset
+        finite = np.all(np.isfinite(local), axis=1)
+        local = np.where(finite[:, None], local, 0.0)
+        nrm = None if normals is None else np.where(finite[:, None], normals[start:start + chunk], 0.0)
+        for vi, cam in enumerate(cams):
+            idx, p, w = _view_samples(local, nrm, cam, views.probs[vi], views.depths[vi], **options)
+            keep = finite[idx]
+            yield vi, idx[keep] + start, p[keep], w[keep]
+
+
+def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp) -> dict:
+    lo, hi = (float(x) for x in prob_clamp)
+    if not (0.0 <= lo <= hi <= 1.0):
+        raise ValueError(f"prob_clamp must satisfy 0 <= lo <= hi <= 1, got {prob_clamp}")
+    if depth_tol_rel < 0 or depth_tol_px < 0 or not math.isfinite(min_cos):
+        raise ValueError("depth tolerances must be >= 0 and min_cos finite")
+    return {"depth_tol_rel": float(depth_tol_rel), "depth_tol_px": float(depth_tol_px),
+            "min_cos": float(min_cos), "prob_clamp": (lo, hi)}
+
+
+def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
+         depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
+         chunk: int = DEFAULT_CHUNK, keep_per_view: bool = False) -> VoteResult:
+    """Crack probability of each of ``points`` (N, 3) by weighted multi-view voting.
+
+    Works on any points (a fused cloud, or a fine grid on one crack's surface). Memory is bounded
+    by ``chunk`` points x one view at a time plus O(N) accumulators; ``keep_per_view`` adds the
+    sparse per-(point, view) record (O(N x views seen)). See the module docstring for the rules.
+    """
+    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
+    points = _check_points(points)
+    acc = _Accumulator(len(points))
+    record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
+    for vi, idx, p, w in _iter_samples(points, normals, views, chunk=chunk, **opts):
+        acc.add(idx, p, w)
+        if keep_per_view:
+            record.append((idx, vi, p, w))
+    per_view = None
+    if keep_per_view:
+        per_view = PerViewSamples(
+            point=np.concatenate([r[0] for r in record]).astype(np.int64) if record else np.zeros(0, np.int64),
+            view=np.concatenate([np.full(r[0].size, r[1], np.int32) for r in record]) if record else np.zeros(0, np.int32),
+            prob=np.concatenate([r[2] for r in record]) if record else np.zeros(0, np.float32),
+            weight=np.concatenate([r[3] for r in record]) if record else np.zeros(0, np.float32))
+    return acc.result(per_view)
+
+
+def vote_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
+                  depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
+                  chunk: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:
+    """Dense per-view record for a small point set (memory V x N): ``probs`` (V, N) float32, NaN
+    where the view does not see the point, and ``weights`` (V, N) float32, 0 there. Same kernel
+    and rules as :func:`vote`; ``aggregate(probs, weights)`` reproduces ``vote``'s result."""
+    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
+    points = _check_points(points)
+    probs = np.full((len(views), len(points)), np.nan, dtype=np.float32)
+    weights = np.zeros((len(views), len(points)), dtype=np.float32)
+    for vi, idx, p, w in _iter_samples(points, normals, views, chunk=chunk, **opts):
+        probs[vi, idx] = p
+        weights[vi, idx] = w
+    return probs, weights

@@ -1,0 +1,255 @@
+"""fusion: voting and dense points on analytic planes with hand-computed answers, then properties."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from damagemap.cameras import Camera, look_at
+from damagemap.fusion import ViewSet, aggregate, points_from_depth, sample_bilinear, vote, vote_per_view
+from damagemap.fusion.points import voxel_merge
+
+W, H, F = 64, 48, 60.0
+STRIPE_HALF = 0.16  # stripe |x| < 0.16 m has probability 1 (about 10 px wide at 2 m; no pixel centre on its edge)
+
+
+def plane_views(eyes, *, normal=(0.0, 0.0, 1.0), c=0.0, offset=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
+                targets=None) -> ViewSet:
+    """Cameras at ``eyes`` looking at the plane n.x = c (n unit); exact depth maps and a
+    probability stripe |x - offset_x| < STRIPE_HALF rendered by ray casting through pixel centres."""
+    n, off = np.asarray(normal, float), np.asarray(offset, float)
+    cams, probs, depths = [], [], []
+    for k, eye in enumerate(eyes):
+        eye = np.asarray(eye, float)
+        target = eye - n * (eye @ n - c) if targets is None else np.asarray(targets[k], float)
+        cam = Camera(W, H, F, F, W / 2, H / 2, look_at(eye + off, target + off, up))
+        o, d = cam.rays(cam.pixel_centers())
+        depth = (c + n @ off - o @ n) / (d @ n)
+        hit = o + depth[..., None] * d
+        cams.append(cam)
+        depths.append(np.where(depth > 0, depth, np.nan).astype(np.float32))
+        probs.append((np.abs(hit[..., 0] - off[0]) < STRIPE_HALF).astype(np.float32))
+    return ViewSet(cameras=cams, probs=probs, depths=depths, colors=None, names=[f"v{i}" for i in range(len(cams))])
+
+
+EYES3 = [(-0.3, 0.0, 2.0), (0.0, 0.0, 2.0), (0.3, 0.0, 2.0)]
+
+
+def grid_points(xs, ys, z=0.0):
+    xx, yy = np.meshgrid(xs, ys)
+    return np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, z)], axis=1)
+
+
+def up_normals(n):
+    return np.tile([0.0, 0.0, 1.0], (n, 1))
+
+
+# ---- hand-computed cases -------------------------------------------------------------------
+def test_stripe_on_plane_seen_by_three_cameras():
+    views = plane_views(EYES3)
+    on = grid_points([-0.05, 0.0, 0.05], [-0.2, 0.0, 0.2])
+    off = grid_points([-0.45, 0.4], [-0.2, 0.0, 0.2])
+    res = vote(np.vstack([on, off]), up_normals(len(on) + len(off)), views)
+    assert np.all(res.views == 3)
+    assert np.allclose(res.prob[: len(on)], 1.0) and np.allclose(res.prob[len(on):], 0.0)
+    assert np.allclose(res.spread, 0.0, atol=1e-6)
+    # weight of the point (0, 0, 0): cos / GSD summed; GSD = z / f.
+    res0 = vote(np.zeros((1, 3)), up_normals(1), views)
+    expected = sum((2.0 / math.hypot(x, 2.0)) / (2.0 / F) for x in (-0.3, 0.0, 0.3))
+    assert res0.weight[0] == pytest.approx(expected, rel=1e-5)
+    assert res0.confidence[0] == pytest.approx(1.0 - math.exp(-_n_eff([0.3, 0.0, 0.3])), rel=1e-5)
+
+
+def _n_eff(xs):
+    w = np.array([2.0 / math.hypot(x, 2.0) for x in xs])
+    return w.sum() ** 2 / (w ** 2).sum()
+
+
+def test_half_stripe_edge_is_bilinear():
+    views = plane_views([(0.0, 0.0, 2.0)])
+    # Seen head-on from 2 m, pixel centres sit at x = (j + 0.5 - 32) / 30 m on the plane.
+    j = np.arange(W)
+    xc = (j + 0.5 - W / 2) / (F / 2.0)
+    lit = np.abs(xc) < STRIPE_HALF
+    last = j[lit].max()
+    x_mid = ((last + 1.0) - W / 2) / (F / 2.0)  # halfway between the last lit and first dark centres
+    res = vote(np.array([[x_mid, 0.0, 0.0]]), up_normals(1), views)
+    assert res.prob[0] == pytest.approx(0.5, abs=1e-5)
+
+
+def test_occluder_removes_the_view():
+    views = plane_views(EYES3)
+    occluded = views.depths[0].copy()
+    occluded[:, :] = 1.0  # something 1 m in front of the plane fills view 0
+    views = ViewSet(views.cameras, views.probs, [occluded] + views.depths[1:], None, views.names)
+    res = vote(np.zeros((1, 3)), up_normals(1), views, keep_per_view=True)
+    assert res.views[0] == 2
+    assert sorted(res.per_view.view.tolist()) == [1, 2]
+
+
+def test_grazing_view_is_cut():
+    # A camera looking at the origin from 84 degrees off the normal: cos = 0.1.
+    angle = math.acos(0.1)
+    eye = (2.0 * math.sin(angle), 0.0, 2.0 * math.cos(angle))
+    views = plane_views([(0.0, 0.0, 2.0), eye], targets=[(0, 0, 0), (0, 0, 0)])
+    pts = np.zeros((1, 3))
+    assert vote(pts, up_normals(1), views, min_cos=0.2).views[0] == 1
+    assert vote(pts, up_normals(1), views, min_cos=0.05).views[0] == 2
+    # a back-facing normal is never seen
+    assert vote(pts, -up_normals(1), views, min_cos=0.05).views[0] == 0
+
+
+def test_unseen_point_is_zero_without_warnings():
+    views = plane_views(EYES3)
+    pts = np.array([[0.0, 0.0, 5.0],      # behind every camera
+                    [50.0, 0.0, 0.0],     # outside every image
+                    [0.0, 0.0, -0.5],     # hidden behind the plane (depth test)
+                    [np.nan, 0.0, 0.0]])  # not a point
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = vote(pts, np.array([[0, 0, 1.0]] * 3 + [[0, 0, 0.0]]), views)
+        probs, weights = vote_per_view(pts, None, views)
+    for arr in (res.prob, res.views, res.weight, res.confidence, res.spread):
+        assert np.all(np.isfinite(arr)) and np.all(arr == 0)
+    assert np.all(np.isnan(probs)) and np.all(weights == 0)
+
+
+def test_extreme_probabilities_stay_in_range_and_clamp_applies():
+    views = plane_views(EYES3)
+    pts = grid_points(np.linspace(-0.5, 0.5, 41), [0.0])
+    res = vote(pts, up_normals(len(pts)), views)
+    assert np.all((res.prob >= 0) & (res.prob <= 1)) and np.all(np.isfinite(res.confidence))
+    clamped = vote(pts, up_normals(len(pts)), views, prob_clamp=(0.1, 0.9))
+    assert clamped.prob.min() == pytest.approx(0.1) and clamped.prob.max() == pytest.approx(0.9)
+
+
+def test_bilinear_keeps_the_integral_of_a_one_pixel_line():
+    img = np.zeros((5, 40), np.float32)
+    img[:, 17] = 1.0
+    u = np.linspace(0.0, 40.0, 40001)
+    values = sample_bilinear(img, u, np.full_like(u, 2.5))
+    assert np.trapezoid(values, u) == pytest.approx(1.0, abs=1e-4)
+    assert sample_bilinear(img, np.array([17.5, 17.0, 18.0, 19.0]), np.full(4, 2.5)).tolist() == [1.0, 0.5, 0.5, 0.0]
+
+
+def test_ecef_offset_gives_the_same_result():
+    offset = np.array([4.2e6, 1.3e6, 4.6e6])  # |offset| ~ 6.4e6 m, like ECEF
+    pts = grid_points(np.linspace(-0.4, 0.4, 17), np.linspace(-0.3, 0.3, 7))
+    near = vote(pts, up_normals(len(pts)), plane_views(EYES3))
+    far = vote(pts + offset, up_normals(len(pts)), plane_views(EYES3, offset=offset))
+    assert np.array_equal(near.views, far.views)
+    assert np.allclose(near.prob, far.prob, atol=1e-5)
+    assert np.allclose(near.weight, far.weight, rtol=1e-5)
+
+
+def test_vote_per_view_matches_vote_and_chunking_does_not_matter():
+    views = plane_views(EYES3)
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-0.6, 0.6, 500), rng.uniform(-0.5, 0.5, 500), np.zeros(500)])
+    nrm = up_normals(500)
+    res = vote(pts, nrm, views)
+    probs, weights = vote_per_view(pts, nrm, views, chunk=37)
+    again = aggregate(probs, weights)
+    assert np.array_equal(res.views, again.views) and np.array_equal(res.views, np.isfinite(probs).sum(0))
+    assert np.allclose(res.prob, again.prob) and np.allclose(res.weight, again.weight, rtol=1e-6)
+    assert np.allclose(vote(pts, nrm, views, chunk=13).prob, res.prob)
+
+
+def test_spread_reports_disagreement():
+    views = plane_views(EYES3)
+    blank = [np.zeros_like(views.probs[0])] + views.probs[1:]
+    res = vote(np.zeros((1, 3)), up_normals(1), ViewSet(views.cameras, blank, views.depths, None, views.names))
+    w = np.array([2.0 / math.hypot(x, 2.0) for x in (-0.3, 0.0, 0.3)])
+    p = np.array([0.0, 1.0, 1.0])
+    mean = (w * p).sum() / w.sum()
+    assert res.prob[0] == pytest.approx(mean, rel=1e-5)
+    assert res.spread[0] == pytest.approx(math.sqrt((w * (p - mean) ** 2).sum() / w.sum()), rel=1e-4)
+
+
+# ---- properties ------------------------------------------------------------------------------
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 8), st.data())
+def test_aggregate_is_a_bounded_weighted_mean(v, n, data):
+    probs = np.array(data.draw(st.lists(st.sampled_from([0.0, 1.0, 0.5, 1e-9, 1 - 1e-7]) | st.floats(0, 1),
+                                        min_size=v * n, max_size=v * n))).reshape(v, n)
+    weights = np.array(data.draw(st.lists(st.sampled_from([0.0, 1e-30, 1e30]) | st.floats(0, 1e6),
+                                          min_size=v * n, max_size=v * n))).reshape(v, n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = aggregate(probs, weights)
+    for arr in (res.prob, res.weight, res.confidence, res.spread):
+        assert np.all(np.isfinite(arr))
+    assert np.all((res.prob >= 0) & (res.prob <= 1) & (res.confidence >= 0) & (res.confidence <= 1))
+    assert np.all((res.spread >= 0) & (res.spread <= 0.5))
+    seen = weights.sum(0) > 0
+    assert np.array_equal(res.views, (weights > 0).sum(0))
+    assert np.all(res.prob[~seen] == 0) and np.all(res.weight[~seen] == 0)
+    if seen.any():
+        ref = np.average(probs[:, seen], weights=weights[:, seen], axis=0)
+        assert np.allclose(res.prob[seen], ref, atol=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.0, 63.999), st.floats(0.0, 47.999), st.integers(0, 2**31 - 1))
+def test_bilinear_is_within_the_range_of_its_neighbours(u, v, seed):
+    img = np.random.default_rng(seed).random((48, 64)).astype(np.float32)
+    value = sample_bilinear(img, np.array([u]), np.array([v]))[0]
+    j, i = int(np.clip(np.floor(u - 0.5), 0, 63)), int(np.clip(np.floor(v - 0.5), 0, 47))
+    block = img[i:i + 2, j:j + 2]
+    assert block.min() - 1e-6 <= value <= block.max() + 1e-6
+
+
+# ---- dense points ------------------------------------------------------------------------------
+def _angle_deg(a, b):
+    return np.degrees(np.arccos(np.clip(np.abs(np.sum(a * b, axis=1)), -1, 1)))
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 35.0])
+def test_points_from_depth_lie_on_the_plane(tilt_deg):
+    t = math.radians(tilt_deg)
+    n = np.array([math.sin(t), 0.0, math.cos(t)])
+    views = plane_views(EYES3, normal=n, c=0.1)
+    cloud = points_from_depth(views)
+    gsd = 2.0 / F
+    assert cloud.spacing_m == pytest.approx(views.median_gsd()) and 0.6 * gsd < cloud.spacing_m < 1.6 * gsd
+    dist = cloud.points @ n - 0.1
+    depth = np.linalg.norm(cloud.points - np.array(EYES3[1]), axis=1)
+    assert np.max(np.abs(dist) / depth) < 1e-6
+    assert _angle_deg(cloud.normals.astype(float), n[None]).max() < 1.0
+    assert np.all(cloud.normals @ np.array([0.0, 0.0, 1.0]) > 0)  # facing the cameras (above)
+    assert np.allclose(np.linalg.norm(cloud.normals, axis=1), 1.0, atol=1e-6)
+    # every depth sample with a normal lands in exactly one voxel
+    assert cloud.support.sum() == sum(np.isfinite(d).sum() for d in views.depths)
+    from scipy.spatial import cKDTree
+
+    nn = cKDTree(cloud.points).query(cloud.points, k=2)[0][:, 1]
+    assert 0.3 * cloud.spacing_m < np.median(nn) < 1.5 * cloud.spacing_m
+
+
+def test_points_from_depth_stride_and_ecef():
+    offset = np.array([4.2e6, 1.3e6, 4.6e6])
+    near = points_from_depth(plane_views(EYES3), stride=2)
+    far = points_from_depth(plane_views(EYES3, offset=offset), stride=2)
+    assert near.spacing_m == pytest.approx(2 * plane_views(EYES3).median_gsd())
+    assert len(near) == len(far) and near.points.dtype == np.float64
+    assert np.allclose(far.points - offset, near.points, atol=1e-6)
+
+
+def test_voxel_merge_agrees_with_open3d():
+    import open3d as o3d
+
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0.01, 0.99, (3000, 3))
+    nrm = np.tile([0.0, 0.0, 1.0], (3000, 1))
+    col = rng.uniform(0, 255, (3000, 3))
+    pos, _, _, counts = voxel_merge(pts, nrm, col, 0.1)
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts, o3d.core.float64))
+    ref = pcd.voxel_down_sample(0.1).point.positions.numpy()
+    order = lambda a: a[np.lexsort(a.T)]  # noqa: E731
+    assert len(ref) == len(pos) and counts.sum() == 3000
+    assert np.allclose(order(pos), order(ref), atol=1e-9)
