@@ -7,8 +7,9 @@ DEMO_OUT ?= demo_out
 .PHONY: demo test sysdeps clean bench
 
 # System packages: libusb-1.0-0 (open3d), EGL/GL (off-screen rendering), cloudcompare (the
-# second PLY reader the tests use, run headless). Installed only when one is missing.
-SYSPKGS := libusb-1.0-0 libgl1 libegl1 libgomp1 cloudcompare
+# second PLY reader the tests use, run headless), chromium (renders the HTML report headless in
+# its test). Installed only when one is missing.
+SYSPKGS := libusb-1.0-0 libgl1 libegl1 libgomp1 cloudcompare chromium
 
 sysdeps:
 	@missing=""; for p in $(SYSPKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
