@@ -17,3 +17,25 @@ def shared_dir() -> Path:
     if not (SHARED / "data").is_dir():
         pytest.skip("../shared/data is not present")
     return SHARED
+
+
+# ---- toy scenes (damagemap.synth), generated once per test session ---------------------------
+# 8 training + 2 test views at 240x180, 4 mm per pixel, cracks 6-12 mm wide (>= 1.5 px), so every
+# crack is several pixels wide and the scene renders in about a second.
+TINY_SCENE = dict(views=8, size=(240, 180), test_views=2, gsd_m=0.004, crack_width_mm=(6.0, 12.0))
+
+
+@pytest.fixture(scope="session")
+def tiny_pier(tmp_path_factory) -> Path:
+    """Path to a toy box-pier scene folder (transforms.json, images/, masks/, depth/, test/, gt.json)."""
+    from damagemap.synth import make_scene
+
+    return make_scene(tmp_path_factory.mktemp("tiny_pier"), kind="pier", seed=0, **TINY_SCENE)
+
+
+@pytest.fixture(scope="session")
+def tiny_wall(tmp_path_factory) -> Path:
+    """Path to a toy wall scene folder (same layout as ``tiny_pier``)."""
+    from damagemap.synth import make_scene
+
+    return make_scene(tmp_path_factory.mktemp("tiny_wall"), kind="wall", seed=0, **TINY_SCENE)

@@ -1,0 +1,90 @@
+"""``make_scene``: write a toy scene folder with exact ground truth (see the package docstring).
+
+Output layout (every file written atomically):
+``transforms.json`` (PINHOLE, shared intrinsics, OpenGL camera-to-world, ``units="m"``,
+``scale_source="given"``), ``images/0000.png`` (RGB 8-bit), ``masks/0000.png`` (8-bit crack
+coverage), ``depth/0000.npy`` (float32 z-depth in metres, NaN = sky), ``test/`` (the same layout
+for held-out views) and ``gt.json`` (cracks and markers in metres, see :func:`ground_truth`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from damagemap.atomic import atomic_path, write_json
+from damagemap.cameras import Camera
+from damagemap.errors import InputError
+from damagemap.scene import write_image, write_probability_png, write_transforms
+from damagemap.synth.render import World, render_view
+from damagemap.synth.scenes import GROUND_HALF_M, SceneSpec, build, cameras_for
+
+KINDS = ("wall", "pier")
+
+
+def _check(kind: str, views: int, size: tuple[int, int], test_views: int, gsd_m: float,
+           crack_width_mm: tuple[float, float], supersample: int, out: Path) -> None:
+    if kind not in KINDS:
+        raise InputError(f"unknown scene kind {kind!r} (expected one of {', '.join(KINDS)})", out)
+    if views < 1 or test_views < 0:
+        raise InputError(f"views must be >= 1 and test_views >= 0, got {views} and {test_views}", out)
+    if len(size) != 2 or min(size) < 8:
+        raise InputError(f"size must be (width, height) of at least 8 px, got {size}", out)
+    if not (0.0 < gsd_m < 0.1):
+        raise InputError(f"gsd_m must be in (0, 0.1) metres, got {gsd_m}", out)
+    lo, hi = crack_width_mm
+    if not (0.0 < lo <= hi < 100.0):
+        raise InputError(f"crack_width_mm must be 0 < min <= max < 100, got {crack_width_mm}", out)
+    if supersample < 1:
+        raise InputError(f"supersample must be >= 1, got {supersample}", out)
+
+
+def write_views(folder: Path, world: World, cameras: list[Camera], *, supersample: int,
+                progress: Callable[[int], None] | None = None) -> None:
+    """Render ``cameras`` into ``folder`` (images/, masks/, depth/, transforms.json)."""
+    names = [f"{i:04d}" for i in range(len(cameras))]
+    for name, cam in zip(names, cameras):
+        view = render_view(world, cam, supersample=supersample)
+        write_image(folder / "images" / f"{name}.png", view.rgb)
+        write_probability_png(folder / "masks" / f"{name}.png", view.mask)
+        with atomic_path(folder / "depth" / f"{name}.npy") as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, view.depth.astype(np.float32))
+        if progress is not None:
+            progress(1)
+    write_transforms(folder / "transforms.json", cameras, [f"images/{n}.png" for n in names], units="m",
+                     scale_source="given")
+
+
+def ground_truth(spec: SceneSpec, *, seed: int, gsd_m: float, size: tuple[int, int]) -> dict:
+    """The gt.json object. ``bounds`` is the structure's box; ``ground_bounds`` the ground square."""
+    box = spec.world.box
+    return {"units": "m", "kind": spec.kind, "seed": seed, "gsd_m": gsd_m, "size": list(size),
+            "bounds": [list(box.lo), list(box.hi)],
+            "ground_bounds": [[-GROUND_HALF_M, -GROUND_HALF_M, 0.0], [GROUND_HALF_M, GROUND_HALF_M, 0.0]],
+            "cracks": [c.to_json() for c in spec.cracks], "markers": [m.to_json() for m in spec.markers]}
+
+
+def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed: int = 0, views: int = 35,
+               size: tuple[int, int] = (480, 360), test_views: int = 5, gsd_m: float = 0.002, markers: bool = False,
+               crack_width_mm: tuple[float, float] = (3.0, 9.0), n_cracks: int | None = None, supersample: int = 3,
+               progress: Callable[[int], None] | None = None) -> Path:
+    """Write a toy scene into ``out`` and return ``out``. ``progress(k)`` is called per rendered view.
+
+    Deterministic per ``seed``: the same arguments give byte-identical files.
+    """
+    out = Path(out)
+    size = (int(size[0]), int(size[1]))
+    _check(kind, views, size, test_views, gsd_m, crack_width_mm, supersample, out)
+    spec = build(kind, seed=seed, gsd_m=gsd_m, markers=markers, crack_width_mm=crack_width_mm, n_cracks=n_cracks)
+    train = cameras_for(kind, views, size=size, gsd_m=gsd_m, seed=seed, test=False)
+    test = cameras_for(kind, test_views, size=size, gsd_m=gsd_m, seed=seed, test=True)
+    out.mkdir(parents=True, exist_ok=True)
+    write_views(out, spec.world, train, supersample=supersample, progress=progress)
+    if test:
+        write_views(out / "test", spec.world, test, supersample=supersample, progress=progress)
+    write_json(out / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size))
+    return out

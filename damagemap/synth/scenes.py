@@ -1,0 +1,124 @@
+"""The two toy scenes (``pier``, ``wall``), their camera rigs, and :func:`make_scene`.
+
+Frame: metres, z up, ground at z = 0 (see :mod:`damagemap.synth.geometry`).
+
+- ``pier``: box ``[-0.3, 0.3] x [-0.3, 0.3] x [0, 1.2]`` on a 8 m x 8 m ground; cameras orbit it
+  in three rings (low ring looks at the foot, so ground markers are in view), all looking at it.
+- ``wall``: box ``[-1, 1] x [0, 0.15] x [0, 1.2]`` whose front face ``y = 0`` (face "-y") carries
+  the cracks; cameras stand in front on a gently curved arc, heights cycling over three levels,
+  with small orientation jitter.
+
+Intrinsics: ``fx = fy = 500 * W / 480`` px, principal point at the image centre. A camera stands
+``gsd_m * fx`` metres from the surface it faces, so a fronto-parallel surface is ``gsd_m`` per
+pixel there. Test views are a separate rig with other positions (half-step azimuths, in-between
+heights, another random stream).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from damagemap.cameras import Camera, look_at
+from damagemap.synth.cracks import Crack, CrackField, StripRegion, make_cracks
+from damagemap.synth.geometry import Box
+from damagemap.synth.markers import Marker, ground_markers, wall_markers
+from damagemap.synth.render import World
+
+PIER = Box((-0.3, -0.3, 0.0), (0.3, 0.3, 1.2))
+WALL = Box((-1.0, 0.0, 0.0), (1.0, 0.15, 1.2))
+GROUND_HALF_M = 4.0
+MARKER_SIZE_M = 0.10
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What :func:`build` returns: the world (geometry, cracks, markers) and its kind."""
+
+    kind: str
+    world: World
+    cracks: list[Crack]
+    markers: list[Marker]
+
+
+def focal_px(width: int) -> float:
+    return 500.0 * width / 480.0
+
+
+def build(kind: str, *, seed: int, gsd_m: float, markers: bool, crack_width_mm: tuple[float, float],
+          n_cracks: int | None) -> SceneSpec:
+    """Geometry, cracks and markers of a scene (no cameras). Raises ValueError for a bad kind."""
+    rng = np.random.default_rng([seed, 1])
+    widths = (crack_width_mm[0] / 1000.0, crack_width_mm[1] / 1000.0)
+    if kind == "pier":
+        box = PIER
+        mk = ground_markers(n=5, radius_m=0.64, size_m=MARKER_SIZE_M, rng=rng) if markers else []
+        region = StripRegion(0.0, box.perimeter, 0.10, 1.10, periodic=True)
+        cracks = make_cracks(box, region, rng, n=6 if n_cracks is None else n_cracks, width_range_m=widths,
+                             require_edge_crossing=True)
+    elif kind == "wall":
+        box = WALL
+        mk = wall_markers(centers_xz=[(-0.88, 0.16), (0.88, 0.16), (-0.88, 1.04), (0.88, 1.04)], y_face=0.0,
+                          size_m=MARKER_SIZE_M) if markers else []
+        s0, s1 = box.face_s_range("-y")
+        region = StripRegion(s0 + 0.22, s1 - 0.22, 0.10, 1.10, periodic=False)
+        cracks = make_cracks(box, region, rng, n=5 if n_cracks is None else n_cracks, width_range_m=widths)
+    else:
+        raise ValueError(kind)
+    world = World(box=box, ground_half_m=GROUND_HALF_M, cracks=CrackField(cracks), markers=mk, seed=seed,
+                  feature_m=gsd_m)
+    return SceneSpec(kind, world, cracks, mk)
+
+
+def _jitter_pose(rng: np.random.Generator, eye, target, roll_deg: float) -> np.ndarray:
+    pose = look_at(np.asarray(eye), np.asarray(target))
+    r = math.radians(rng.uniform(-roll_deg, roll_deg))
+    c, s = math.cos(r), math.sin(r)
+    roll = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    return pose @ roll
+
+
+def pier_rig(n: int, *, dist_m: float, rng: np.random.Generator, test: bool = False) -> list[np.ndarray]:
+    """``n`` camera-to-world poses orbiting the pier ``dist_m`` from its faces."""
+    if n <= 0:
+        return []
+    radius = 0.3 + dist_m
+    rings = [(0.30, 0.08), (0.70, 0.55), (1.30, 0.95)] if not test else [(0.50, 0.30), (1.00, 0.80)]
+    rings = rings[: max(1, min(len(rings), n // 4))]
+    counts = [n // len(rings) + (1 if i < n % len(rings) else 0) for i in range(len(rings))]
+    poses = []
+    for r, ((z_eye, z_target), m) in enumerate(zip(rings, counts)):
+        phase = (0.5 if test else 0.0) + r / len(rings)
+        for k in range(m):
+            az = 2 * math.pi * (k + phase) / m + rng.uniform(-0.05, 0.05)
+            rad = radius * rng.uniform(0.96, 1.04)
+            eye = [rad * math.cos(az), rad * math.sin(az), z_eye + rng.uniform(-0.03, 0.03)]
+            target = [rng.uniform(-0.04, 0.04), rng.uniform(-0.04, 0.04), z_target + rng.uniform(-0.03, 0.03)]
+            poses.append(_jitter_pose(rng, eye, target, 2.0))
+    return poses
+
+
+def wall_rig(n: int, *, dist_m: float, rng: np.random.Generator, test: bool = False) -> list[np.ndarray]:
+    """``n`` poses in front of the wall on a gently curved arc, heights cycling over 3 levels."""
+    if n <= 0:
+        return []
+    levels = (0.32, 0.62, 0.92) if not test else (0.47, 0.77)
+    poses = []
+    for k in range(n):
+        u = -1.0 + 2.0 * (k + (0.5 if test else 0.0)) / max(n - (0 if test else 1), 1)
+        x = 0.75 * u
+        y = -dist_m * (1.0 + 0.12 * u * u)
+        z = levels[k % len(levels)] + rng.uniform(-0.04, 0.04)
+        target = [0.85 * x + rng.uniform(-0.05, 0.05), 0.0, z + rng.uniform(-0.08, 0.04)]
+        poses.append(_jitter_pose(rng, [x + rng.uniform(-0.02, 0.02), y, z], target, 2.0))
+    return poses
+
+
+def cameras_for(kind: str, n: int, *, size: tuple[int, int], gsd_m: float, seed: int, test: bool) -> list[Camera]:
+    w, h = size
+    f = focal_px(w)
+    rng = np.random.default_rng([seed, 2 if not test else 3])
+    rig = pier_rig if kind == "pier" else wall_rig
+    return [Camera(w, h, f, f, w / 2.0, h / 2.0, p) for p in rig(n, dist_m=gsd_m * f, rng=rng, test=test)]
