@@ -253,3 +253,39 @@ def test_voxel_merge_agrees_with_open3d():
     order = lambda a: a[np.lexsort(a.T)]  # noqa: E731
     assert len(ref) == len(pos) and counts.sum() == 3000
     assert np.allclose(order(pos), order(ref), atol=1e-9)
+
+
+def test_culling_and_morton_order_change_nothing():
+    # cameras spread along a long wall so most chunk x view pairs are culled
+    eyes = [(x, 0.0, 2.0) for x in np.linspace(-6, 6, 9)]
+    views = plane_views(eyes)
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(-7, 7, 4000), rng.uniform(-1, 1, 4000), np.zeros(4000)])
+    nrm = up_normals(4000)
+    ref = vote(pts, nrm, views, chunk=10**6, cull=False)
+    fractions = []
+    fast = vote(pts, nrm, views, chunk=256, keep_per_view=True, progress=fractions.append)
+    assert ref.views.max() >= 2 and (ref.views == 0).any()
+    for key in ("prob", "views", "weight", "confidence", "spread"):
+        assert np.allclose(getattr(fast, key), getattr(ref, key), rtol=1e-6, atol=1e-7), key
+    assert np.array_equal(np.bincount(fast.per_view.point, minlength=4000), fast.views)
+    assert fractions[-1] == 1.0 and np.all(np.diff(fractions) > 0)
+    probs, weights = vote_per_view(pts, nrm, views, chunk=256)
+    assert np.array_equal(np.isfinite(probs).sum(0), ref.views)
+
+
+def test_morton_order_is_a_compact_permutation():
+    from damagemap.fusion.spatial import box_may_be_visible, morton_order
+
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 1, (4096, 3))
+    order = morton_order(pts)
+    assert np.array_equal(np.sort(order), np.arange(4096))
+    # 64 consecutive points of the order span a small box (a random 64 would span ~the unit cube)
+    ext = np.ptp(pts[order].reshape(64, 64, 3), axis=1).max(axis=1)
+    assert np.median(ext) < 0.5
+    cam = Camera(W, H, F, F, W / 2, H / 2, look_at((0, 0, 2.0), (0, 0, 0), (0, 1, 0)))
+    assert box_may_be_visible(cam, np.array([-0.1, -0.1, 0]), np.array([0.1, 0.1, 0]))
+    assert not box_may_be_visible(cam, np.array([5.0, -0.1, 0]), np.array([6.0, 0.1, 0]))  # right of the image
+    assert not box_may_be_visible(cam, np.array([-1, -1, 3.0]), np.array([1, 1, 4.0]))  # behind
+    assert box_may_be_visible(cam, np.array([-1, -1, 1.0]), np.array([1, 1, 3.0]))  # straddles the camera

@@ -32,14 +32,16 @@ A point seen by no view gets prob 0, views 0, weight 0, spread 0, confidence 0.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from damagemap.cameras import Camera
+from damagemap.fusion.spatial import box_may_be_visible, morton_order
 from damagemap.fusion.views import ViewSet
 
-DEFAULT_CHUNK = 1 << 18
+DEFAULT_CHUNK = 1 << 16  # points per chunk: small enough for culling, large enough for numpy
 
 
 @dataclass
@@ -93,12 +95,12 @@ def sample_bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarr
 def _unit_normals(normals: np.ndarray | None, n: int) -> np.ndarray | None:
     if normals is None:
         return None
-    normals = np.asarray(normals, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float32)
     if normals.shape != (n, 3):
         raise ValueError(f"normals must be ({n}, 3) like points, got {normals.shape}")
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    length = np.sqrt(np.einsum("ij,ij->i", normals, normals))[:, None]
     ok = np.isfinite(length) & (length > 0)
-    return np.where(ok, normals / np.where(ok, length, 1.0), 0.0)
+    return np.where(ok, normals / np.where(ok, length, np.float32(1.0)), np.float32(0.0))
 
 
 def _view_samples(points: np.ndarray, normals: np.ndarray | None, cam: Camera, prob: np.ndarray,
@@ -152,7 +154,8 @@ class _Accumulator:
         self.swp2[idx] += pw * p
         self.count[idx] += (w > 0).astype(np.int32)
 
-    def result(self, per_view: PerViewSamples | None = None) -> VoteResult:
+    def result(self, per_view: PerViewSamples | None = None, order: np.ndarray | None = None) -> VoteResult:
+        """The vote; with ``order``, accumulator slot k belongs to point ``order[k]``."""
         seen = self.sw > 0
         safe = np.where(seen, self.sw, 1.0)
         mean = np.where(seen, self.swp / safe, 0.0)
@@ -163,9 +166,15 @@ class _Accumulator:
         n_eff = np.clip(np.where(np.isfinite(n_eff), n_eff, 1.0), 1.0, np.maximum(self.count, 1))
         n_eff = np.where(seen, n_eff, 0.0)
         confidence = np.clip((1.0 - np.exp(-n_eff)) * (1.0 - 2.0 * spread), 0.0, 1.0)
-        return VoteResult(prob=np.clip(mean, 0.0, 1.0).astype(np.float32), views=self.count.copy(),
-                          weight=self.sw.astype(np.float32), confidence=confidence.astype(np.float32),
-                          spread=spread.astype(np.float32), per_view=per_view)
+        out = {"prob": np.clip(mean, 0.0, 1.0).astype(np.float32), "views": self.count.copy(),
+               "weight": self.sw.astype(np.float32), "confidence": confidence.astype(np.float32),
+               "spread": spread.astype(np.float32)}
+        if order is not None:
+            for key, value in out.items():
+                unsorted = np.empty_like(value)
+                unsorted[order] = value
+                out[key] = unsorted
+        return VoteResult(**out, per_view=per_view)
 
 
 def aggregate(probs: np.ndarray, weights: np.ndarray) -> VoteResult:
@@ -201,22 +210,46 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def _iter_samples(points, normals, views: ViewSet, *, chunk: int, **options):
-    """Yield (view index, point indices, probs, weights) over all views and point chunks."""
+def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, order: np.ndarray | None, *,
+                  chunk: int, cull: bool, progress: Callable[[float], None] | None = None, **options):
+    """Yield (view index, positions, probs, weights) over point chunks x views; positions index
+    ``points[order]`` (or ``points`` when ``order`` is None)."""
+    offset, cams = _local_frame(points, views)
+    n = len(points)
+    for start in range(0, n, chunk):
+        sel = slice(start, min(start + chunk, n)) if order is None else order[start:start + chunk]
+        local = points[sel] - offset
+        finite = np.all(np.isfinite(local), axis=1)
+        if not finite.any():
+            if progress is not None:
+                progress(min(1.0, (start + chunk) / n))
+            continue
+        nrm = None if normals is None else normals[sel]
+        if finite.all():
+            lo, hi = local.min(axis=0), local.max(axis=0)
+        else:
+            lo, hi = local[finite].min(axis=0), local[finite].max(axis=0)
+            local = np.where(finite[:, None], local, 0.0)
+            nrm = None if nrm is None else np.where(finite[:, None], nrm, 0.0)
+        for vi, cam in enumerate(cams):
+            if cull and not box_may_be_visible(cam, lo, hi):
+                continue
+            idx, p, w = _view_samples(local, nrm, cam, views.probs[vi], views.depths[vi], **options)
+            if not finite.all():
+                keep = finite[idx]
+                idx, p, w = idx[keep], p[keep], w[keep]
+            yield vi, idx + start, p, w
+        if progress is not None:
+            progress(min(1.0, (start + chunk) / n))
+
+
+def _prepare(points, normals, chunk: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Checked points, unit normals, and a Morton order when there is more than one chunk."""
     points = _check_points(points)
     normals = _unit_normals(normals, len(points))
     if chunk < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
-    offset, cams = _local_frame(points, views)
-    for start in range(0, len(points), chunk):
-        local = points[start:start + chunk] - offset
-        finite = np.all(np.isfinite(local), axis=1)
-        local = np.where(finite[:, None], local, 0.0)
-        nrm = None if normals is None else np.where(finite[:, None], normals[start:start + chunk], 0.0)
-        for vi, cam in enumerate(cams):
-            idx, p, w = _view_samples(local, nrm, cam, views.probs[vi], views.depths[vi], **options)
-            keep = finite[idx]
-            yield vi, idx[keep] + start, p[keep], w[keep]
+    return points, normals, (morton_order(points) if len(points) > chunk else None)
 
 
 def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp) -> dict:
@@ -231,21 +264,27 @@ def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp) -> dict:
 
 def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
          depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
-         chunk: int = DEFAULT_CHUNK, keep_per_view: bool = False) -> VoteResult:
+         chunk: int = DEFAULT_CHUNK, keep_per_view: bool = False, cull: bool = True,
+         progress: Callable[[float], None] | None = None) -> VoteResult:
     """Crack probability of each of ``points`` (N, 3) by weighted multi-view voting.
 
-    Works on any points (a fused cloud, or a fine grid on one crack's surface). Memory is bounded
-    by ``chunk`` points x one view at a time plus O(N) accumulators; ``keep_per_view`` adds the
-    sparse per-(point, view) record (O(N x views seen)). See the module docstring for the rules.
+    Works on any points (a fused cloud, or a fine grid on one crack's surface). Points are
+    streamed in Morton order, ``chunk`` at a time x one view, so memory is bounded by the chunk
+    plus O(N) accumulators; ``keep_per_view`` adds the sparse per-(point, view) record (O(N x
+    views seen)). ``cull`` skips chunk x view pairs whose bounding box projects outside the view
+    (exact: the result is the same with ``cull=False``, which exists for tests and benchmarks).
+    ``progress(fraction_done)`` is called after each chunk (for a progress bar).
+    See the module docstring for the rules.
     """
     opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
-    points = _check_points(points)
-    acc = _Accumulator(len(points))
+    points, normals, order = _prepare(points, normals, chunk)
+    acc = _Accumulator(len(points))  # indexed like points[order]
     record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
-    for vi, idx, p, w in _iter_samples(points, normals, views, chunk=chunk, **opts):
-        acc.add(idx, p, w)
+    for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=cull, progress=progress,
+                                       **opts):
+        acc.add(pos, p, w)
         if keep_per_view:
-            record.append((idx, vi, p, w))
+            record.append((pos if order is None else order[pos], vi, p, w))
     per_view = None
     if keep_per_view:
         per_view = PerViewSamples(
@@ -253,7 +292,7 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
             view=np.concatenate([np.full(r[0].size, r[1], np.int32) for r in record]) if record else np.zeros(0, np.int32),
             prob=np.concatenate([r[2] for r in record]) if record else np.zeros(0, np.float32),
             weight=np.concatenate([r[3] for r in record]) if record else np.zeros(0, np.float32))
-    return acc.result(per_view)
+    return acc.result(per_view, order=order)
 
 
 def vote_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
@@ -263,10 +302,11 @@ def vote_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
     where the view does not see the point, and ``weights`` (V, N) float32, 0 there. Same kernel
     and rules as :func:`vote`; ``aggregate(probs, weights)`` reproduces ``vote``'s result."""
     opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
-    points = _check_points(points)
+    points, normals, order = _prepare(points, normals, chunk)
     probs = np.full((len(views), len(points)), np.nan, dtype=np.float32)
     weights = np.zeros((len(views), len(points)), dtype=np.float32)
-    for vi, idx, p, w in _iter_samples(points, normals, views, chunk=chunk, **opts):
-        probs[vi, idx] = p
-        weights[vi, idx] = w
+    for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=True, **opts):
+        point = pos if order is None else order[pos]
+        probs[vi, point] = p
+        weights[vi, point] = w
     return probs, weights
