@@ -289,3 +289,18 @@ def test_morton_order_is_a_compact_permutation():
     assert not box_may_be_visible(cam, np.array([5.0, -0.1, 0]), np.array([6.0, 0.1, 0]))  # right of the image
     assert not box_may_be_visible(cam, np.array([-1, -1, 3.0]), np.array([1, 1, 4.0]))  # behind
     assert box_may_be_visible(cam, np.array([-1, -1, 1.0]), np.array([1, 1, 3.0]))  # straddles the camera
+
+
+def test_points_from_depth_drops_flying_pixels_at_a_depth_edge():
+    views = plane_views([(0.0, 0.0, 2.0)])
+    depth = np.full((H, W), 2.0, np.float32)
+    depth[:, : W // 2] = 1.5  # a step 0.5 m nearer on the left
+    depth[:, W // 2] = 1.75  # one column of "flying pixels" halfway
+    views = ViewSet(views.cameras, views.probs, [depth], None, views.names)
+    fractions = []
+    cloud = points_from_depth(views, progress=fractions.append)
+    assert fractions == [1.0]
+    z = cloud.points[:, 2]
+    assert np.all(np.isclose(z, 0.0, atol=1e-9) | np.isclose(z, 0.5, atol=1e-9))  # no point in between
+    assert _angle_deg(cloud.normals.astype(float), np.array([[0.0, 0.0, 1.0]])).max() < 1.0
+    assert cloud.support.sum() == H * (W - 1)  # every pixel but the flying column

@@ -20,6 +20,7 @@ report how many samples each voxel merged (``support``). Both use the same grid
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,8 +82,9 @@ def grid_normals(grid: np.ndarray, center: np.ndarray) -> np.ndarray:
     return np.where((facing < 0)[..., None], -normal, normal)
 
 
-def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int):
-    """Back-projected points (m, 3) in the local frame, unit normals (m, 3), colours (m, 3) of view i."""
+def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float):
+    """Back-projected points (m, 3) float64 in the local frame, unit normals (m, 3) float32 and
+    colours (m, 3) uint8 of view i, without the samples seen at a grazing angle."""
     cam = views.cameras[i]
     pose = cam.world_from_camera.copy()
     pose[:3, 3] -= offset
@@ -93,12 +95,14 @@ def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int):
     grid = np.full((h, w, 3), np.nan)
     grid[rows, cols] = pts
     normals = grid_normals(grid, cam.center)[rows, cols]
-    ok = np.all(np.isfinite(normals), axis=1)
+    to_cam = cam.center - pts
+    cos = np.einsum("ij,ij->i", normals, to_cam) / np.linalg.norm(to_cam, axis=1)
+    ok = np.all(np.isfinite(normals), axis=1) & (cos >= min_cos)  # NaN cos fails
     if views.colors is not None:
-        colors = views.colors[i][pix[ok, 0], pix[ok, 1]].astype(np.float64)
+        colors = views.colors[i][pix[ok, 0], pix[ok, 1]]
     else:
-        colors = np.full((int(ok.sum()), 3), float(NO_COLOR))
-    return pts[ok], normals[ok], colors
+        colors = np.full((int(ok.sum()), 3), NO_COLOR, np.uint8)
+    return pts[ok], normals[ok].astype(np.float32), colors
 
 
 def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, voxel_m: float):
@@ -120,8 +124,8 @@ def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, vox
     inverse = inverse.reshape(-1)
 
     def mean(values: np.ndarray) -> np.ndarray:
-        return np.stack([np.bincount(inverse, weights=values[:, c], minlength=len(counts)) for c in range(3)],
-                        axis=1) / counts[:, None]
+        return np.stack([np.bincount(inverse, weights=values[:, c].astype(np.float64), minlength=len(counts))
+                         for c in range(3)], axis=1) / counts[:, None]
 
     pos, nrm, col = mean(points), mean(normals), mean(colors)
     length = np.linalg.norm(nrm, axis=1)
@@ -129,12 +133,16 @@ def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, vox
     return pos[ok], nrm[ok] / length[ok, None], col[ok], counts[ok]
 
 
-def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: int = 1) -> DenseCloud:
+def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: int = 1, min_cos: float = 0.1,
+                      progress: Callable[[float], None] | None = None) -> DenseCloud:
     """Fuse every view's depth map into one :class:`DenseCloud` (see the module docstring).
 
     ``voxel_m`` defaults to the views' median ground sampling distance times ``stride`` (points
     at least as dense as the sampled pixels on the surface, so thin cracks do not alias);
-    ``stride`` back-projects every ``stride``-th pixel in each direction.
+    ``stride`` back-projects every ``stride``-th pixel in each direction. Depth samples whose
+    normal makes ``cos < min_cos`` with the direction to their camera are dropped: grazing depth
+    is unreliable, and "flying pixels" between a foreground and a background surface (rendered
+    depth blends them) get such normals. ``progress(fraction_done)`` is called after each view.
     """
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
@@ -145,11 +153,15 @@ def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: i
     if not (voxel_m > 0 and np.isfinite(voxel_m)):
         raise ValueError(f"voxel_m must be a positive number, got {voxel_m}")
     offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
-    samples = [_view_samples(views, i, offset, stride) for i in range(len(views))]
+    samples = []
+    for i in range(len(views)):
+        samples.append(_view_samples(views, i, offset, stride, min_cos))
+        if progress is not None:
+            progress((i + 1) / len(views))
     if samples:
         pts, nrm, col = (np.concatenate([s[k] for s in samples]) for k in range(3))
     else:
-        pts, nrm, col = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        pts, nrm, col = np.zeros((0, 3)), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
     pos, nrm, col, counts = voxel_merge(pts, nrm, col, float(voxel_m))
     return DenseCloud(points=pos + offset, normals=nrm.astype(np.float32),
                       colors=np.clip(np.round(col), 0, 255).astype(np.uint8), spacing_m=float(voxel_m),
