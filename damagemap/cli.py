@@ -80,6 +80,68 @@ def import_cameras_cmd(
                f"scale: {poses.scale_source}{offset})")
 
 
+@app.command("mesh")
+def mesh_cmd(
+    cloud: Path = typer.Argument(..., help="Point cloud PLY (cloud.ply of extract)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Mesh PLY to write (replaced atomically)."),
+    depth: Optional[int] = typer.Option(None, help="Poisson octree depth [default: finest cell ~ cloud spacing]."),
+    face_budget: Optional[int] = typer.Option(None, "--face-budget", help="Decimate to at most this many faces."),
+    smooth: bool = typer.Option(False, "--smooth", help="Taubin smoothing (10 steps)."),
+    support: float = typer.Option(2.0, help="Drop faces farther than this many cloud spacings from every point."),
+) -> None:
+    """Screened Poisson mesh, cleaned, with crack probability and crack id on its vertices."""
+    from rich.progress import Progress
+
+    from damagemap.export.mesh import make_mesh
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task("mesh", total=5)
+        res = make_mesh(cloud, out, depth=depth, face_budget=face_budget, smooth=smooth, support_factor=support,
+                        progress=lambda stage: bar.update(task, advance=1, description=stage))
+    u = res.units
+    a = 1e6 if u == "m" else 1.0
+    au = "mm²" if u == "m" else f"{u}²"
+    typer.echo(f"{res.n_vertices:,} vertices, {res.n_faces:,} faces (Poisson depth {res.depth}, spacing "
+               f"{res.spacing:.4g} {u}{', normals estimated' if res.normals_estimated else ''}) -> {out}")
+    typer.echo(f"removed {res.faces_low_support:,} low-support and {res.faces_small_components:,} small-component faces;"
+               f" two-manifold: {res.two_manifold}, boundary edges: {res.boundary_edges}")
+    typer.echo(f"area {res.area:.4g} {u}²; crack area {res.crack_area * a:.1f} {au} (probability-weighted), "
+               f"{res.crack_area_thresholded * a:.1f} {au} (crack_prob >= 0.5)")
+
+
+@app.command("view")
+def view_cmd(
+    ply: Path = typer.Argument(..., help="Any damagemap PLY (cloud, cracks or mesh)."),
+    scalar: Optional[str] = typer.Option(None, help="Scalar to colour by (crack_prob, crack_id, views, RGB...)."),
+    screenshot: Optional[Path] = typer.Option(None, help="Write this PNG instead of opening a window."),
+) -> None:
+    """Interactive window when a display exists, else a screenshot (PLY.png or --screenshot)."""
+    from damagemap.export.view import view
+
+    shot = view(ply, scalar=scalar, screenshot=screenshot)
+    if shot is not None:
+        typer.echo(f"screenshot -> {shot}")
+
+
+@app.command("report")
+def report_cmd(
+    out: Path = typer.Argument(..., help="Output folder of extract (cracks.json; mesh.ply and cloud.ply if present)."),
+    code: str = typer.Option("en1992", help="Crack-width code: en1992 (EN 1992-1-1 Table 7.1N) or aci224r."),
+    exposure: Optional[str] = typer.Option(None, help="Exposure key of the code [default: XC2-XC4 / humid]."),
+    pdf: bool = typer.Option(False, "--pdf", help="Also print report.pdf with headless chromium."),
+) -> None:
+    """Self-contained report.html: scene summary, crack table, renders, width profiles, histogram."""
+    from rich.progress import Progress
+
+    from damagemap.export.report import write_report
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task("report", total=6)
+        path = write_report(out, code=code, exposure=exposure, pdf=pdf,
+                            progress=lambda stage: bar.update(task, advance=1, description=stage))
+    typer.echo(f"report -> {path}" + (f" and {path.with_suffix('.pdf')}" if pdf else ""))
+
+
 # ---- end of verbs -----------------------------------------------------------------------------
 
 

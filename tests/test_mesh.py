@@ -28,8 +28,11 @@ def _stripe_distance(xy: np.ndarray, start, end) -> tuple[np.ndarray, np.ndarray
     return np.linalg.norm(xy - foot, axis=1), t
 
 
-def box_cloud(n: int = 20000, *, seed: int = 0, size=BOX, stripe=STRIPE):
-    """(points, normals, colors, scalars) for a box surface with one crack stripe on its front."""
+def box_cloud(n: int = 20000, *, seed: int = 0, size=BOX, stripes=(STRIPE,)):
+    """(points, normals, colors, scalars) for a box surface with crack stripes on its front.
+
+    Stripe i has crack_id i; ``stripes`` are dicts with start, end (x, y on the front) and width.
+    """
     rng = np.random.default_rng(seed)
     half = np.asarray(size) / 2
     pts, nrm = [], []
@@ -44,13 +47,15 @@ def box_cloud(n: int = 20000, *, seed: int = 0, size=BOX, stripe=STRIPE):
         nrm.append(q)
     pts, nrm = np.vstack(pts), np.vstack(nrm)
     front = pts[:, 2] > half[2] - 1e-9
-    dist, t = _stripe_distance(pts[:, :2], stripe["start"], stripe["end"])
-    crack = front & (dist <= stripe["width"] / 2) & (t >= 0) & (t <= 1)
-    prob = np.where(crack, 1.0, 0.0).astype(np.float32)
+    crack_id = np.full(len(pts), -1, np.int32)
+    for i, stripe in enumerate(stripes):
+        dist, t = _stripe_distance(pts[:, :2], stripe["start"], stripe["end"])
+        crack_id[front & (dist <= stripe["width"] / 2) & (t >= 0) & (t <= 1)] = i
+    crack = crack_id >= 0
     colors = np.full((len(pts), 3), 170, np.uint8)
     colors[crack] = (40, 40, 40)
-    scalars = {"crack_prob": prob, "views": rng.integers(3, 9, len(pts)).astype(np.int32),
-               "crack_id": np.where(crack, 0, -1).astype(np.int32)}
+    scalars = {"crack_prob": crack.astype(np.float32), "views": rng.integers(3, 9, len(pts)).astype(np.int32),
+               "crack_id": crack_id}
     return pts, nrm, colors, scalars
 
 

@@ -3,6 +3,9 @@
 Heavy libraries are imported inside the functions that need them.
 """
 
+from damagemap.export.mesh import MeshSummary, make_mesh
 from damagemap.export.ply import load_polydata, read_ply, write_ply
+from damagemap.export.report import write_report
+from damagemap.export.view import render, view
 
-__all__ = ["load_polydata", "read_ply", "write_ply"]
+__all__ = ["MeshSummary", "load_polydata", "make_mesh", "read_ply", "render", "view", "write_ply", "write_report"]

@@ -22,6 +22,7 @@ Every length parameter defaults to a multiple of the cloud spacing (points per a
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -34,6 +35,8 @@ from damagemap.export.ply import read_ply, write_ply
 MIN_POINTS = 200  # screened Poisson needs a few points per octree cell over the whole extent
 MIN_EXTENT_IN_SPACINGS = 12.0  # below this the octree is too coarse to hold any surface detail
 CRACK_THRESHOLD = 0.5
+MIN_DEPTH = 5
+MAX_DEFAULT_DEPTH = 10  # ~1 M faces and under a minute on 2 cores; pass depth= for finer octrees
 
 
 @dataclass
@@ -86,9 +89,14 @@ def cloud_spacing(points: np.ndarray, *, k: int = 6) -> float:
 
 
 def poisson_depth(points: np.ndarray, spacing: float, *, cell_in_spacings: float = 1.0) -> int:
-    """Octree depth whose finest cell (Poisson's box is 1.1 x the largest extent) ~ the spacing."""
+    """Octree depth whose finest cell (Poisson's box is 1.1 x the largest extent) ~ the spacing.
+
+    Clamped to [MIN_DEPTH, MAX_DEFAULT_DEPTH]: a large scene (a pier on a wide ground) at mm
+    spacing would otherwise ask for depth 12+, hours of CPU time.
+    """
     extent = float(np.ptp(points, axis=0).max()) * 1.1
-    return int(np.clip(math.ceil(math.log2(extent / (cell_in_spacings * spacing))), 5, 12))
+    depth = math.ceil(math.log2(extent / (cell_in_spacings * spacing)))
+    return int(np.clip(depth, MIN_DEPTH, MAX_DEFAULT_DEPTH))
 
 
 def estimate_normals(points: np.ndarray, *, spacing: float, k: int = 20) -> np.ndarray:
@@ -196,10 +204,11 @@ def _load_cloud(cloud_ply: Path) -> dict:
 
 
 def _units(comments: list[str]) -> str:
+    """Units from a PLY header comment ("units m" or "...; units: m; ..."); metres if none says."""
     for c in comments:
-        parts = c.split()
-        if len(parts) == 2 and parts[0] == "units":
-            return parts[1]
+        found = re.search(r"\bunits:?\s+([^;]+)", c)
+        if found:
+            return found.group(1).strip()
     return "m"
 
 
@@ -233,7 +242,7 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     """Reconstruct a clean mesh from ``cloud_ply`` and write it to ``out_ply``.
 
     Args:
-        depth: screened Poisson octree depth (default: finest cell ~ one cloud spacing, 5..12).
+        depth: screened Poisson octree depth (default: finest cell ~ one cloud spacing, 5..10).
         face_budget: decimate (quadric edge collapse) to at most this many faces.
         smooth: apply Taubin smoothing (``smooth_steps`` iterations, lambda 0.5, mu -0.53).
         support_factor: faces with a vertex farther than this many spacings from the cloud go.

@@ -1,0 +1,154 @@
+"""Figures of the inspection report, each returned as PNG bytes (the report embeds them).
+
+Contract: geometry in the scene frame and units (``units``, metres when metric); widths in the
+plots are shown in millimetres when ``units == "m"``, else in scene units. 3D renders go through
+:func:`damagemap.export.view.render` (the one off-screen renderer); plots use matplotlib's
+``Figure`` directly (no pyplot, so no global backend state is touched).
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.export.view import render
+
+
+def _unit_scale(units: str) -> tuple[float, str]:
+    return (1000.0, "mm") if units == "m" else (1.0, units)
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _render_bytes(poly, **kwargs) -> bytes:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = render(poly, Path(tmp) / "r.png", **kwargs)
+        return path.read_bytes()
+
+
+def overview_png(poly, cracks: list[dict], *, window_size=(1100, 800)) -> bytes:
+    """The whole structure coloured by crack probability, skeletons drawn on top, isometric view."""
+    lift = 0.003 * float(np.linalg.norm(np.ptp(np.asarray(poly.points), axis=0)))  # above the surface
+    lines = [np.asarray(c["polyline"], dtype=np.float64) + lift * _basis(np.asarray(c.get("normal") or (0, 0, 1.0)))[0]
+             for c in cracks if len(c.get("polyline") or []) >= 2]
+    scalar = "crack_prob" if "crack_prob" in poly.point_data else "auto"
+    return _render_bytes(poly, scalar=scalar, lines=lines, window_size=window_size, line_width=3.0)
+
+
+def _basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A view-up vector perpendicular to ``normal``: world z unless the normal is near-vertical."""
+    n = normal / max(np.linalg.norm(normal), 1e-12)
+    up = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    up = up - (up @ n) * n
+    return n, up / np.linalg.norm(up)
+
+
+def crop(poly, lo: np.ndarray, hi: np.ndarray):
+    """The part of ``poly`` (points, or triangles with all three corners) inside the box [lo, hi]."""
+    import pyvista as pv
+
+    pts = np.asarray(poly.points)
+    inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+    faces = poly.regular_faces if poly.n_faces > 0 else None
+    new_index = np.cumsum(inside) - 1
+    if faces is not None and len(faces):
+        keep = inside[faces].all(axis=1)
+        out = pv.PolyData(pts[inside], np.hstack([np.full((keep.sum(), 1), 3), new_index[faces[keep]]]).ravel())
+    else:
+        out = pv.PolyData(pts[inside])
+    for name in poly.point_data.keys():
+        out.point_data[name] = np.asarray(poly.point_data[name])[inside]
+    return out
+
+
+def closeup_png(poly, crack: dict, *, spacing: float, window_size=(700, 520)) -> bytes | None:
+    """Crack ``crack`` seen head-on along its normal, its skeleton in blue; None if nothing is near."""
+    line = np.asarray(crack.get("polyline") or [crack["centroid"]], dtype=np.float64).reshape(-1, 3)
+    normal, up = _basis(np.asarray(crack.get("normal") or (0, 0, 1), dtype=np.float64))
+    lo, hi = line.min(axis=0), line.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    margin = max(0.25 * size, 15.0 * spacing, 1e-6)
+    part = crop(poly, lo - margin, hi + margin)
+    if part.n_points == 0:
+        return None
+    centre = 0.5 * (lo + hi)
+    dist = (size + 2 * margin) * 1.6
+    camera = (tuple(centre + dist * normal), tuple(centre), tuple(up))
+    lifted = line + 0.5 * spacing * normal  # keep the skeleton above the surface it lies on
+    scalar = "crack_prob" if "crack_prob" in part.point_data else "auto"
+    point_size = 5.0 if part.n_faces == 0 else 3.0
+    return _render_bytes(part, scalar=scalar, camera=camera, lines=[lifted], window_size=window_size,
+                         point_size=point_size, line_width=3.0, scalar_bar=False)
+
+
+def arc_length(polyline: np.ndarray) -> np.ndarray:
+    """(K,) distance along the polyline from its first vertex."""
+    p = np.asarray(polyline, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def width_profile_png(crack: dict, *, units: str, limit_m: float | None = None, limit_label: str = "") -> bytes | None:
+    """Width along the crack (``width_profile_m`` per polyline vertex); None without a profile."""
+    from matplotlib.figure import Figure
+
+    widths = np.asarray(crack.get("width_profile_m") or [], dtype=np.float64)
+    if widths.size == 0:
+        return None
+    k, u = _unit_scale(units)
+    s = arc_length(crack.get("polyline") or [])
+    if len(s) != len(widths):
+        s = np.linspace(0.0, float(crack.get("length_m") or 0.0), len(widths))
+    fig = Figure(figsize=(5.2, 2.4))
+    ax = fig.add_subplot()
+    ax.plot(s * k, widths * k, color="#c02020", lw=1.5, label="width")
+    unc = crack.get("width_uncertainty_m")
+    if unc:
+        ax.fill_between(s * k, (widths - unc) * k, (widths + unc) * k, color="#c02020", alpha=0.15, lw=0,
+                        label="± uncertainty")
+    if crack.get("mean_width_m") is not None:
+        ax.axhline(crack["mean_width_m"] * k, color="#555555", ls=":", lw=1, label="mean")
+    if limit_m is not None and units == "m":
+        ax.axhline(limit_m * k, color="#1060ff", ls="--", lw=1, label=limit_label or "limit")
+    ax.set_xlabel(f"distance along crack ({u})")
+    ax.set_ylabel(f"width ({u})")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=6.5, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def width_histogram_png(cracks: list[dict], *, units: str, limit_m: float | None = None,
+                        limit_label: str = "") -> bytes:
+    """Histogram of widths: every profile sample when profiles exist, else each crack's max width."""
+    from matplotlib.figure import Figure
+
+    k, u = _unit_scale(units)
+    samples = np.concatenate([np.asarray(c.get("width_profile_m") or [], dtype=np.float64) for c in cracks]
+                             + [np.zeros(0)])
+    what = "width samples along all cracks"
+    if samples.size == 0:
+        samples = np.asarray([c["max_width_m"] for c in cracks if c.get("max_width_m") is not None], np.float64)
+        what = "max width per crack"
+    fig = Figure(figsize=(5.2, 2.6))
+    ax = fig.add_subplot()
+    if samples.size:
+        ax.hist(samples * k, bins=min(30, max(5, samples.size // 3)), color="#c02020", alpha=0.8)
+    else:
+        ax.text(0.5, 0.5, "no cracks", ha="center", va="center", transform=ax.transAxes)
+    if limit_m is not None and units == "m":
+        ax.axvline(limit_m * k, color="#1060ff", ls="--", lw=1, label=limit_label or "limit")
+        ax.legend(fontsize=7)
+    ax.set_xlabel(f"width ({u})")
+    ax.set_ylabel("count")
+    ax.set_title(what, fontsize=9)
+    ax.grid(alpha=0.3)
+    return _png(fig)

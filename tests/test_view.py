@@ -1,0 +1,97 @@
+"""damagemap view / mesh / report through the CLI, with screenshots checked pixel by pixel.
+
+The box cloud of test_mesh (crack stripe on its +z face) is rendered off-screen (no display here:
+VTK uses EGL). The crack stripe must show in red, the rest in grey; a missing scalar is exit 2.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+from test_mesh import box_cloud
+
+from damagemap.export.ply import read_ply, write_ply
+from damagemap.export.view import view
+
+
+@pytest.fixture(scope="module")
+def cloud(tmp_path_factory):
+    path = tmp_path_factory.mktemp("view") / "cloud.ply"
+    pts, nrm, col, sc = box_cloud(8000, seed=4)
+    write_ply(path, pts, normals=nrm, colors=col, scalars=sc, comments=["units m"])
+    return path
+
+
+def _fractions(png):
+    img = np.asarray(Image.open(png).convert("RGB"), dtype=np.int32)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    red = (r > 150) & (g < 100) & (b < 100)
+    grey = (abs(r - g) < 12) & (abs(g - b) < 12) & (r > 100) & (r < 235)
+    return img.shape, red.mean(), grey.mean()
+
+
+def test_view_without_display_writes_a_screenshot(cloud, tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    shot = view(cloud, screenshot=tmp_path / "v.png")
+    shape, red, grey = _fractions(shot)
+    assert shape == (900, 1200, 3)
+    assert red > 5e-4 and grey > 0.02  # crack stripe in red on a grey box
+    default = view(cloud)  # no --screenshot, no display: PLY.png next to the file
+    assert default == cloud.with_suffix(".png") and default.stat().st_size > 10_000
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "damagemap", *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd, env={"PATH": "/usr/bin:/bin", "HOME": str(cwd or "/tmp"),
+                                                     "OMP_NUM_THREADS": "1"})
+
+
+def test_cli_mesh_then_view_by_crack_id(cloud, tmp_path):
+    mesh = tmp_path / "mesh.ply"
+    run = _cli("mesh", str(cloud), "--out", str(mesh), "--face-budget", "8000", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "faces" in run.stdout and "crack area" in run.stdout
+    data = read_ply(mesh)
+    assert len(data["faces"]) <= 8000 and "crack_id" in data["scalars"]
+    run = _cli("view", str(mesh), "--scalar", "crack_id", "--screenshot", str(tmp_path / "m.png"), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    img = np.asarray(Image.open(tmp_path / "m.png").convert("RGB"), dtype=np.int32)
+    tab_blue = np.all(np.abs(img - (31, 119, 180)) < 40, axis=-1)  # crack 0 in tab10's first colour
+    assert tab_blue.mean() > 5e-4
+    bad = _cli("view", str(mesh), "--scalar", "nope", cwd=tmp_path)
+    assert bad.returncode == 2 and "no scalar 'nope'" in bad.stderr and "mesh.ply" in bad.stderr
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    empty = tmp_path / "empty.ply"
+    write_ply(empty, np.zeros((0, 3)))
+    run = _cli("mesh", str(empty), "--out", str(tmp_path / "m.ply"), cwd=tmp_path)
+    assert run.returncode == 2 and run.stderr.strip().count("\n") == 0 and "no points" in run.stderr
+    run = _cli("report", str(tmp_path), cwd=tmp_path)
+    assert run.returncode == 2 and "no cracks.json" in run.stderr
+
+
+def test_cloudcompare_reads_the_mesh_with_its_scalars(cloud, tmp_path):
+    exe = shutil.which("CloudCompare")
+    if exe is None:
+        pytest.skip("CloudCompare is not installed (make sysdeps installs it)")
+    from damagemap.export.mesh import make_mesh
+
+    summary = make_mesh(cloud, tmp_path / "mesh.ply")
+    out = tmp_path / "cc_mesh.ply"
+    subprocess.run([exe, "-SILENT", "-AUTO_SAVE", "OFF", "-O", str(tmp_path / "mesh.ply"), "-M_EXPORT_FMT", "PLY",
+                    "-PLY_EXPORT_FMT", "ASCII", "-SAVE_MESHES", "FILE", str(out)], check=True, timeout=120,
+                   env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
+                   capture_output=True)
+    back = read_ply(out)
+    assert len(back["faces"]) == summary.n_faces and len(back["points"]) == summary.n_vertices
+    assert {"crack_prob", "crack_id", "views", "support_dist"} <= set(back["scalars"])
+    ours = read_ply(tmp_path / "mesh.ply")
+    assert np.allclose(back["scalars"]["crack_prob"], ours["scalars"]["crack_prob"], atol=1e-5)
+    assert np.array_equal(back["scalars"]["crack_id"].astype(int), ours["scalars"]["crack_id"])
