@@ -142,6 +142,42 @@ def report_cmd(
     typer.echo(f"report -> {path}" + (f" and {path.with_suffix('.pdf')}" if pdf else ""))
 
 
+@app.command("synth")
+def synth_cmd(
+    out: Path = typer.Argument(..., help="Scene folder to write (transforms.json, images/, masks/, depth/, test/, gt.json)."),
+    scene: str = typer.Option("pier", "--scene", help="Toy scene: pier (box pier) or wall."),
+    seed: int = typer.Option(0, help="Random seed (same seed, same files)."),
+    views: int = typer.Option(35, help="Training views."),
+    size: str = typer.Option("480x360", help="Image size WxH in pixels."),
+    markers: bool = typer.Option(False, "--markers", help="Lay ArUco markers (DICT_4X4_50, 10 cm) in the scene."),
+    test_views: int = typer.Option(5, "--test-views", help="Held-out views written to OUT/test."),
+    gsd_mm: float = typer.Option(2.0, "--gsd-mm", help="Ground sampling distance on a fronto-parallel surface, mm/px."),
+) -> None:
+    """Toy scene with exact ground truth: images, true crack masks, true depth, gt.json."""
+    import json
+    import time
+
+    from rich.progress import Progress
+
+    from damagemap.synth import make_scene
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size must look like 480x360, got {size!r}") from None
+    t0 = time.perf_counter()
+    with Progress(transient=True) as bar:
+        task = bar.add_task(f"synth {scene}", total=views + test_views)
+        make_scene(out, kind=scene, seed=seed, views=views, size=(w, h), test_views=test_views, gsd_m=gsd_mm / 1000.0,
+                   markers=markers, progress=lambda k: bar.update(task, advance=k))
+    gt = json.loads((out / "gt.json").read_text(encoding="utf-8"))
+    typer.echo(f"{scene}: {views} views + {test_views} test views at {w}x{h}, {gsd_mm:g} mm/px, "
+               f"{len(gt['markers'])} markers, {time.perf_counter() - t0:.1f} s -> {out}")
+    for c in gt["cracks"]:
+        typer.echo(f"  crack {c['id']}: {c['orientation']:<10} length {c['length_m'] * 1000:6.0f} mm, width mean "
+                   f"{c['mean_width_m'] * 1000:4.1f} max {c['max_width_m'] * 1000:4.1f} mm, faces {','.join(c['faces'])}")
+
+
 # ---- end of verbs -----------------------------------------------------------------------------
 
 

@@ -210,3 +210,53 @@ def test_unknown_kind_and_bad_options_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="views"):
         make_scene(tmp_path / "x", views=0)
     assert not (tmp_path / "x" / "gt.json").exists()
+
+
+# ---- markers ------------------------------------------------------------------------------------
+def _detect(rgb):
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), params)
+    corners, ids, _ = det.detectMarkers(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    return {} if ids is None else {int(i): c[0] for i, c in zip(ids.ravel(), corners)}
+
+
+@pytest.mark.parametrize("kind", ["pier", "wall"])
+def test_markers_are_detected_by_opencv_at_their_gt_corners(kind):
+    spec = build(kind, seed=1, gsd_m=0.002, markers=True, crack_width_mm=(3.0, 9.0), n_cracks=None)
+    assert 4 <= len(spec.markers) <= 6
+    for m in spec.markers[:3]:
+        normal = -np.cross(m.ex, m.ey)  # out of the surface
+        side = np.cross(normal, m.ex)
+        eye = m.center + 0.6 * normal + 0.45 * side  # 0.75 m away, about 37 degrees off the normal
+        cam = _camera(eye, m.center, w=320, h=240)
+        found = _detect(render_view(spec.world, cam, supersample=3).rgb)
+        assert m.id in found, f"marker {m.id} not detected"
+        uv, _ = cam.project(m.corners)
+        # OpenCV puts pixel centres at integers; damagemap at +0.5 (pixel-corner origin)
+        err = np.linalg.norm(found[m.id] - (uv - 0.5), axis=1)
+        assert err.max() < 0.5, err
+
+
+def test_no_markers_unless_asked(tiny_pier):
+    gt = json.loads((tiny_pier / "gt.json").read_text())
+    assert gt["markers"] == []
+
+
+# ---- CLI ----------------------------------------------------------------------------------------
+def test_cli_synth_writes_a_scene_and_prints_cracks(tmp_path, capsys):
+    from damagemap.cli import main
+
+    out = tmp_path / "wall"
+    with pytest.raises(SystemExit) as ex:
+        main(["synth", str(out), "--scene", "wall", "--views", "2", "--size", "96x72", "--test-views", "1",
+              "--gsd-mm", "10", "--seed", "2"])
+    assert ex.value.code == 0
+    text = capsys.readouterr().out
+    assert "wall: 2 views + 1 test views at 96x72" in text and text.count("crack ") == 5
+    assert len(load_scene(out).frames) == 2 and len(load_scene(out / "test").frames) == 1
+    with pytest.raises(SystemExit) as ex:
+        main(["synth", str(tmp_path / "b"), "--scene", "bridge"])
+    assert ex.value.code == 2

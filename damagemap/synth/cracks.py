@@ -14,6 +14,7 @@ below half the width interpolated along that segment, for any segment.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -237,6 +238,19 @@ class CrackField:
         w = self.widths[a] + t * (self.widths[b] - self.widths[a])
         return dist - 0.5 * w
 
+    def lower_bound(self, points: np.ndarray, *, bound_m: float) -> np.ndarray:
+        """(N,) a cheap lower bound of :meth:`excess` (nearest vertex distance - max half width -
+        half the max spacing), ``+inf`` where it would exceed ``bound_m``."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.full(len(points), np.inf)
+        ok = np.flatnonzero(np.all(np.isfinite(points), axis=1))
+        if self.tree is None or not len(ok):
+            return out
+        slack = self.max_half_width + 0.5 * self.max_spacing
+        d, _ = self.tree.query(points[ok], k=1, distance_upper_bound=bound_m + slack)
+        out[ok] = d - slack
+        return out
+
     def excess(self, points: np.ndarray, *, reach_m: float) -> np.ndarray:
         """(N, 3) points -> (N,) ``distance - width/2`` in metres.
 
@@ -258,7 +272,7 @@ class CrackField:
         q = points[finite]
         lists = self.tree.query_ball_point(q, bound, return_sorted=False)
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-        a = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(counts.sum()))
+        a = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(counts.sum()))
         row = np.repeat(np.arange(len(q)), counts)
         e = np.minimum(self._seg_excess(q[row], a, self.next[a]), self._seg_excess(q[row], a, self.prev[a]))
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])

@@ -159,9 +159,12 @@ def render_view(world: World, camera: Camera, *, supersample: int = 3) -> View:
         unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
         cos = np.abs(np.einsum("ij,ij->i", unit, hits.normals))
         foot = np.where(hits.surface == SKY, 0.0, hits.t / min(camera.fx, camera.fy) / np.maximum(cos, 0.05))
-        reach = float(np.nanmax(np.where(hits.surface == STRUCTURE, foot, 0.0), initial=0.0)) + 8 * HALO_M
-        excess = crack_excess(world, hits, reach_m=reach)
-        near_crack = excess < 0.75 * foot + 8 * HALO_M
+        # a sub-ray hit is at most ~0.71 footprints from the centre hit; excess is 1-Lipschitz
+        margin = 0.75 * foot + 8 * HALO_M
+        near_crack = np.zeros(len(uv), dtype=bool)
+        side = (hits.surface == STRUCTURE) & (hits.face < 4)
+        if side.any() and world.cracks.tree is not None:
+            near_crack[side] = world.cracks.lower_bound(hits.points[side], bound_m=0.05) < margin[side]
         near_marker = np.zeros(len(uv), dtype=bool)
         if world.markers:
             near_marker = _grow(marker_cover(world, hits)[0].reshape(h, w)).ravel()
