@@ -1,4 +1,4 @@
-"""fusion on a synthetic pier (damagemap.synth) with its TRUE masks and depth maps.
+"""fusion on the synthetic pier and wall (damagemap.synth) with its TRUE masks and depth maps.
 
 Points on the ground-truth crack polylines (away from the tapered tips) must vote > 0.5; points
 20 mm beside them on the same face, and away from every crack, must vote < 0.05.
@@ -15,15 +15,10 @@ from damagemap.fusion import load_views, points_from_depth, vote
 from damagemap.scene import load_scene
 
 
-@pytest.fixture(scope="module")
-def pier(request, tmp_path_factory):
-    try:
-        return request.getfixturevalue("tiny_pier")
-    except pytest.FixtureLookupError:
-        from damagemap.synth import make_scene
-
-        return make_scene(tmp_path_factory.mktemp("pier"), kind="pier", views=16, size=(240, 180),
-                          test_views=0, supersample=2)
+@pytest.fixture(params=["tiny_pier", "tiny_wall"])
+def pier(request):
+    """The conftest's toy scenes (box pier, wall): 8 views of 240x180, 4 mm/px, cracks 6-12 mm."""
+    return request.getfixturevalue(request.param)
 
 
 def _face_normal(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
