@@ -69,8 +69,8 @@ def test_report_html_is_self_contained_with_one_row_per_crack(report):
     text = report.read_text()
     assert len(re.findall(r'<tr class="crack-row"', text)) == 2
     assert not re.search(r'src="(?!data:)', text), "every image must be embedded"
-    # overview + histogram + per crack close-up and profile
-    assert len(re.findall(r'src="data:image/png;base64,', text)) == 2 + 2 * 2
+    # two overviews + histogram + per crack close-up and profile
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 3 + 2 * 2
     assert "markers" in text and "35" in text  # scene summary, with the override applied
     row0 = re.search(r'<tr class="crack-row" id="row-0">(.*?)</tr>', text).group(1)
     cells = re.findall(r"<td[^>]*>(.*?)</td>", row0)
@@ -102,7 +102,16 @@ def test_bad_and_empty_inputs(tmp_path):
     out = make_out_dir(tmp_path / "zero", n_cracks=0)
     text = write_report(out).read_text()
     assert "No cracks were found" in text and 'class="crack-row"' not in text
-    assert len(re.findall(r'src="data:image/png;base64,', text)) == 2  # overview and (empty) histogram
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 3  # overviews and (empty) histogram
+
+
+def test_non_metric_scene_says_so(tmp_path):
+    out = make_out_dir(tmp_path / "nm", n_cracks=1)
+    text = write_report(out, scene_summary={"units": "scene units"}, max_closeups=0).read_text()
+    assert "The scene is not metric" in text
+    cells = re.findall(r"<td[^>]*>(.*?)</td>", re.search(r'id="row-0">(.*?)</tr>', text).group(1))
+    assert cells[1] == f"{np.hypot(0.35, 0.10):.4g}" and cells[2] == "0.00045 ± 5e-05"
+    assert cells[6] == "n/a (not metric)"
 
 
 def test_report_renders_in_headless_chromium(report, tmp_path):
@@ -122,7 +131,7 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
                          capture_output=True, text=True, timeout=120, check=True).stdout
     body = re.search(r"<body([^>]*)>", dom).group(1)
     attrs = dict(re.findall(r'data-(\w+)="(\d+)"', body))
-    assert attrs == {"decoded": "6", "images": "6", "rows": "2"}, body
+    assert attrs == {"decoded": "7", "images": "7", "rows": "2"}, body
     shot = tmp_path / "report.png"
     subprocess.run(base + ["--window-size=1200,1600", "--hide-scrollbars", f"--screenshot={shot}", report.as_uri()],
                    capture_output=True, timeout=120, check=True)

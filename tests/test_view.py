@@ -52,13 +52,19 @@ def _cli(*args, cwd=None):
                                                      "OMP_NUM_THREADS": "1"})
 
 
-def test_cli_mesh_then_view_by_crack_id(cloud, tmp_path):
-    mesh = tmp_path / "mesh.ply"
-    run = _cli("mesh", str(cloud), "--out", str(mesh), "--face-budget", "8000", cwd=tmp_path)
+@pytest.fixture(scope="module")
+def cli_mesh(cloud):
+    mesh = cloud.parent / "mesh.ply"
+    run = _cli("mesh", str(cloud), "--out", str(mesh), "--face-budget", "8000", cwd=cloud.parent)
     assert run.returncode == 0, run.stderr
     assert "faces" in run.stdout and "crack area" in run.stdout
+    return mesh
+
+
+def test_cli_mesh_then_view_by_crack_id(cli_mesh, tmp_path):
+    mesh = cli_mesh
     data = read_ply(mesh)
-    assert len(data["faces"]) <= 8000 and "crack_id" in data["scalars"]
+    assert 4000 < len(data["faces"]) <= 8000 and "crack_id" in data["scalars"]
     run = _cli("view", str(mesh), "--scalar", "crack_id", "--screenshot", str(tmp_path / "m.png"), cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     img = np.asarray(Image.open(tmp_path / "m.png").convert("RGB"), dtype=np.int32)
@@ -77,21 +83,18 @@ def test_cli_errors_are_one_line(tmp_path):
     assert run.returncode == 2 and "no cracks.json" in run.stderr
 
 
-def test_cloudcompare_reads_the_mesh_with_its_scalars(cloud, tmp_path):
+def test_cloudcompare_reads_the_mesh_with_its_scalars(cli_mesh, tmp_path):
     exe = shutil.which("CloudCompare")
     if exe is None:
         pytest.skip("CloudCompare is not installed (make sysdeps installs it)")
-    from damagemap.export.mesh import make_mesh
-
-    summary = make_mesh(cloud, tmp_path / "mesh.ply")
     out = tmp_path / "cc_mesh.ply"
-    subprocess.run([exe, "-SILENT", "-AUTO_SAVE", "OFF", "-O", str(tmp_path / "mesh.ply"), "-M_EXPORT_FMT", "PLY",
+    subprocess.run([exe, "-SILENT", "-AUTO_SAVE", "OFF", "-O", str(cli_mesh), "-M_EXPORT_FMT", "PLY",
                     "-PLY_EXPORT_FMT", "ASCII", "-SAVE_MESHES", "FILE", str(out)], check=True, timeout=120,
                    env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
                    capture_output=True)
-    back = read_ply(out)
-    assert len(back["faces"]) == summary.n_faces and len(back["points"]) == summary.n_vertices
+    back, ours = read_ply(out), read_ply(cli_mesh)
+    assert back["faces"].shape == ours["faces"].shape and len(back["points"]) == len(ours["points"])
     assert {"crack_prob", "crack_id", "views", "support_dist"} <= set(back["scalars"])
-    ours = read_ply(tmp_path / "mesh.ply")
     assert np.allclose(back["scalars"]["crack_prob"], ours["scalars"]["crack_prob"], atol=1e-5)
     assert np.array_equal(back["scalars"]["crack_id"].astype(int), ours["scalars"]["crack_id"])
+    assert back["colors"] is not None and back["normals"] is not None

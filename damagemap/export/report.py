@@ -99,8 +99,11 @@ def _img(png: bytes | None, alt: str, cls: str = "") -> str:
     return f'<img class="{cls}" alt="{html.escape(alt)}" src="{_data_uri(png)}">'
 
 
-def _fmt(v, k: float = 1.0, nd: int = 2) -> str:
-    return "–" if v is None else f"{v * k:.{nd}f}"
+def _fmt(v, k: float = 1.0, nd: int | None = 2) -> str:
+    """``v * k`` with ``nd`` decimals, or 4 significant digits when ``nd`` is None."""
+    if v is None:
+        return "–"
+    return f"{v * k:.4g}" if nd is None else f"{v * k:.{nd}f}"
 
 
 def _mesh_areas(mesh_ply: Path) -> dict[int, float]:
@@ -117,20 +120,22 @@ def _mesh_areas(mesh_ply: Path) -> dict[int, float]:
 
 
 def _crack_rows(cracks: list[dict], *, units: str, limit: float, mesh_area: dict[int, float]) -> str:
-    k, u = (1000.0, "mm") if units == "m" else (1.0, units)
+    metric = units == "m"
+    k, u = (1000.0, "mm") if metric else (1.0, units)
+    nd_len, nd_w, nd_a = (1, 2, 0) if metric else (None, None, None)
     rows = []
     for c in cracks:
         unc = c.get("width_uncertainty_m")
-        cls = classify(c.get("max_width_m"), unc, limit) if units == "m" else "n/a (not metric)"
-        pm = "" if unc is None else f" ± {_fmt(unc, k)}"
+        cls = classify(c.get("max_width_m"), unc, limit) if metric else "n/a (not metric)"
+        pm = "" if unc is None else f" ± {_fmt(unc, k, nd_w)}"
         cen = ", ".join(f"{v:.3f}" for v in c["centroid"])
         area = mesh_area.get(int(c["id"]))
         rows.append(
-            f'<tr class="crack-row" id="row-{c["id"]}"><td>{c["id"]}</td><td>{_fmt(c["length_m"], k, 1)}</td>'
-            f'<td>{_fmt(c["max_width_m"], k)}{pm}</td><td>{_fmt(c["mean_width_m"], k)}{pm}</td>'
+            f'<tr class="crack-row" id="row-{c["id"]}"><td>{c["id"]}</td><td>{_fmt(c["length_m"], k, nd_len)}</td>'
+            f'<td>{_fmt(c["max_width_m"], k, nd_w)}{pm}</td><td>{_fmt(c["mean_width_m"], k, nd_w)}{pm}</td>'
             f'<td>{_fmt(c.get("orientation_deg"), 1.0, 0)}°</td>'
             f'<td>{html.escape(str(c.get("width_class", "–")))}</td><td class="cls-{cls.split()[0]}">{cls}</td>'
-            f'<td>({cen})</td><td>{"–" if area is None else _fmt(area, k * k, 0)}</td>'
+            f'<td>({cen})</td><td>{"–" if area is None else _fmt(area, k * k, nd_a)}</td>'
             f'<td>{c.get("n_points", "–")}</td><td>{c.get("n_views", "–")}</td></tr>')
     head = (f"<tr><th>id</th><th>length ({u})</th><th>max width ({u})</th><th>mean width ({u})</th>"
             f"<th>orientation</th><th>class (measure)</th><th>vs limit</th><th>centroid x, y, z ({units})</th>"
@@ -209,7 +214,8 @@ def write_report(out_dir: str | Path, *, scene_summary: dict | None = None, code
     mesh_area = _mesh_areas(out_dir / "mesh.ply") if (out_dir / "mesh.ply").is_file() else {}
 
     step("overview")
-    overview = figs.overview_png(overview_poly, cracks) if overview_poly is not None else None
+    overviews = [figs.overview_png(overview_poly, cracks, direction=d, window_size=(800, 620))
+                 for d in figs.OVERVIEW_DIRECTIONS] if overview_poly is not None else [None]
     step("close-ups")
     longest = {int(c["id"]) for c in sorted(cracks, key=lambda c: -(c["length_m"] or 0))[:max_closeups]}
     blocks = []
@@ -233,7 +239,7 @@ def write_report(out_dir: str | Path, *, scene_summary: dict | None = None, code
 <h2>Scene</h2>{_scene_section(summary, cracks_doc, units)}
 <h2>Cracks ({len(cracks)})</h2>{none}{_crack_rows(cracks, units=units, limit=limit, mesh_area=mesh_area)}
 <h2>Structure</h2><p class="caption">Coloured by crack probability (grey 0 → red 1), skeletons in blue;
-from {html.escape(src)}.</p>{_img(overview, "overview render", "overview")}
+from {html.escape(src)}; two opposite views.</p><div class="pair">{"".join(_img(o, "overview render", "overview") for o in overviews)}</div>
 <h2>Width distribution</h2>{_img(hist, "width histogram", "hist")}
 <h2>Each crack</h2>{"".join(blocks) if blocks else "<p>None.</p>"}"""
     page = f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>damagemap report</title>" \
@@ -280,7 +286,7 @@ h3{font-size:15px;margin:14px 0 6px}.meta,.caption{color:#555;font-size:12px}
 table{border-collapse:collapse;margin:6px 0}td,th{border:1px solid #bbb;padding:3px 7px;text-align:right;font-size:12px}
 th{background:#f0f0f0}table.kv th{text-align:left}table.kv td{text-align:left}
 .cls-exceeds{background:#f8d0d0;font-weight:bold}.cls-borderline{background:#fbe9c0}.cls-within{background:#d8f0d8}
-img{max-width:100%;border:1px solid #ddd}img.overview{width:100%}img.closeup{width:48%}img.profile{width:50%}
+img{max-width:100%;border:1px solid #ddd}img.overview{width:49%}img.closeup{width:48%}img.profile{width:50%}
 .pair{display:flex;gap:10px;align-items:flex-start}pre.settings{font-size:10px;background:#f7f7f7;padding:6px;
 max-height:260px;overflow:auto;white-space:pre-wrap}.missing{color:#888;font-style:italic;width:48%}
 @page{size:A4;margin:12mm}

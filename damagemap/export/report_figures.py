@@ -33,13 +33,27 @@ def _render_bytes(poly, **kwargs) -> bytes:
         return path.read_bytes()
 
 
-def overview_png(poly, cracks: list[dict], *, window_size=(1100, 800)) -> bytes:
-    """The whole structure coloured by crack probability, skeletons drawn on top, isometric view."""
-    lift = 0.003 * float(np.linalg.norm(np.ptp(np.asarray(poly.points), axis=0)))  # above the surface
+OVERVIEW_DIRECTIONS = ((1.0, 1.0, 1.0), (-1.0, -1.0, 1.0))  # front-right-above, then the far side
+
+
+def overview_png(poly, cracks: list[dict], *, direction=(1.0, 1.0, 1.0), window_size=(1100, 800)) -> bytes:
+    """The whole structure coloured by crack probability, skeletons on top, seen from ``direction``.
+
+    ``direction`` points from the structure's centre to the camera, in the scene frame (view-up +z).
+    """
+    pts = np.asarray(poly.points)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    lift = 0.003 * diag  # skeletons a little above the surface they lie on
     lines = [np.asarray(c["polyline"], dtype=np.float64) + lift * _basis(np.asarray(c.get("normal") or (0, 0, 1.0)))[0]
              for c in cracks if len(c.get("polyline") or []) >= 2]
+    d = np.asarray(direction, dtype=np.float64)
+    d /= np.linalg.norm(d)
+    centre = 0.5 * (lo + hi)
+    _, up = _basis(d)
+    camera = (tuple(centre + 2.2 * diag * d), tuple(centre), tuple(up))
     scalar = "crack_prob" if "crack_prob" in poly.point_data else "auto"
-    return _render_bytes(poly, scalar=scalar, lines=lines, window_size=window_size, line_width=3.0)
+    return _render_bytes(poly, scalar=scalar, lines=lines, camera=camera, window_size=window_size, line_width=3.0)
 
 
 def _basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
