@@ -212,16 +212,14 @@ class CrackField:
         self.points = np.vstack(pts)
         self.widths = np.concatenate([c.widths_m for c in cracks])
         # next[i]: index of the vertex after i in the same crack, or -1 at the last vertex
-        nxt, prv = [], []
+        nxt = []
         offset = 0
         for p in pts:
             m = len(p)
             idx = np.arange(offset, offset + m)
             nxt.append(np.where(idx < offset + m - 1, idx + 1, -1))
-            prv.append(np.where(idx > offset, idx - 1, -1))
             offset += m
         self.next = np.concatenate(nxt)
-        self.prev = np.concatenate(prv)
         self.tree = cKDTree(self.points)
         self.max_half_width = float(self.widths.max()) / 2.0
         self.max_spacing = max(float(np.linalg.norm(np.diff(p, axis=0), axis=1).max()) for p in pts)
@@ -255,15 +253,16 @@ class CrackField:
         """(N, 3) points -> (N,) ``distance - width/2`` in metres.
 
         Exact wherever the true value is below ``reach_m``; elsewhere some value above
-        ``reach_m`` (``+inf`` when no crack vertex is near). Every segment with an end point
-        within ``reach_m + max_width/2 + max_spacing/2`` is tested, which contains the best one.
+        ``reach_m`` (``+inf`` when no crack vertex is near). The best segment's closest point is
+        within ``reach_m + max_width/2`` of the query, so both its end points are within that plus
+        ``max_spacing``: every segment starting at a vertex within that radius is tested.
         """
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.full(len(points), np.inf)
         finite = np.flatnonzero(np.all(np.isfinite(points), axis=1))
         if self.tree is None or not len(finite):
             return out
-        bound = reach_m + self.max_half_width + 0.5 * self.max_spacing + 1e-9
+        bound = reach_m + self.max_half_width + self.max_spacing + 1e-9
         # cheap pre-filter: only points whose nearest vertex is within the bound
         d0, _ = self.tree.query(points[finite], k=1, distance_upper_bound=bound)
         finite = finite[np.isfinite(d0)]
@@ -274,7 +273,7 @@ class CrackField:
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
         a = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(counts.sum()))
         row = np.repeat(np.arange(len(q)), counts)
-        e = np.minimum(self._seg_excess(q[row], a, self.next[a]), self._seg_excess(q[row], a, self.prev[a]))
+        e = self._seg_excess(q[row], a, self.next[a])  # at a last vertex: the distance to it
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         out[finite] = np.minimum.reduceat(e, starts)  # every row has >= 1 vertex (pre-filter)
         return out

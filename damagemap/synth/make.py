@@ -79,12 +79,18 @@ def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed:
     out = Path(out)
     size = (int(size[0]), int(size[1]))
     _check(kind, views, size, test_views, gsd_m, crack_width_mm, supersample, out)
-    spec = build(kind, seed=seed, gsd_m=gsd_m, markers=markers, crack_width_mm=crack_width_mm, n_cracks=n_cracks)
+    try:
+        spec = build(kind, seed=seed, gsd_m=gsd_m, markers=markers, crack_width_mm=crack_width_mm, n_cracks=n_cracks)
+    except RuntimeError as err:  # too many cracks to place apart
+        raise InputError(str(err), out) from None
     train = cameras_for(kind, views, size=size, gsd_m=gsd_m, seed=seed, test=False)
     test = cameras_for(kind, test_views, size=size, gsd_m=gsd_m, seed=seed, test=True)
     out.mkdir(parents=True, exist_ok=True)
-    write_views(out, spec.world, train, supersample=supersample, progress=progress)
-    if test:
-        write_views(out / "test", spec.world, test, supersample=supersample, progress=progress)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # (N, 3) @ (3, 3) products: threads only cost
+        write_views(out, spec.world, train, supersample=supersample, progress=progress)
+        if test:
+            write_views(out / "test", spec.world, test, supersample=supersample, progress=progress)
     write_json(out / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size))
     return out

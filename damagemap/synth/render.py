@@ -34,6 +34,7 @@ GROUND_TONE = (0.68, 0.64, 0.57)
 CRACK_DARKEN = 0.2  # albedo factor inside a crack
 HALO_M = 0.0006  # e-folding distance of the soft darkening just outside a crack edge
 HALO_DEPTH = 0.35  # darkening at the crack edge, fading outwards
+HALO_REACH = 4 * HALO_M  # halo cut off beyond this (its darkening there is < 1 %)
 AMBIENT, DIFFUSE = 0.5, 0.5
 
 
@@ -67,10 +68,13 @@ def surface_uv(world: World, hits: Hits) -> np.ndarray:
     return uv
 
 
-def crack_excess(world: World, hits: Hits, reach_m: float) -> np.ndarray:
-    """(N,) distance - half width to the nearest crack (m); +inf off the structure's sides."""
+def crack_excess(world: World, hits: Hits, reach_m: float, candidates: np.ndarray | None = None) -> np.ndarray:
+    """(N,) distance - half width to the nearest crack (m), exact below ``reach_m``; +inf off the
+    structure's sides and outside ``candidates`` (a bool mask of points that may be near)."""
     out = np.full(len(hits.t), np.inf)
     sel = (hits.surface == STRUCTURE) & (hits.face < 4)
+    if candidates is not None:
+        sel &= candidates
     if sel.any():
         out[sel] = world.cracks.excess(hits.points[sel], reach_m=reach_m)
     return out
@@ -98,8 +102,11 @@ def marker_cover(world: World, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
     return covered, grey
 
 
-def shade(world: World, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
-    """Linear RGB (N, 3) float32 and ``inside`` (N,) bool (hit point inside a crack)."""
+def shade(world: World, hits: Hits, crack_candidates: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RGB (N, 3) float32 in [0, 1] and ``inside`` (N,) bool (hit point inside a crack).
+
+    ``crack_candidates``: optional bool mask outside which points are known to be farther than
+    the halo from every crack (skips the crack search there)."""
     n = len(hits.t)
     rgb = np.empty((n, 3), dtype=np.float32)
     rgb[:] = SKY_RGB
@@ -115,10 +122,10 @@ def shade(world: World, hits: Hits) -> tuple[np.ndarray, np.ndarray]:
                                          feature_m=world.feature_m * 1.3)
     covered, grey = marker_cover(world, hits)
     albedo[covered] = grey[covered, None]
-    excess = crack_excess(world, hits, reach_m=8 * HALO_M)
+    excess = crack_excess(world, hits, reach_m=HALO_REACH, candidates=crack_candidates)
     inside = excess < 0.0
-    dark = np.where(inside, 1.0 - CRACK_DARKEN,
-                    HALO_DEPTH * np.exp(-np.clip(excess, 0.0, None) / HALO_M)).astype(np.float32)
+    halo = np.where(excess < HALO_REACH, HALO_DEPTH * np.exp(-np.clip(excess, 0.0, None) / HALO_M), 0.0)
+    dark = np.where(inside, 1.0 - CRACK_DARKEN, halo).astype(np.float32)
     albedo *= (1.0 - dark)[:, None]
     hit = hits.surface != SKY
     light = AMBIENT + DIFFUSE * np.clip(hits.normals[hit] @ world.sun, 0.0, None)
@@ -151,20 +158,21 @@ def render_view(world: World, camera: Camera, *, supersample: int = 3) -> View:
     uv = camera.pixel_centers().reshape(-1, 2)
     origins, dirs = camera.rays(uv)
     hits = intersect(world.box, world.ground_half_m, origins, dirs)
-    rgb, inside = shade(world, hits)
+    side = (hits.surface == STRUCTURE) & (hits.face < 4)
+    # pixel footprint on the surface (m): z-depth / focal, stretched by the incidence angle; a
+    # sub-ray hit is at most ~0.71 footprints from the centre hit and excess is 1-Lipschitz
+    unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    cos = np.abs(np.einsum("ij,ij->i", unit, hits.normals))
+    foot = np.where(side, hits.t / min(camera.fx, camera.fy) / np.maximum(cos, 0.05), 0.0)
+    margin = (0.75 if supersample > 1 else 0.0) * foot + HALO_REACH
+    lower = np.full(len(uv), np.inf)  # cheap lower bound of the distance past a crack's edge
+    if side.any() and world.cracks.tree is not None:
+        lower[side] = world.cracks.lower_bound(hits.points[side], bound_m=float(margin[side].max()))
+    rgb, inside = shade(world, hits, crack_candidates=lower < HALO_REACH)
     mask = inside.astype(np.float32)
     depth = np.where(hits.surface == SKY, np.nan, hits.t).astype(np.float32)
     if supersample > 1:
-        # pixel footprint on the surface (m): z-depth / focal, stretched by the incidence angle
-        unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-        cos = np.abs(np.einsum("ij,ij->i", unit, hits.normals))
-        foot = np.where(hits.surface == SKY, 0.0, hits.t / min(camera.fx, camera.fy) / np.maximum(cos, 0.05))
-        # a sub-ray hit is at most ~0.71 footprints from the centre hit; excess is 1-Lipschitz
-        margin = 0.75 * foot + 8 * HALO_M
-        near_crack = np.zeros(len(uv), dtype=bool)
-        side = (hits.surface == STRUCTURE) & (hits.face < 4)
-        if side.any() and world.cracks.tree is not None:
-            near_crack[side] = world.cracks.lower_bound(hits.points[side], bound_m=0.05) < margin[side]
+        near_crack = lower < margin
         near_marker = np.zeros(len(uv), dtype=bool)
         if world.markers:
             near_marker = _grow(marker_cover(world, hits)[0].reshape(h, w)).ravel()
