@@ -59,8 +59,8 @@ class Crack:
         return len(self.faces) > 1
 
     def to_json(self) -> dict:
-        return {"id": self.id, "polyline": np.round(self.points, 7).tolist(),
-                "widths_m": np.round(self.widths_m, 7).tolist(), "length_m": self.length_m,
+        return {"id": self.id, "polyline": self.points.tolist(), "widths_m": self.widths_m.tolist(),
+                "length_m": self.length_m,
                 "mean_width_m": self.mean_width_m, "max_width_m": self.max_width_m,
                 "faces": list(self.faces), "crosses_edge": self.crosses_edge, "orientation": self.orientation}
 
@@ -98,23 +98,33 @@ def random_walk(rng: np.random.Generator, *, length: float, heading: float, kind
 
 
 def insert_edge_vertices(path: np.ndarray, edges: np.ndarray, period: float | None) -> np.ndarray:
-    """Insert a vertex wherever the strip path crosses an edge coordinate ``s = e (+ k period)``."""
-    out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
-        lo, hi = sorted((a[0], b[0]))
-        cross = []
-        for e in edges:
-            if period is None:
-                cands = [e]
-            else:
-                k0 = math.floor((lo - e) / period)
-                cands = [e + k * period for k in range(k0, k0 + 3)]
-            cross += [c for c in cands if lo < c < hi]
-        for c in sorted(cross, reverse=bool(a[0] > b[0])):
-            f = (c - a[0]) / (b[0] - a[0])
-            out.append(np.array([[c, a[1] + f * (b[1] - a[1])]]))
-        out.append(b[None])
-    return np.vstack(out)
+    """Insert a vertex wherever the strip path crosses an edge coordinate ``s = e (+ k period)``.
+
+    Assumes steps much shorter than the distance between edges (at most one crossing per step).
+    """
+    s = path[:, 0]
+    seg_idx, cross_s = [], []
+    for e in edges:
+        if period is None:
+            k = (s > e).astype(np.int64)
+            crossed = k[:-1] != k[1:]
+            c = np.full(len(s) - 1, float(e))
+        else:
+            k = np.floor((s - e) / period).astype(np.int64)
+            crossed = k[:-1] != k[1:]
+            c = e + np.maximum(k[:-1], k[1:]) * period
+        crossed &= (c != s[:-1]) & (c != s[1:])
+        seg_idx.append(np.flatnonzero(crossed))
+        cross_s.append(c[crossed])
+    seg = np.concatenate(seg_idx)
+    if not len(seg):
+        return path
+    cs = np.concatenate(cross_s)
+    a, b = path[seg], path[seg + 1]
+    f = (cs - a[:, 0]) / (b[:, 0] - a[:, 0])
+    new = np.stack([cs, a[:, 1] + f * (b[:, 1] - a[:, 1])], axis=-1)
+    order = np.argsort(seg, kind="stable")
+    return np.insert(path, seg[order] + 1, new[order], axis=0)
 
 
 def segment_faces(box: Box, path: np.ndarray) -> tuple[str, ...]:
