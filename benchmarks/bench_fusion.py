@@ -6,7 +6,7 @@ Scenes: ``wall`` a 6 m x 3 m wall (plane z = 0) seen by V cameras of 480x360 px 
 wall with normals +z; exact depth maps and a random probability mask per view. Each N is voted
 with the default fast path (Morton order + chunk x view culling) and with ``cull=False`` in the
 same run. Mpv/s = N x V / time (point-views offered per second). Peak memory: tracemalloc (numpy
-allocations made during the call) and the process's max RSS.
+allocations made during the call) and the process's max RSS. ``--repeat k``: best of k runs.
 
     nice -n 10 .venv/bin/python benchmarks/bench_fusion.py --scene wall --points 1000000 4000000
 """
@@ -75,6 +75,7 @@ def main() -> None:
     ap.add_argument("--scene", choices=["wall", "long"], default="wall")
     ap.add_argument("--chunk", type=int, default=None)
     ap.add_argument("--no-reference", action="store_true", help="skip the cull=False run")
+    ap.add_argument("--repeat", type=int, default=1, help="best time of this many runs per mode")
     ap.add_argument("--cloud", action="store_true", help="also time points_from_depth (stride 1)")
     args = ap.parse_args()
     views, half = wall_views(args.views, scene=args.scene)
@@ -87,8 +88,13 @@ def main() -> None:
         nrm = np.tile(np.float32([0, 0, 1]), (n, 1))
         modes = [("fast", True)] + ([] if args.no_reference else [("no-cull", False)])
         results = {}
+        best: dict[str, float] = {}
+        for _ in range(args.repeat - 1):  # alternate the modes; report the best time of each
+            for mode, cull in modes:
+                best[mode] = min(best.get(mode, math.inf), measure(lambda: vote(pts, nrm, views, cull=cull, **kw))[1])
         for mode, cull in modes:
             res, dt, peak = measure(lambda: vote(pts, nrm, views, cull=cull, **kw))
+            dt = min(dt, best.get(mode, math.inf))
             results[mode] = (res, dt)
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             print(f"{n:>10} {mode:>8} {dt:>8.2f} {n * len(views) / dt / 1e6:>7.2f} {res.views.mean():>7.1f} "

@@ -304,3 +304,31 @@ def test_points_from_depth_drops_flying_pixels_at_a_depth_edge():
     assert np.all(np.isclose(z, 0.0, atol=1e-9) | np.isclose(z, 0.5, atol=1e-9))  # no point in between
     assert _angle_deg(cloud.normals.astype(float), np.array([[0.0, 0.0, 1.0]])).max() < 1.0
     assert cloud.support.sum() == H * (W - 1)  # every pixel but the flying column
+
+
+def test_viewset_sanitises_probabilities_and_checks_shapes():
+    views = plane_views(EYES3[:1])
+    bad = views.probs[0].copy()
+    bad[0, :3] = [np.nan, -0.5, 7.0]
+    clean = ViewSet(views.cameras, [bad], views.depths, None, views.names).probs[0]
+    assert clean[0, :3].tolist() == [0.0, 0.0, 1.0] and np.isnan(bad[0, 0])  # the input is not modified
+    with pytest.raises(ValueError, match=r"ViewSet.depths\[0\]"):
+        ViewSet(views.cameras, views.probs, [views.depths[0][:-1]], None, views.names)
+    with pytest.raises(ValueError, match="ViewSet.names has 2 entries"):
+        ViewSet(views.cameras, views.probs, views.depths, None, ["a", "b"])
+
+
+def test_batched_voxel_merge_equals_one_merge():
+    from damagemap.fusion.points import _VoxelGrid
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-1, 1, (5000, 3))
+    nrm = np.tile(np.float32([0, 1, 0]), (5000, 1))
+    col = rng.integers(0, 256, (5000, 3)).astype(np.uint8)
+    one = voxel_merge(pts, nrm, col, 0.25)
+    grid = _VoxelGrid(0.25, batch=700)
+    for k in range(0, 5000, 333):
+        grid.add(pts[k:k + 333], nrm[k:k + 333], col[k:k + 333])
+    many = grid.means()
+    for a, b in zip(one, many):
+        assert np.allclose(a, b)

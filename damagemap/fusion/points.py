@@ -12,7 +12,7 @@ All arithmetic is done relative to the mean camera centre (geo-referenced ~6e6 m
 sub-millimetre precision) and the offset is added back: ``DenseCloud.points`` is float64 in the
 scene frame.
 
-The voxel merge is numpy (``np.unique`` on integer voxel keys + ``np.bincount``), not Open3D's
+The voxel merge is numpy (``np.unique`` on integer voxel keys + ``np.bincount``, in batches of views so memory stays O(voxels + one batch)), not Open3D's
 ``t.geometry.PointCloud.voxel_down_sample``: Open3D only offers a mean reduction, so it cannot
 report how many samples each voxel merged (``support``). Both use the same grid
 (``floor(p / voxel_m)``); a test holds the merged positions equal to Open3D's.
@@ -105,32 +105,68 @@ def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_c
     return pts[ok], normals[ok].astype(np.float32), colors
 
 
+def _reduce(keys: np.ndarray, sums: np.ndarray, counts: np.ndarray):
+    """Sum the rows of ``sums`` (M, C) and ``counts`` (M,) that share a voxel key (M, 3) int64.
+    Returns the unique keys (K, 3) ascending (lexicographic z, y, x), sums (K, C), counts (K,)."""
+    if len(keys) == 0:
+        return keys, sums, counts
+    lo = keys.min(axis=0)
+    dims = keys.max(axis=0) - lo + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0**62:
+        k = keys - lo
+        linear = k[:, 0] + dims[0] * (k[:, 1] + dims[1] * k[:, 2])
+        _, first, inverse = np.unique(linear, return_index=True, return_inverse=True)
+    else:  # extents beyond 2^62 voxels: slower row-wise unique
+        _, first, inverse = np.unique(keys[:, ::-1], axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    out = np.stack([np.bincount(inverse, weights=sums[:, c], minlength=len(first)) for c in range(sums.shape[1])],
+                   axis=1)
+    return keys[first], out, np.bincount(inverse, weights=counts, minlength=len(first)).astype(np.int64)
+
+
+class _VoxelGrid:
+    """Running per-voxel sums of position (3), normal (3) and colour (3), merged in batches so
+    memory stays O(occupied voxels + one batch of samples)."""
+
+    def __init__(self, voxel_m: float, batch: int = 500_000):
+        if not voxel_m > 0:
+            raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
+        self.voxel_m, self.batch = voxel_m, batch
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.pending = 0
+        self.merged = (np.zeros((0, 3), np.int64), np.zeros((0, 9)), np.zeros(0, np.int64))
+
+    def add(self, points: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> None:
+        keys = np.floor(points / self.voxel_m).astype(np.int64)
+        sums = np.concatenate([points, normals, colors], axis=1, dtype=np.float64)
+        self.parts.append((keys, sums, np.ones(len(points), np.int64)))
+        self.pending += len(points)
+        if self.pending >= self.batch:
+            self._flush()
+
+    def _flush(self) -> None:
+        parts = [self.merged] + self.parts
+        self.merged = _reduce(*(np.concatenate([p[k] for p in parts]) for k in range(3)))
+        self.parts, self.pending = [], 0
+
+    def means(self):
+        """Mean positions (K, 3), unit mean normals (K, 3), mean colours (K, 3), counts (K,);
+        voxels whose normals cancel (|mean| <= 1e-3) are dropped."""
+        self._flush()
+        _, sums, counts = self.merged
+        mean = sums / np.maximum(counts, 1)[:, None]
+        length = np.linalg.norm(mean[:, 3:6], axis=1)
+        ok = length > 1e-3
+        return mean[ok, :3], mean[ok, 3:6] / length[ok, None], mean[ok, 6:9], counts[ok]
+
+
 def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, voxel_m: float):
     """Merge (M, 3) points on the grid ``floor(p / voxel_m)``: returns mean positions (K, 3),
     renormalised mean normals (K, 3; voxels whose normals cancel are dropped), mean colours
-    (K, 3) and counts (K,). Output order: voxel keys ascending."""
-    if not voxel_m > 0:
-        raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
-    if len(points) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    keys -= keys.min(axis=0)
-    dims = keys.max(axis=0) + 1
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0**62:
-        linear = keys[:, 0] + dims[0] * (keys[:, 1] + dims[1] * keys[:, 2])
-        _, inverse, counts = np.unique(linear, return_inverse=True, return_counts=True)
-    else:  # extents beyond 2^62 voxels: slower row-wise unique
-        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-
-    def mean(values: np.ndarray) -> np.ndarray:
-        return np.stack([np.bincount(inverse, weights=values[:, c].astype(np.float64), minlength=len(counts))
-                         for c in range(3)], axis=1) / counts[:, None]
-
-    pos, nrm, col = mean(points), mean(normals), mean(colors)
-    length = np.linalg.norm(nrm, axis=1)
-    ok = length > 1e-3
-    return pos[ok], nrm[ok] / length[ok, None], col[ok], counts[ok]
+    (K, 3) and counts (K,). Output order: voxel keys ascending (z, then y, then x)."""
+    grid = _VoxelGrid(voxel_m)
+    grid.add(np.asarray(points, np.float64), np.asarray(normals), np.asarray(colors))
+    return grid.means()
 
 
 def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: int = 1, min_cos: float = 0.1,
@@ -153,16 +189,12 @@ def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: i
     if not (voxel_m > 0 and np.isfinite(voxel_m)):
         raise ValueError(f"voxel_m must be a positive number, got {voxel_m}")
     offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
-    samples = []
+    grid = _VoxelGrid(float(voxel_m))
     for i in range(len(views)):
-        samples.append(_view_samples(views, i, offset, stride, min_cos))
+        grid.add(*_view_samples(views, i, offset, stride, min_cos))
         if progress is not None:
             progress((i + 1) / len(views))
-    if samples:
-        pts, nrm, col = (np.concatenate([s[k] for s in samples]) for k in range(3))
-    else:
-        pts, nrm, col = np.zeros((0, 3)), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    pos, nrm, col, counts = voxel_merge(pts, nrm, col, float(voxel_m))
+    pos, nrm, col, counts = grid.means()
     return DenseCloud(points=pos + offset, normals=nrm.astype(np.float32),
                       colors=np.clip(np.round(col), 0, 255).astype(np.uint8), spacing_m=float(voxel_m),
                       support=counts.astype(np.int32))

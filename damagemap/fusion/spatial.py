@@ -32,12 +32,13 @@ def morton_order(points: np.ndarray) -> np.ndarray:
     finite = np.all(np.isfinite(points), axis=1)
     if not finite.any():
         return np.arange(len(points))
-    lo = points[finite].min(axis=0)
-    extent = max(float(np.max(points[finite].max(axis=0) - lo)), 1e-300)
-    scaled = np.where(finite[:, None], (points - lo) / extent, 0.0)
-    cells = np.clip(scaled * (2**MORTON_BITS), 0, 2**MORTON_BITS - 1).astype(np.uint64)
-    code = _spread_bits(cells[:, 0]) | (_spread_bits(cells[:, 1]) << np.uint64(1)) \
-        | (_spread_bits(cells[:, 2]) << np.uint64(2))
+    lo = np.array([np.min(points[finite, a]) for a in range(3)])
+    extent = max(float(max(np.max(points[finite, a]) - lo[a] for a in range(3))), 1e-300)
+    code = np.zeros(len(points), dtype=np.uint64)
+    for axis in range(3):  # one axis at a time keeps the temporaries at O(N) 8-byte arrays
+        scaled = (points[:, axis] - lo[axis]) * (2**MORTON_BITS / extent)
+        cells = np.clip(np.nan_to_num(scaled), 0, 2**MORTON_BITS - 1).astype(np.uint64)
+        code |= _spread_bits(cells) << np.uint64(axis)
     code[~finite] = np.uint64(2**63)
     return np.argsort(code)
 

@@ -3,7 +3,7 @@
 A :class:`ViewSet` holds, per view ``i`` (all lists have the same length ``V``):
 
 - ``cameras[i]``: :class:`damagemap.cameras.Camera` (OpenGL camera-to-world, pixel-corner origin);
-- ``probs[i]``: (H, W) float32 crack probability in [0, 1];
+- ``probs[i]``: (H, W) float32 crack probability in [0, 1] (NaN is read as 0, values clipped);
 - ``depths[i]``: (H, W) float32 z-depth in scene units, NaN where there is no surface;
 - ``colors[i]``: (H, W, 3) uint8 RGB, or ``colors is None`` when colours were not loaded;
 - ``names[i]``: the image stem (key of ``masks/`` and ``depth/``).
@@ -43,7 +43,7 @@ class ViewSet:
         for key, values in lists.items():
             if len(values) != n:
                 raise ValueError(f"ViewSet.{key} has {len(values)} entries, cameras has {n}")
-        self.probs = [np.asarray(p, dtype=np.float32) for p in self.probs]
+        self.probs = [_as_probability(p) for p in self.probs]
         self.depths = [np.asarray(d, dtype=np.float32) for d in self.depths]
         for i, cam in enumerate(self.cameras):
             shape = (cam.height, cam.width)
@@ -67,6 +67,14 @@ class ViewSet:
             if finite.size:
                 values.append(float(cam.ground_sampling_distance(np.median(finite))))
         return float(np.median(values)) if values else float("nan")
+
+
+def _as_probability(prob) -> np.ndarray:
+    """float32 in [0, 1]; NaN becomes 0 (a new array only when something had to change)."""
+    prob = np.asarray(prob, dtype=np.float32)
+    if prob.size and not (np.isfinite(prob).all() and prob.min() >= 0 and prob.max() <= 1):
+        prob = np.clip(np.nan_to_num(prob, nan=0.0), 0.0, 1.0)
+    return prob
 
 
 def _image_size(path: Path) -> tuple[int, int]:

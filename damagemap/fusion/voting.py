@@ -243,13 +243,13 @@ def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
             progress(min(1.0, (start + chunk) / n))
 
 
-def _prepare(points, normals, chunk: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Checked points, unit normals, and a Morton order when there is more than one chunk."""
+def _prepare(points, normals, chunk: int, cull: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Checked points, unit normals, and a Morton order when culling more than one chunk."""
     points = _check_points(points)
     normals = _unit_normals(normals, len(points))
     if chunk < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
-    return points, normals, (morton_order(points) if len(points) > chunk else None)
+    return points, normals, (morton_order(points) if cull and len(points) > chunk else None)
 
 
 def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp) -> dict:
@@ -277,7 +277,7 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
     See the module docstring for the rules.
     """
     opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
-    points, normals, order = _prepare(points, normals, chunk)
+    points, normals, order = _prepare(points, normals, chunk, cull)
     acc = _Accumulator(len(points))  # indexed like points[order]
     record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
     for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=cull, progress=progress,
@@ -302,7 +302,7 @@ def vote_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
     where the view does not see the point, and ``weights`` (V, N) float32, 0 there. Same kernel
     and rules as :func:`vote`; ``aggregate(probs, weights)`` reproduces ``vote``'s result."""
     opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
-    points, normals, order = _prepare(points, normals, chunk)
+    points, normals, order = _prepare(points, normals, chunk, True)
     probs = np.full((len(views), len(points)), np.nan, dtype=np.float32)
     weights = np.zeros((len(views), len(points)), dtype=np.float32)
     for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=True, **opts):
