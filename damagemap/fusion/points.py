@@ -27,6 +27,7 @@ import numpy as np
 
 from damagemap.errors import InputError
 from damagemap.fusion.views import ViewSet
+from damagemap.fusion.voting import single_blas_thread
 
 NO_COLOR = 128  # grey for clouds made without images
 
@@ -190,10 +191,11 @@ def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: i
         raise ValueError(f"voxel_m must be a positive number, got {voxel_m}")
     offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
     grid = _VoxelGrid(float(voxel_m))
-    for i in range(len(views)):
-        grid.add(*_view_samples(views, i, offset, stride, min_cos))
-        if progress is not None:
-            progress((i + 1) / len(views))
+    with single_blas_thread():
+        for i in range(len(views)):
+            grid.add(*_view_samples(views, i, offset, stride, min_cos))
+            if progress is not None:
+                progress((i + 1) / len(views))
     pos, nrm, col, counts = grid.means()
     return DenseCloud(points=pos + offset, normals=nrm.astype(np.float32),
                       colors=np.clip(np.round(col), 0, 255).astype(np.uint8), spacing_m=float(voxel_m),

@@ -243,6 +243,15 @@ def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
             progress(min(1.0, (start + chunk) / n))
 
 
+def single_blas_thread():
+    """Context limiting BLAS to one thread: the (n, 3) @ (3, 3) products of projection gain
+    nothing from threads, and on a loaded 2-core machine OpenBLAS's threads made them ~10x slower
+    (benchmarks/bench_fusion.py)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def _prepare(points, normals, chunk: int, cull: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Checked points, unit normals, and a Morton order when culling more than one chunk."""
     points = _check_points(points)
@@ -280,11 +289,12 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
     points, normals, order = _prepare(points, normals, chunk, cull)
     acc = _Accumulator(len(points))  # indexed like points[order]
     record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
-    for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=cull, progress=progress,
-                                       **opts):
-        acc.add(pos, p, w)
-        if keep_per_view:
-            record.append((pos if order is None else order[pos], vi, p, w))
+    with single_blas_thread():
+        for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=cull,
+                                           progress=progress, **opts):
+            acc.add(pos, p, w)
+            if keep_per_view:
+                record.append((pos if order is None else order[pos], vi, p, w))
     per_view = None
     if keep_per_view:
         per_view = PerViewSamples(
@@ -305,8 +315,9 @@ def vote_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
     points, normals, order = _prepare(points, normals, chunk, True)
     probs = np.full((len(views), len(points)), np.nan, dtype=np.float32)
     weights = np.zeros((len(views), len(points)), dtype=np.float32)
-    for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=True, **opts):
-        point = pos if order is None else order[pos]
-        probs[vi, point] = p
-        weights[vi, point] = w
+    with single_blas_thread():
+        for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=True, **opts):
+            point = pos if order is None else order[pos]
+            probs[vi, point] = p
+            weights[vi, point] = w
     return probs, weights
