@@ -9,6 +9,7 @@ same run. Mpv/s = N x V / time (point-views offered per second). Peak memory: tr
 allocations made during the call) and the process's max RSS. ``--repeat k``: best of k runs.
 
     nice -n 10 .venv/bin/python benchmarks/bench_fusion.py --scene wall --points 1000000 4000000
+    nice -n 10 .venv/bin/python benchmarks/bench_fusion.py --synth      # accuracy on toy scenes
 """
 
 import os
@@ -58,6 +59,70 @@ def wall_views(n_views: int, *, scene: str = "wall", width: int = 480, height: i
     return ViewSet(cams, probs, depths, None, [f"v{k}" for k in range(n_views)]), half
 
 
+def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -> None:
+    """Vote the TRUE masks/depth of a damagemap.synth scene on its gt crack polylines (vertices
+    whose width is >= half the crack's max) and 20 mm beside them on the same face; then fuse the
+    cloud (stride 2) and score its crack points (prob > 0.5) against the polylines."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from scipy.spatial import cKDTree
+
+    from damagemap.fusion import load_views
+    from damagemap.scene import load_scene
+    from damagemap.synth import make_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        root = make_scene(Path(tmp) / kind, kind=kind, seed=0, views=views, size=size, test_views=0, gsd_m=gsd_m,
+                          crack_width_mm=(6.0, 12.0))
+        t_make = time.perf_counter() - t0
+        gt = json.loads((root / "gt.json").read_text())
+        vs = load_views(load_scene(root), with_colors=False)
+    lo, hi = (np.array(b) for b in gt["bounds"])
+    on, n_on, beside, n_beside = [], [], [], []
+    for crack in gt["cracks"]:
+        line, widths = np.array(crack["polyline"]), np.array(crack["widths_m"])
+        n = np.zeros_like(line)
+        for axis in (0, 1):
+            n[np.isclose(line[:, axis], hi[axis], atol=1e-6), axis] = 1.0
+            n[np.isclose(line[:, axis], lo[axis], atol=1e-6), axis] = -1.0
+        side = np.cross(n, np.gradient(line, axis=0))
+        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
+        good = (widths >= 0.5 * widths.max()) & (np.abs(n).sum(1) == 1)
+        on.append(line[good])
+        n_on.append(n[good])
+        for sgn in (-1, 1):
+            beside.append(line[good] + sgn * 0.02 * side[good])
+            n_beside.append(n[good])
+    lines = np.concatenate([np.array(c["polyline"]) for c in gt["cracks"]])
+    tree = cKDTree(lines)
+    on, n_on, beside, n_beside = (np.concatenate(a) for a in (on, n_on, beside, n_beside))
+    keep = (tree.query(beside)[0] > 0.015) & np.all((beside >= lo - 1e-9) & (beside <= hi + 1e-9), axis=1)
+    beside, n_beside = beside[keep], n_beside[keep]
+    a, b = vote(on, n_on, vs), vote(beside, n_beside, vs)
+    sa, sb = a.views > 0, b.views > 0
+    t0 = time.perf_counter()
+    cloud = points_from_depth(vs, stride=2)
+    res = vote(cloud.points, cloud.normals, vs)
+    t_fuse = time.perf_counter() - t0
+    dist = tree.query(cloud.points)[0]
+    crack = res.prob > 0.5
+    half = max(c["max_width_m"] for c in gt["cracks"]) / 2
+    print(f"{kind}: {views} views {size[0]}x{size[1]}, {gsd_m * 1000:.0f} mm/px, {len(gt['cracks'])} cracks "
+          f"(rendered in {t_make:.1f} s)")
+    print(f"  on polylines: {sa.sum()} of {len(on)} seen, prob > 0.5 for {np.mean(a.prob[sa] > 0.5):.3f}, "
+          f"median prob {np.median(a.prob[sa]):.3f}, median views {np.median(a.views[sa]):.0f}")
+    print(f"  20 mm beside: {sb.sum()} of {len(beside)} seen, prob < 0.05 for {np.mean(b.prob[sb] < 0.05):.3f}, "
+          f"max prob {b.prob[sb].max():.3f}")
+    print(f"  fused cloud (stride 2): {len(cloud)} points, spacing {cloud.spacing_m * 1000:.2f} mm, "
+          f"{crack.sum()} crack points, {np.mean(dist[crack] < half + cloud.spacing_m):.3f} of them within "
+          f"half the widest crack + one spacing of a polyline; points > 30 mm from any crack with prob < 0.05: "
+          f"{np.mean(res.prob[dist > 0.03] < 0.05):.4f}; views 0: {np.mean(res.views == 0):.3f} "
+          f"(fused + voted in {t_fuse:.1f} s)")
+
+
 def measure(fn):
     tracemalloc.start()
     t0 = time.perf_counter()
@@ -77,7 +142,13 @@ def main() -> None:
     ap.add_argument("--no-reference", action="store_true", help="skip the cull=False run")
     ap.add_argument("--repeat", type=int, default=1, help="best time of this many runs per mode")
     ap.add_argument("--cloud", action="store_true", help="also time points_from_depth (stride 1)")
+    ap.add_argument("--synth", action="store_true",
+                    help="only the accuracy check on damagemap.synth's pier and wall (8 views, 240x180, 4 mm/px)")
     args = ap.parse_args()
+    if args.synth:
+        for kind in ("pier", "wall"):
+            synth_accuracy(kind, 8, (240, 180), 0.004)
+        return
     views, half = wall_views(args.views, scene=args.scene)
     kw = {} if args.chunk is None else {"chunk": args.chunk}
     print(f"scene {args.scene}, {len(views)} views of 480x360, chunk {kw.get('chunk', 'default')}")

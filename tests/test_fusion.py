@@ -19,7 +19,7 @@ STRIPE_HALF = 0.16  # stripe |x| < 0.16 m has probability 1 (about 10 px wide at
 
 
 def plane_views(eyes, *, normal=(0.0, 0.0, 1.0), c=0.0, offset=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
-                targets=None) -> ViewSet:
+                targets=None, distortion=None) -> ViewSet:
     """Cameras at ``eyes`` looking at the plane n.x = c (n unit); exact depth maps and a
     probability stripe |x - offset_x| < STRIPE_HALF rendered by ray casting through pixel centres."""
     n, off = np.asarray(normal, float), np.asarray(offset, float)
@@ -27,7 +27,8 @@ def plane_views(eyes, *, normal=(0.0, 0.0, 1.0), c=0.0, offset=(0.0, 0.0, 0.0), 
     for k, eye in enumerate(eyes):
         eye = np.asarray(eye, float)
         target = eye - n * (eye @ n - c) if targets is None else np.asarray(targets[k], float)
-        cam = Camera(W, H, F, F, W / 2, H / 2, look_at(eye + off, target + off, up))
+        cam = Camera(W, H, F, F, W / 2, H / 2, look_at(eye + off, target + off, up),
+                     **({} if distortion is None else {"model": "OPENCV", "distortion": distortion}))
         o, d = cam.rays(cam.pixel_centers())
         depth = (c + n @ off - o @ n) / (d @ n)
         hit = o + depth[..., None] * d
@@ -332,3 +333,24 @@ def test_batched_voxel_merge_equals_one_merge():
     many = grid.means()
     for a, b in zip(one, many):
         assert np.allclose(a, b)
+
+
+def test_depth_tolerance_is_three_pixels_of_gsd_head_on():
+    # Head-on from 2 m with f = 60 px: tol(z) = max(0.01 z, 3 z / 60) = z / 20. A point 0.09 m in
+    # front of the plane has z = 1.91 and |z - D| = 0.09 <= 0.0955; at 0.10 m: 0.10 > 0.095.
+    views = plane_views([(0.0, 0.0, 2.0)])
+    res = vote(np.array([[0.0, 0.0, 0.09], [0.0, 0.0, 0.10], [0.0, 0.0, -0.09]]), up_normals(3), views)
+    assert res.views.tolist() == [1, 0, 1]
+    assert vote(np.array([[0.0, 0.0, 0.10]]), up_normals(1), views, depth_tol_px=3.5).views[0] == 1
+
+
+def test_distorted_cameras_fuse_and_vote_like_pinhole():
+    views = plane_views(EYES3, distortion=(-0.08, 0.01, 0.001, -0.002))
+    cloud = points_from_depth(views)
+    assert np.max(np.abs(cloud.points[:, 2])) < 1e-6 * 2.0
+    assert _angle_deg(cloud.normals.astype(float), np.array([[0.0, 0.0, 1.0]])).max() < 1.0
+    on = grid_points([-0.05, 0.0, 0.05], [-0.2, 0.0, 0.2])
+    off = grid_points([-0.45, 0.4], [0.0])
+    res = vote(np.vstack([on, off]), up_normals(len(on) + len(off)), views)
+    assert np.all(res.views == 3)
+    assert np.allclose(res.prob[: len(on)], 1.0) and np.allclose(res.prob[len(on):], 0.0)
