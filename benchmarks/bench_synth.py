@@ -49,7 +49,7 @@ def width_accuracy() -> None:
     cam = Camera(200, 150, 500.0, 500.0, 100.0, 75.0, look_at(np.array([0.0, -1.0, 0.6]), np.array([0.0, 0.0, 0.6])))
     px_mm = 2.0  # 1 m / 500 px
     print(f"\n{'width px':>8} {'S':>3} {'mean err %':>11} {'max |err| px':>13} {'rows':>5}")
-    for width_px in (1.0, 1.5, 2.0, 3.0, 5.0):
+    for width_px in (1.2, 1.5, 2.3, 3.7, 5.4):  # non-integer: any sampling counts integers exactly
         for s in (1, 3, 5):
             z = np.linspace(0.3, 0.9, 601)
             pts = np.stack([0.01 + 0.03 * (z - 0.3), np.zeros_like(z), z], axis=-1)

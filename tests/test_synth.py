@@ -136,18 +136,20 @@ def test_the_edge_crack_has_points_on_two_faces(pier_spec):
     assert len(faces) >= 2 and set(faces) == set(crossing[0].faces)
 
 
-def test_every_crack_is_seen_by_several_default_views(pier_spec):
+@pytest.mark.parametrize("kind", ["pier", "wall"])
+def test_every_crack_is_seen_by_several_default_views(kind):
     from damagemap.synth import cameras_for
 
-    cams = cameras_for("pier", 35, size=(480, 360), gsd_m=0.002, seed=0, test=False)
-    for c in pier_spec.cracks:
+    spec = build(kind, seed=0, gsd_m=0.002, markers=False, crack_width_mm=(3.0, 9.0), n_cracks=None)
+    cams = cameras_for(kind, 35, size=(480, 360), gsd_m=0.002, seed=0, test=False)
+    for c in spec.cracks:
         pts = c.points[:: max(1, len(c.points) // 40)]
         seen = 0
         for cam in cams:
             uv, z = cam.project(pts)
             inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
             o, d = cam.rays(uv)
-            hit = intersect(pier_spec.world.box, 4.0, o, d)
+            hit = intersect(spec.world.box, 4.0, o, d)
             visible = inside & (np.abs(hit.t - z) < 1e-6)
             seen += visible.mean() >= 0.5
         assert seen >= 4, f"crack {c.id} is seen (half of it) by only {seen} views"
