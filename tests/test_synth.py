@@ -262,3 +262,22 @@ def test_cli_synth_writes_a_scene_and_prints_cracks(tmp_path, capsys):
     with pytest.raises(SystemExit) as ex:
         main(["synth", str(tmp_path / "b"), "--scene", "bridge"])
     assert ex.value.code == 2
+
+
+def test_load_world_rebuilds_the_scene_exactly(tmp_path):
+    from damagemap.synth import load_world
+
+    out = make_scene(tmp_path / "p", kind="pier", views=2, size=(120, 90), test_views=0, gsd_m=0.008,
+                     crack_width_mm=(10.0, 20.0), markers=True, seed=3)
+    world = load_world(out)
+    scene = load_scene(out)
+    f = scene.frames[1]
+    view = render_view(world, f.camera, supersample=3)
+    from damagemap.scene import read_image
+
+    assert np.array_equal(view.rgb, read_image(f.image_path))
+    assert np.array_equal(np.round(view.mask * 255), np.round(read_probability_png(scene.mask_path(f)) * 255))
+    np.testing.assert_array_equal(view.depth, read_depth(scene.depth_path(f)))
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(InputError, match="bad.json"):
+        load_world(tmp_path / "bad.json")

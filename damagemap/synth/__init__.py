@@ -11,12 +11,14 @@ shading from a fixed sun, its exact z-depth (NaN on sky), and a crack probabilit
 area fraction of the pixel covered by cracks, from ``supersample`` x ``supersample`` sub-rays
 whose exact hit points are tested against the polylines and their local widths. The output is a
 scene folder (transforms.json, images/, masks/, depth/, test/) plus gt.json with every crack's
-polyline, widths, length, mean and max width and faces, and the markers' corners.
+polyline, widths, length, mean and max width and faces, and the markers' corners;
+:func:`load_world` rebuilds the exact world from a gt.json so :func:`render_view` can give true
+images, masks and depth for any other camera.
 """
 
-from damagemap.synth.make import KINDS, ground_truth, make_scene, write_views
+from damagemap.synth.make import KINDS, ground_truth, load_world, make_scene, write_views
 from damagemap.synth.render import View, World, render_view
 from damagemap.synth.scenes import SceneSpec, build, cameras_for
 
-__all__ = ["KINDS", "SceneSpec", "View", "World", "build", "cameras_for", "ground_truth", "make_scene",
+__all__ = ["KINDS", "SceneSpec", "View", "World", "build", "cameras_for", "ground_truth", "load_world", "make_scene",
            "render_view", "write_views"]

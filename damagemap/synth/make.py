@@ -59,13 +59,47 @@ def write_views(folder: Path, world: World, cameras: list[Camera], *, supersampl
                      scale_source="given")
 
 
-def ground_truth(spec: SceneSpec, *, seed: int, gsd_m: float, size: tuple[int, int]) -> dict:
-    """The gt.json object. ``bounds`` is the structure's box; ``ground_bounds`` the ground square."""
+def ground_truth(spec: SceneSpec, *, seed: int, gsd_m: float, size: tuple[int, int],
+                 params: dict | None = None) -> dict:
+    """The gt.json object. ``bounds`` is the structure's box; ``ground_bounds`` the ground square;
+    ``params`` the make_scene arguments (to regenerate it)."""
     box = spec.world.box
     return {"units": "m", "kind": spec.kind, "seed": seed, "gsd_m": gsd_m, "size": list(size),
             "bounds": [list(box.lo), list(box.hi)],
             "ground_bounds": [[-GROUND_HALF_M, -GROUND_HALF_M, 0.0], [GROUND_HALF_M, GROUND_HALF_M, 0.0]],
-            "cracks": [c.to_json() for c in spec.cracks], "markers": [m.to_json() for m in spec.markers]}
+            "cracks": [c.to_json() for c in spec.cracks], "markers": [m.to_json() for m in spec.markers],
+            "params": params or {}}
+
+
+def load_world(path: str | Path) -> World:
+    """Rebuild the exact world of a scene from its ``gt.json`` (``path``: the file or its folder),
+    e.g. to render true depth or masks for any other camera with :func:`render_view`."""
+    import json
+
+    from damagemap.synth.cracks import Crack, CrackField
+    from damagemap.synth.geometry import Box
+    from damagemap.synth.markers import Marker
+
+    path = Path(path)
+    path = path / "gt.json" if path.is_dir() else path
+    try:
+        gt = json.loads(path.read_text(encoding="utf-8"))
+        lo, hi = gt["bounds"]
+        cracks = [Crack(int(c["id"]), np.asarray(c["polyline"], dtype=np.float64),
+                        np.asarray(c["widths_m"], dtype=np.float64), tuple(c["faces"]), c.get("orientation", "custom"))
+                  for c in gt["cracks"]]
+        markers = []
+        for m in gt["markers"]:
+            k = np.asarray(m["corners"], dtype=np.float64)
+            size = float(m["size_m"])
+            markers.append(Marker(int(m["id"]), size, k[0], (k[1] - k[0]) / size, (k[3] - k[0]) / size))
+        half = float(gt["ground_bounds"][1][0]) if "ground_bounds" in gt else GROUND_HALF_M
+        return World(box=Box(tuple(lo), tuple(hi)), ground_half_m=half, cracks=CrackField(cracks), markers=markers,
+                     seed=int(gt["seed"]), feature_m=float(gt["gsd_m"]))
+    except FileNotFoundError:
+        raise InputError("gt.json not found", path) from None
+    except (ValueError, KeyError, TypeError, IndexError) as err:
+        raise InputError(f"not a damagemap gt.json ({err.__class__.__name__}: {err})", path) from None
 
 
 def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed: int = 0, views: int = 35,
@@ -92,5 +126,7 @@ def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed:
         write_views(out, spec.world, train, supersample=supersample, progress=progress)
         if test:
             write_views(out / "test", spec.world, test, supersample=supersample, progress=progress)
-    write_json(out / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size))
+    params = {"views": views, "test_views": test_views, "markers": markers, "crack_width_mm": list(crack_width_mm),
+              "n_cracks": n_cracks, "supersample": supersample}
+    write_json(out / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size, params=params))
     return out
