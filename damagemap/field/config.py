@@ -1,0 +1,160 @@
+"""Field configuration: one flat dataclass, the named presets, and the ``auto`` resolution.
+
+Distances in the config (``near``, ``far``) are in the field's *normalised* frame, where the region
+of interest fills ``[-1, 1]^3`` (see :mod:`damagemap.field.frame`). Presets:
+
+- ``nerfacto``: nerfstudio 1.1.5's nerfacto defaults (DESIGN.md "Stage notes: Field");
+- ``modified-1``, ``modified-2``, ``abm``: the paper's Table 4 (``abm`` = Modified #2 + 8-head
+  self-attention after the 2nd of 4 hidden layers of 256 in DANN-A and DANN-B);
+- ``fast``: small grid, few samples, for CPUs and tests;
+- ``auto`` (default): ``fast``'s structure sized from the scene by :func:`resolve_auto`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+from damagemap.errors import InputError
+
+CONFIG_VERSION = 1
+
+
+@dataclass
+class FieldConfig:
+    """Everything that defines a field and its training (flat; units in each comment)."""
+
+    preset: str = "fast"
+    version: int = CONFIG_VERSION
+    # training
+    iters: int = 2000  # optimiser steps
+    max_time_s: float = 0.0  # wall-clock budget for training in seconds (0 = none): stop early
+    rays_per_batch: int = 4096
+    lr: float = 1e-2  # Adam, hash grids and MLPs
+    lr_final: float = 1e-4  # exponential decay to this at ``iters``
+    seed: int = 0
+    interlevel_weight: float = 1.0
+    distortion_weight: float = 0.002
+    proposal_anneal_iters: int = 1000  # proposal-weight annealing (exponent 0 -> 1), slope 10
+    eval_every: int = 0  # held-out evaluation every N steps (0: only at the end)
+    checkpoint_every: int = 500  # steps
+    # hash grid of DANN-A
+    levels: int = 8
+    features: int = 2
+    log2_table: int = 17
+    base_res: int = 16
+    max_res: int = 1024  # finest grid resolution over the contracted cube [-2, 2]^3
+    # DANN-A (density + geometry feature) and DANN-B (colour)
+    hidden: int = 64
+    layers: int = 1  # hidden layers of DANN-A
+    hidden_color: int = 64
+    layers_color: int = 2  # hidden layers of DANN-B
+    geo_features: int = 15
+    appearance_dim: int = 0  # per-image appearance embedding (0 = none)
+    attention: bool = False  # 8-head self-attention across a ray's samples after hidden layer 2
+    heads: int = 8
+    # sampling
+    contract: bool = True  # scene contraction (∞-norm) for unbounded backgrounds
+    spacing: str = "piecewise"  # "uniform" | "piecewise" (uniform then linear in disparity)
+    near: float = 0.05  # normalised frame units
+    far: float = 1000.0
+    proposal_samples_1: int = 64
+    proposal_samples_2: int = 32
+    nerf_samples: int = 16
+    proposal_levels: int = 5
+    proposal_log2_table: int = 15
+    proposal_max_res_1: int = 64
+    proposal_max_res_2: int = 128
+    proposal_hidden: int = 16
+    background: str = "learned"  # "learned" | "black" | "white"
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, source: str = "config") -> FieldConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InputError(f"{source}: unknown field option(s) {', '.join(unknown)}")
+        return cls(**d)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> FieldConfig:
+        """A copy with ``overrides`` applied; values given as strings are converted to the field's type."""
+        types = {f.name: f.type for f in fields(self)}
+        values = {}
+        for key, value in overrides.items():
+            if key not in types:
+                raise InputError(f"unknown field option {key!r} (known: {', '.join(sorted(types))})")
+            values[key] = _convert(key, value, getattr(self, key))
+        return dataclasses.replace(self, **values)
+
+
+def _convert(key: str, value: Any, current: Any) -> Any:
+    if not isinstance(value, str) or isinstance(current, str):
+        return value
+    try:
+        if isinstance(current, bool):
+            if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError
+            return value.lower() in ("true", "1", "yes")
+        return type(current)(value)
+    except ValueError:
+        raise InputError(f"field option {key}={value!r} is not a {type(current).__name__}") from None
+
+
+_NERFACTO = dict(iters=30000, rays_per_batch=4096, levels=16, log2_table=19, base_res=16, max_res=2048,
+                 hidden=64, layers=1, hidden_color=64, layers_color=2, appearance_dim=32,
+                 proposal_samples_1=256, proposal_samples_2=96, nerf_samples=48, proposal_levels=5,
+                 proposal_log2_table=17, proposal_max_res_1=128, proposal_max_res_2=256, contract=True,
+                 spacing="piecewise")
+PRESETS: dict[str, dict[str, Any]] = {
+    "fast": dict(iters=1500, rays_per_batch=2048, levels=8, log2_table=16, max_res=512, hidden=32,
+                 hidden_color=32, proposal_samples_1=48, proposal_samples_2=24, nerf_samples=12,
+                 proposal_levels=4, proposal_log2_table=14),
+    "auto": dict(),  # filled by resolve_auto
+    "nerfacto": _NERFACTO,
+    "modified-1": {**_NERFACTO, "iters": 100000, "rays_per_batch": 8192, "proposal_samples_1": 256,
+                   "proposal_samples_2": 128, "nerf_samples": 64, "hidden": 256, "hidden_color": 128},
+    "modified-2": {**_NERFACTO, "iters": 100000, "rays_per_batch": 16384, "proposal_samples_1": 512,
+                   "proposal_samples_2": 512, "nerf_samples": 64, "hidden": 256, "hidden_color": 256,
+                   "appearance_dim": 128},
+}
+PRESETS["abm"] = {**PRESETS["modified-2"], "attention": True, "layers": 4, "layers_color": 4}
+
+
+def preset_config(name: str) -> FieldConfig:
+    """The config of a named preset (``auto`` gives its scene-independent starting point)."""
+    if name not in PRESETS:
+        raise InputError(f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})")
+    return FieldConfig(preset=name, **PRESETS[name])
+
+
+def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple[float, float],
+                 bounded: bool, exposure_varies: bool) -> FieldConfig:
+    """Size ``cfg`` from what the scene requires (all lengths in the normalised frame).
+
+    - ``bounded`` (every ray ends on a surface inside the unit cube): no contraction, uniform
+      spacing from ``near`` to ``far`` of the depth range; otherwise contraction and piecewise spacing.
+    - finest grid resolution: two cells per ground-sampling distance ``gsd_field`` at the
+      surfaces, over the grid's span (4 units contracted, 2 bounded), capped at 2048 (the table,
+      not the resolution, limits detail beyond that on a CPU-sized table).
+    - sample counts grow with the depth range measured in GSDs (log-scaled, within CPU limits).
+    - appearance embedding only when exposure varies between images.
+    """
+    near, far = depth_range_field
+    span = 2.0 if bounded else 4.0
+    max_res = int(min(2048, max(128, 2.0 * span / max(gsd_field, 1e-9))))
+    depth_octaves = math.log2(max(far / max(near, 1e-6), 2.0))
+    nerf = int(min(24, max(12, 8 + 2 * depth_octaves)))
+    changes: dict[str, Any] = dict(
+        preset="auto", max_res=max_res, nerf_samples=nerf,
+        proposal_samples_1=int(min(96, 4 * nerf)), proposal_samples_2=int(min(48, 2 * nerf)),
+        appearance_dim=16 if exposure_varies else 0,
+        contract=not bounded, spacing="uniform" if bounded else "piecewise",
+        near=float(near) if bounded else max(0.02, float(near) * 0.5),
+        far=float(far) if bounded else 1000.0,
+    )
+    return dataclasses.replace(cfg, **changes)

@@ -1,0 +1,144 @@
+"""Rendering a trained run for any cameras, in the scene frame and units.
+
+- :func:`load_run` -> a :class:`Run` (model in eval mode, config, frame).
+- :func:`render_camera` renders one :class:`~damagemap.cameras.Camera` in chunks of rays: RGB (H, W, 3)
+  float32 in [0, 1], accumulation (H, W), and z-depth (H, W) in scene units (expected depth along
+  the unit ray, converted with ``z = t * (d · optical axis)``), plus the median depth's z.
+- :func:`render_depth_maps` is what ``extract --run`` calls: z-depth with NaN where accumulation
+  < ``min_accumulation`` or where expected and median depth disagree (a ray that saw two surfaces).
+- :func:`render` writes ``<frame stem>.png`` (and ``<frame stem>.npy`` z-depth) for the frames of a
+  transforms.json, all at once (a failure leaves the output folder as it was).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.cameras import Camera
+from damagemap.errors import InputError
+from damagemap.field.config import FieldConfig
+from damagemap.field.frame import FieldFrame
+
+#: Expected and median depth may differ by this fraction of the depth (plus 2 pixels' footprint)
+#: before a pixel's depth is called inconsistent.
+DEPTH_CONSISTENCY = 0.02
+
+
+@dataclass
+class Run:
+    model: object  # damagemap.field.model.FieldModel
+    cfg: FieldConfig
+    frame: FieldFrame
+    step: int
+    device: str
+
+
+def check_device(device: str) -> str:
+    import torch
+
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise InputError(f"unknown device {device!r} (expected cpu or cuda)")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {device}: no CUDA GPU is available on this machine (use --device cpu)")
+    return device
+
+
+def load_run(run_dir: str | Path, *, device: str = "cpu") -> Run:
+    from damagemap.field.checkpoint import load_checkpoint, read_frame
+    from damagemap.field.model import FieldModel
+
+    run_dir = Path(run_dir)
+    device = check_device(device)
+    frame = read_frame(run_dir)
+    payload = load_checkpoint(run_dir)
+    cfg = payload["config"]
+    model = FieldModel(cfg, payload["num_images"])
+    try:
+        model.load_state_dict(payload["model"])
+    except (RuntimeError, KeyError) as err:
+        raise InputError(f"checkpoint does not match its config ({str(err).splitlines()[0]})",
+                         run_dir / "checkpoint.pt") from None
+    model.to(device).eval()
+    return Run(model, cfg, frame, int(payload["step"]), device)
+
+
+def render_camera(run: Run, camera: Camera, *, chunk: int = 8192, progress=None) -> dict[str, np.ndarray]:
+    """Render ``camera`` (scene frame). Returns ``rgb`` (H,W,3), ``accumulation``, ``depth`` and
+    ``median_depth`` (H,W) z-depth in scene units; all float32."""
+    import torch
+
+    h, w = camera.height, camera.width
+    origins, dirs = camera.rays(camera.pixel_centers().reshape(-1, 2), unit=True)
+    cos = dirs @ camera.optical_axis
+    o_field = torch.from_numpy(run.frame.points_to_field(origins).astype(np.float32))
+    d_field = torch.from_numpy(dirs.astype(np.float32))
+    out = {k: [] for k in ("rgb", "accumulation", "depth", "median_depth")}
+    with torch.no_grad():
+        for start in range(0, len(origins), chunk):
+            sl = slice(start, start + chunk)
+            res = run.model(o_field[sl].to(run.device), d_field[sl].to(run.device), None, training=False)
+            for k in out:
+                out[k].append(res[k].float().cpu().numpy())
+            if progress is not None:
+                progress(min(start + chunk, len(origins)), len(origins))
+    rgb = np.concatenate(out["rgb"]).reshape(h, w, 3).clip(0.0, 1.0)
+    to_z = lambda t: (np.concatenate(t) / run.frame.scale * cos).reshape(h, w).astype(np.float32)  # noqa: E731
+    return {"rgb": rgb.astype(np.float32), "accumulation": np.concatenate(out["accumulation"]).reshape(h, w),
+            "depth": to_z(out["depth"]), "median_depth": to_z(out["median_depth"])}
+
+
+def consistent_depth(rendered: dict[str, np.ndarray], camera: Camera, *, min_accumulation: float) -> np.ndarray:
+    """Expected z-depth with NaN where accumulation is low or expected and median depth disagree."""
+    z, zm, acc = rendered["depth"], rendered["median_depth"], rendered["accumulation"]
+    tol = DEPTH_CONSISTENCY * zm + 2.0 * camera.ground_sampling_distance(zm)
+    ok = (acc >= min_accumulation) & np.isfinite(z) & (z > 0) & (np.abs(z - zm) <= tol)
+    return np.where(ok, z, np.nan).astype(np.float32)
+
+
+def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 8192,
+                      min_accumulation: float = 0.5, progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(H, W) float32 z-depth in scene units and frame (NaN where accumulation < ``min_accumulation``
+    or the depth is inconsistent) and (H, W) float32 accumulation, per camera.
+
+    ``progress``, when given, is called as ``progress(done_cameras, total_cameras)``.
+    """
+    run = load_run(run_dir, device=device)
+    depths, accs = [], []
+    for i, cam in enumerate(cameras):
+        rendered = render_camera(run, cam, chunk=chunk)
+        depths.append(consistent_depth(rendered, cam, min_accumulation=min_accumulation))
+        accs.append(rendered["accumulation"].astype(np.float32))
+        if progress is not None:
+            progress(i + 1, len(cameras))
+    return depths, accs
+
+
+def render(run_dir: str | Path, cameras_json: str | Path, out_dir: str | Path, *, depth: bool = False,
+           device: str = "cpu", progress=None) -> list[Path]:
+    """Render the frames of ``cameras_json`` (a transforms.json; images need not exist) into ``out_dir``.
+
+    Writes ``<stem>.png`` (RGB) and with ``depth`` ``<stem>.npy`` (float32 z-depth, scene units,
+    NaN where accumulation < 0.5). Returns the written paths.
+    """
+    from damagemap.atomic import staged_dir
+    from damagemap.scene import load_scene, write_image
+
+    run = load_run(run_dir, device=device)
+    scene = load_scene(cameras_json, require_images=False)
+    out_dir = Path(out_dir)
+    written = []
+    with staged_dir(out_dir) as stage:
+        for i, frame in enumerate(scene.frames):
+            rendered = render_camera(run, frame.camera)
+            write_image(stage / f"{frame.name}.png", np.round(rendered["rgb"] * 255.0).astype(np.uint8))
+            written.append(out_dir / f"{frame.name}.png")
+            if depth:
+                z = np.where(rendered["accumulation"] >= 0.5, rendered["depth"], np.nan).astype(np.float32)
+                np.save(stage / f"{frame.name}.npy", z)
+                written.append(out_dir / f"{frame.name}.npy")
+            if progress is not None:
+                progress(i + 1, len(scene.frames))
+    return written

@@ -1,0 +1,230 @@
+"""Training a field on a scene folder: ``train(scene_dir, out_dir, ...)``.
+
+The run folder gets ``config.json`` (the resolved config), ``frame.json`` (scene -> field
+similarity), ``checkpoint.pt`` (every ``checkpoint_every`` steps and at the end; ``resume=True``
+continues from it with the same step count) and ``metrics.json`` (held-out PSNR / SSIM / MSE when
+the scene has a ``test/`` folder, training throughput). Rays come from
+:meth:`damagemap.cameras.Camera.rays` (unit directions) and are moved to the field frame.
+
+Everything is checked before the run folder is touched: one image, identical images, NaN poses
+(rejected by :func:`damagemap.scene.load_scene`), a CUDA device that is not there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from damagemap.errors import InputError
+from damagemap.field.config import FieldConfig, preset_config, resolve_auto
+
+AUTO_BASE = dict(iters=4000, max_time_s=540.0, rays_per_batch=2048)
+
+
+class RayBatcher:
+    """Random pixels of the training images -> field-frame rays and target colours (float32 tensors)."""
+
+    def __init__(self, cameras, images: list[np.ndarray], frame, seed: int):
+        self.cameras, self.frame = cameras, frame
+        self.sizes = np.array([img.shape[0] * img.shape[1] for img in images])
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)])
+        self.pixels = np.concatenate([img.reshape(-1, 3) for img in images])  # (P, 3) uint8
+        self.widths = np.array([img.shape[1] for img in images])
+        self.rng = np.random.default_rng(seed)
+
+    def sample(self, n: int):
+        import torch
+
+        flat = self.rng.integers(0, self.offsets[-1], n)
+        img = np.searchsorted(self.offsets, flat, side="right") - 1
+        order = np.argsort(img, kind="stable")
+        flat, img = flat[order], img[order]
+        local = flat - self.offsets[img]
+        uv = np.stack([local % self.widths[img] + self.rng.random(n), local // self.widths[img] + self.rng.random(n)], -1)
+        origins, dirs = np.empty((n, 3)), np.empty((n, 3))
+        bounds = np.searchsorted(img, np.arange(len(self.cameras) + 1))
+        for i in np.flatnonzero(np.diff(bounds)):
+            sl = slice(bounds[i], bounds[i + 1])
+            origins[sl], dirs[sl] = self.cameras[i].rays(uv[sl], unit=True)
+        o = torch.from_numpy(self.frame.points_to_field(origins).astype(np.float32))
+        d = torch.from_numpy(dirs.astype(np.float32))
+        rgb = torch.from_numpy(self.pixels[flat].astype(np.float32) / 255.0)
+        return o, d, rgb, torch.from_numpy(img.astype(np.int64))
+
+
+def _load_images(scene) -> list[np.ndarray]:
+    from damagemap.scene import read_image
+
+    images = []
+    for f in scene.frames:
+        img = read_image(f.image_path)
+        if img.shape[:2] != (f.camera.height, f.camera.width):
+            raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, transforms.json says "
+                             f"{f.camera.width}x{f.camera.height}", f.image_path)
+        images.append(img)
+    return images
+
+
+def _check_trainable(scene, images: list[np.ndarray]) -> None:
+    path = scene.root / "transforms.json"
+    if len(images) < 2:
+        raise InputError(f"a field needs at least 2 images, the scene has {len(images)}", path)
+    digests = {hashlib.sha1(img.tobytes()).hexdigest() for img in images}
+    if len(digests) == 1:
+        raise InputError("all images are identical: nothing to reconstruct", path)
+    centers = np.array([c.center for c in scene.cameras])
+    if np.ptp(centers, axis=0).max() <= 0:
+        raise InputError("all cameras stand at the same place: no parallax to reconstruct depth", path)
+
+
+def resolve_config(scene, images, *, preset: str, iters: int | None, overrides: dict[str, Any]):
+    """Resolved config and scene statistics (the normalised frame)."""
+    from damagemap.field.frame import analyse_scene
+
+    stats = analyse_scene(scene, images)
+    cfg = preset_config(preset)
+    if preset == "auto":
+        cfg = FieldConfig(**{**preset_config("fast").to_dict(), **AUTO_BASE, "preset": "auto"})
+        cfg = resolve_auto(cfg, gsd_field=stats.gsd_field, depth_range_field=stats.depth_range_field,
+                           bounded=stats.bounded, exposure_varies=stats.exposure_varies)
+    if iters is not None:
+        if iters < 1:
+            raise InputError(f"--iters must be positive, got {iters}")
+        cfg = cfg.with_overrides({"iters": iters})
+    return cfg.with_overrides(overrides), stats
+
+
+def _anneal(step: int, cfg: FieldConfig) -> float:
+    x = min(1.0, step / max(1, cfg.proposal_anneal_iters))
+    return (10.0 * x) / (9.0 * x + 1.0)
+
+
+def _step_loss(model, batch, cfg: FieldConfig, step: int):
+    from damagemap.field.losses import distortion_loss, interlevel_loss
+
+    o, d, rgb, idx = batch
+    out = model(o, d, idx, training=True, anneal=_anneal(step, cfg))
+    mse = ((out["rgb"] - rgb) ** 2).mean()
+    loss = mse
+    if cfg.interlevel_weight > 0:
+        loss = loss + cfg.interlevel_weight * interlevel_loss(out["bins"], out["weights"], out["proposal_bins"],
+                                                              out["proposal_weights"])
+    if cfg.distortion_weight > 0:
+        loss = loss + cfg.distortion_weight * distortion_loss(out["bins"], out["weights"])
+    return loss, mse
+
+
+def evaluate(run, scene_dir: Path, *, max_views: int | None = None) -> dict[str, Any]:
+    """PSNR / SSIM / MSE (seed eqs. 17, 19, 20) of the run's renders at the frames of ``scene_dir``."""
+    from damagemap.field.losses import mse, psnr, ssim
+    from damagemap.field.render import render_camera
+    from damagemap.scene import load_scene, read_image
+
+    scene = load_scene(scene_dir)
+    frames = scene.frames[:max_views] if max_views else scene.frames
+    per = []
+    for f in frames:
+        pred = render_camera(run, f.camera)["rgb"]
+        true = read_image(f.image_path).astype(np.float32) / 255.0
+        per.append({"image": f.name, "psnr": psnr(pred, true), "ssim": ssim(pred, true), "mse": mse(pred, true)})
+    return {"views": len(per), **{k: float(np.mean([p[k] for p in per])) for k in ("psnr", "ssim", "mse")},
+            "per_image": per}
+
+
+def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", iters: int | None = None,
+          device: str = "cpu", resume: bool = False, overrides: dict[str, Any] | None = None,
+          progress=None, eval_views: int | None = None) -> dict[str, Any]:
+    """Train a field on ``scene_dir`` into the run folder ``out_dir``; returns the metrics dict.
+
+    ``progress(step, total, info)`` is called every few steps with ``info`` = rays_per_s, loss, psnr.
+    """
+    import torch
+
+    from damagemap.atomic import write_json
+    from damagemap.field.checkpoint import (CHECKPOINT, check_compatible, load_checkpoint, save_checkpoint,
+                                            write_frame)
+    from damagemap.field.model import FieldModel
+    from damagemap.field.render import Run, check_device
+    from damagemap.scene import load_scene
+
+    device = check_device(device)
+    scene_dir, out_dir = Path(scene_dir), Path(out_dir)
+    scene = load_scene(scene_dir)
+    images = _load_images(scene)
+    _check_trainable(scene, images)
+    cfg, stats = resolve_config(scene, images, preset=preset, iters=iters, overrides=dict(overrides or {}))
+    payload = None
+    if resume and (out_dir / CHECKPOINT).exists():
+        payload = load_checkpoint(out_dir)
+        check_compatible(payload["config"], cfg, out_dir / CHECKPOINT)
+        if payload["num_images"] != len(images):
+            raise InputError(f"checkpoint was trained on {payload['num_images']} images, the scene has {len(images)}",
+                             out_dir / CHECKPOINT)
+    elif (out_dir / CHECKPOINT).exists():
+        raise InputError("run folder already holds a checkpoint: pass --resume to continue it, or another --out",
+                         out_dir / CHECKPOINT)
+
+    torch.manual_seed(cfg.seed)
+    model = FieldModel(cfg, len(images)).to(device)
+    optim = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, eps=1e-15)
+    step, elapsed_before = 0, 0.0
+    if payload is not None:
+        model.load_state_dict(payload["model"])
+        optim.load_state_dict(payload["optim"])
+        step, elapsed_before = payload["step"], payload["elapsed_s"]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "config.json", cfg.to_dict())
+    write_frame(out_dir, stats.frame)
+    write_json(out_dir / "scene_stats.json", {"source": stats.source, "gsd_field": stats.gsd_field,
+                                               "depth_range_field": list(stats.depth_range_field),
+                                               "bounded": stats.bounded, "exposure_varies": stats.exposure_varies})
+
+    batcher = RayBatcher(scene.cameras, images, stats.frame, seed=cfg.seed + step)
+    model.train()
+    t_start, rays_done, history = time.perf_counter(), 0, []
+    loss_ema = psnr_ema = None
+    ckpt = lambda: save_checkpoint(out_dir, cfg=cfg, step=step, elapsed_s=elapsed_before + time.perf_counter() - t_start,  # noqa: E731
+                                   model=model, optim=optim, num_images=len(images))
+    while step < cfg.iters:
+        elapsed = elapsed_before + time.perf_counter() - t_start
+        if cfg.max_time_s > 0 and elapsed >= cfg.max_time_s:
+            break
+        frac = max(step / cfg.iters, elapsed / cfg.max_time_s if cfg.max_time_s > 0 else 0.0)
+        lr = cfg.lr * (cfg.lr_final / cfg.lr) ** min(1.0, frac)
+        for g in optim.param_groups:
+            g["lr"] = lr
+        o, d, rgb, idx = (t.to(device) for t in batcher.sample(cfg.rays_per_batch))
+        loss, mse = _step_loss(model, (o, d, rgb, idx), cfg, step)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        step += 1
+        rays_done += cfg.rays_per_batch
+        psnr_now = -10.0 * math.log10(max(float(mse.detach()), 1e-10))
+        loss_value = float(loss.detach())
+        loss_ema = loss_value if loss_ema is None else 0.9 * loss_ema + 0.1 * loss_value
+        psnr_ema = psnr_now if psnr_ema is None else 0.9 * psnr_ema + 0.1 * psnr_now
+        if step % 25 == 0 or step == cfg.iters:
+            rate = rays_done / max(time.perf_counter() - t_start, 1e-9)
+            history.append({"step": step, "elapsed_s": elapsed_before + time.perf_counter() - t_start,
+                            "loss": loss_ema, "train_psnr": psnr_ema, "rays_per_s": rate})
+            if progress is not None:
+                progress(step, cfg.iters, {"rays_per_s": rate, "loss": loss_ema, "psnr": psnr_ema})
+        if cfg.checkpoint_every > 0 and step % cfg.checkpoint_every == 0:
+            ckpt()
+    train_time = time.perf_counter() - t_start
+    ckpt()
+    model.eval()
+    metrics: dict[str, Any] = {"preset": cfg.preset, "step": step, "train_time_s": elapsed_before + train_time,
+                               "rays_per_s": rays_done / max(train_time, 1e-9), "device": device,
+                               "threads": torch.get_num_threads(), "history": history}
+    test_dir = scene_dir / "test"
+    if (test_dir / "transforms.json").exists():
+        metrics["eval"] = evaluate(Run(model, cfg, stats.frame, step, device), test_dir, max_views=eval_views)
+    write_json(out_dir / "metrics.json", metrics)
+    return metrics
