@@ -39,3 +39,20 @@ def tiny_wall(tmp_path_factory) -> Path:
     from damagemap.synth import make_scene
 
     return make_scene(tmp_path_factory.mktemp("tiny_wall"), kind="wall", seed=0, **TINY_SCENE)
+
+
+# ---- CloudCompare, the second PLY reader (installed by `make sysdeps`) -------------------------
+def cloudcompare_fields(ply_path: Path, work: Path) -> list[str] | None:
+    """Column names CloudCompare's command-line loader keeps for ``ply_path`` (None if absent)."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("CloudCompare")
+    if exe is None:
+        return None
+    out = work / (ply_path.stem + "_cc.asc")
+    subprocess.run([exe, "-SILENT", "-AUTO_SAVE", "OFF", "-O", str(ply_path), "-C_EXPORT_FMT", "ASC",
+                    "-ADD_HEADER", "-SAVE_CLOUDS", "FILE", str(out)], check=True, timeout=120,
+                   env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(work)},
+                   capture_output=True)
+    return out.read_text().splitlines()[0].lstrip("/").split()

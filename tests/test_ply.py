@@ -1,10 +1,9 @@
 """PLY contract: every scalar survives plyfile, open3d and CloudCompare's command-line loader."""
 
-import shutil
-import subprocess
-
 import numpy as np
 import pytest
+
+from conftest import cloudcompare_fields
 
 from damagemap.errors import InputError
 from damagemap.export.ply import load_polydata, read_ply, write_ply
@@ -67,20 +66,6 @@ def test_bad_names_and_files(tmp_path):
     with pytest.raises(InputError, match="bad.ply"):
         read_ply(tmp_path / "bad.ply")
     assert not list(tmp_path.glob(".x.ply*")), "a failed write must leave no temporary file"
-
-
-def cloudcompare_fields(ply_path, tmp_path):
-    """Scalar-field names CloudCompare's command-line loader keeps (None if CloudCompare is absent)."""
-    exe = shutil.which("CloudCompare")
-    if exe is None:
-        return None
-    out = tmp_path / "cc.asc"
-    subprocess.run([exe, "-SILENT", "-AUTO_SAVE", "OFF", "-O", str(ply_path), "-C_EXPORT_FMT", "ASC",
-                    "-ADD_HEADER", "-SAVE_CLOUDS", "FILE", str(out)], check=True, timeout=120,
-                   env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
-                   capture_output=True)
-    header = out.read_text().splitlines()[0].lstrip("/").split()
-    return header
 
 
 def test_cloudcompare_keeps_every_scalar(tmp_path):
