@@ -1,0 +1,350 @@
+"""``sfm``: camera poses from photos with pycolmap (CPU SIFT), then marker scale and up.
+
+Steps: list and check the images -> SIFT features (one shared camera per image size; the model
+``SIMPLE_RADIAL`` with COLMAP's focal guess 1.2 x max(w, h), or ``PINHOLE`` fixed by
+``intrinsics``) -> matching (exhaustive up to ``exhaustive_max_images``, else sequential) ->
+incremental mapping (global mapping as a fallback when the incremental mapper leaves images
+out) -> undistortion when the camera has distortion -> optional ArUco marker scale and up
+(:mod:`damagemap.sfm.markers`) -> the scene folder: ``transforms.json`` (OpenGL camera-to-world,
+pixel-corner origin), ``images/`` (undistorted when needed), ``sparse.ply`` (SfM points, scene
+frame). Without markers the frame is in arbitrary "scene units" (``units`` absent,
+``scale_source = "unknown"``).
+
+pycolmap is imported after Pillow (importing it first made PNG saves abort here, DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from damagemap.errors import InputError
+from damagemap.sfm.poses import IMAGE_SUFFIXES, PoseSet, write_scene
+
+Progress = Callable[[str, int, int], None]  # (stage description, done, total)
+
+
+@dataclass(frozen=True)
+class SfmOptions:
+    """Options of :func:`sfm`.
+
+    Attributes:
+        intrinsics: (fx, fy, cx, cy) in pixels (pixel-corner origin) to fix the camera, or None.
+        camera_model: COLMAP model estimated when ``intrinsics`` is None ("SIMPLE_RADIAL",
+            "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE").
+        matcher: "auto" (exhaustive up to ``exhaustive_max_images``, else sequential),
+            "exhaustive" or "sequential".
+        mapper: "global" (pycolmap's GLOMAP), "incremental", or "auto": global, then incremental
+            when global leaves images out (the better model is kept). The incremental mapper
+            splits a toy pier into one model per face; global mapping keeps it whole.
+        max_features: SIFT features per image.
+        sift_peak_threshold: SIFT's contrast threshold (COLMAP's default 0.0067 finds ~800
+            features in a 480x360 photo of smooth concrete; 0.002 finds several times more).
+        affine_sift: affine-shape estimation and domain-size pooling (DSP-SIFT): slower
+            extraction, but faces seen 30-60 deg apart still match (a box pier's corners).
+        num_threads: CPU threads for pycolmap.
+        undistort: write undistorted PINHOLE images when the camera has distortion.
+        marker_size_m: side of the ArUco markers' black square in metres, or None (no scale).
+        marker_dict: OpenCV ArUco dictionary name.
+        marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
+        seed: random seed of the mapper (reproducible poses).
+        max_runtime_s: wall-clock cap of the mapper, seconds.
+    """
+
+    intrinsics: tuple[float, float, float, float] | None = None
+    camera_model: str = "SIMPLE_RADIAL"
+    matcher: Literal["auto", "exhaustive", "sequential"] = "auto"
+    exhaustive_max_images: int = 150
+    mapper: Literal["auto", "incremental", "global"] = "auto"
+    max_features: int = 8192
+    sift_peak_threshold: float = 0.002
+    affine_sift: bool = True
+    num_threads: int = 2
+    undistort: bool = True
+    marker_size_m: float | None = None
+    marker_dict: str = "DICT_4X4_50"
+    marker_up: bool = True
+    seed: int = 0
+    max_runtime_s: float = 900.0
+
+
+@dataclass
+class SfmResult:
+    """What :func:`sfm` did: counts, errors and the scale found."""
+
+    poses: PoseSet
+    total_images: int
+    registered: int
+    mean_reprojection_px: float
+    num_points: int
+    mapper: str
+    markers: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        scale = (f"metric scale from {self.markers.get('num_markers', 0)} marker(s) "
+                 f"(spread {self.markers.get('scale_spread', 0.0) * 100:.2f} %)" if self.poses.units == "m"
+                 else f"scene units (scale unknown{': ' + self.markers['reason'] if self.markers.get('reason') else ''})")
+        return (f"registered {self.registered}/{self.total_images} images ({self.mapper} mapper), "
+                f"mean reprojection error {self.mean_reprojection_px:.3f} px, {self.num_points} points; {scale}")
+
+
+def list_images(folder: Path) -> list[str]:
+    """Sorted image names in ``folder`` (PNG, JPEG, TIFF, BMP), checked to be readable."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not folder.is_dir():
+        raise InputError("image folder not found", folder)
+    names = sorted(p.name for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if len(names) < 2:
+        raise InputError(f"structure from motion needs at least 2 images, found {len(names)}", folder)
+    for name in names:
+        try:
+            with Image.open(folder / name) as img:
+                img.verify()
+        except (UnidentifiedImageError, OSError, SyntaxError) as err:
+            raise InputError(f"unreadable image ({err.__class__.__name__})", folder / name) from None
+    return names
+
+
+def image_sizes(folder: Path, names: list[str]) -> dict[tuple[int, int], list[str]]:
+    from PIL import Image
+
+    sizes: dict[tuple[int, int], list[str]] = {}
+    for name in names:
+        with Image.open(folder / name) as img:
+            sizes.setdefault(img.size, []).append(name)
+    return sizes
+
+
+def _poses_from_reconstruction(rec) -> PoseSet:
+    from damagemap.sfm.colmap_io import camera_from_colmap
+
+    cams, names = [], []
+    for image in sorted(rec.images.values(), key=lambda im: im.name):
+        if not image.has_pose:
+            continue
+        cam = rec.cameras[image.camera_id]
+        cfw = np.eye(4)
+        cfw[:3, :] = image.cam_from_world().matrix()
+        cams.append(camera_from_colmap(cam.model.name, cam.width, cam.height, np.asarray(cam.params), cfw,
+                                       where=f"SfM image {image.name}"))
+        names.append(image.name)
+    pts = list(rec.points3D.values())
+    xyz = np.array([p.xyz for p in pts], dtype=np.float64).reshape(-1, 3)
+    rgb = np.array([p.color for p in pts], dtype=np.uint8).reshape(-1, 3)
+    return PoseSet(cams, names, points=xyz, colors=rgb)
+
+
+def _extract(pycolmap, db: Path, folder: Path, names: list[str], opts: SfmOptions, mixed: bool, progress: Progress) -> None:
+    reader = pycolmap.ImageReaderOptions()
+    if opts.intrinsics is not None:
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = ",".join(repr(float(v)) for v in opts.intrinsics)
+    else:
+        reader.camera_model = opts.camera_model
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = opts.num_threads
+    extraction.sift.max_num_features = opts.max_features
+    extraction.sift.peak_threshold = opts.sift_peak_threshold
+    extraction.sift.estimate_affine_shape = opts.affine_sift
+    extraction.sift.domain_size_pooling = opts.affine_sift
+    mode = pycolmap.CameraMode.AUTO if mixed else pycolmap.CameraMode.SINGLE
+    progress("features", 0, len(names))
+    pycolmap.extract_features(db, folder, image_names=names, camera_mode=mode, reader_options=reader,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    progress("features", len(names), len(names))
+
+
+def _match(pycolmap, db: Path, n: int, opts: SfmOptions, progress: Progress) -> None:
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = opts.num_threads
+    progress("matching", 0, 1)
+    kind = opts.matcher if opts.matcher != "auto" else ("exhaustive" if n <= opts.exhaustive_max_images else "sequential")
+    if kind == "exhaustive":
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+    elif kind == "sequential":
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = 20
+        pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+    else:
+        raise ValueError(f"unknown matcher {opts.matcher!r}")
+    progress("matching", 1, 1)
+
+
+def _incremental(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress) -> dict:
+    o = pycolmap.IncrementalPipelineOptions()
+    o.num_threads = opts.num_threads
+    o.random_seed = opts.seed
+    o.min_model_size = 3
+    o.max_runtime_seconds = int(opts.max_runtime_s)
+    o.mapper.init_min_tri_angle = 8.0  # toy orbits and walk-arounds: modest baselines
+    o.mapper.init_min_num_inliers = 40  # default 100: low-texture concrete at 480x360 gives ~50
+    o.mapper.abs_pose_min_num_inliers = 15
+    o.mapper.abs_pose_min_inlier_ratio = 0.15
+    o.mapper.max_reg_trials = 5
+    o.ba_global_frames_ratio = 1.05
+    if opts.intrinsics is not None:
+        o.ba_refine_focal_length = o.ba_refine_extra_params = False
+        o.mapper.abs_pose_refine_focal_length = o.mapper.abs_pose_refine_extra_params = False
+    count = [0]
+
+    def next_image() -> None:
+        count[0] += 1
+        progress("mapping", min(count[0] + 1, n), n)
+
+    (work / "inc").mkdir(exist_ok=True)
+    return pycolmap.incremental_mapping(db, folder, work / "inc", options=o, next_image_callback=next_image)
+
+
+def _global(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress) -> dict:
+    o = pycolmap.GlobalPipelineOptions()
+    o.num_threads = opts.num_threads
+    o.random_seed = opts.seed
+    if opts.intrinsics is not None:
+        o.mapper.bundle_adjustment.refine_focal_length = False
+        o.mapper.bundle_adjustment.refine_extra_params = False
+    progress("mapping (global)", 0, n)
+    (work / "glob").mkdir(exist_ok=True)
+    return pycolmap.global_mapping(db, folder, work / "glob", options=o)
+
+
+def _map(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress):
+    """The best model (most registered images, then most points) and the mapper that made it."""
+    order = {"auto": ["global", "incremental"], "global": ["global"], "incremental": ["incremental"]}[opts.mapper]
+    best, used = None, opts.mapper
+    for kind in order:
+        run = _global if kind == "global" else _incremental
+        rec = _best(run(pycolmap, db, folder, work, n, opts, progress))
+        if rec is not None and (best is None or rec.num_reg_images() > best.num_reg_images()):
+            best, used = rec, kind
+        if best is not None and best.num_reg_images() == n:
+            break
+    return best, used
+
+
+def _refine(pycolmap, rec, opts: SfmOptions) -> None:
+    """A final bundle adjustment (Huber loss, 1 px) to convergence: the global mapper stops after
+    a few iterations; this halves the median rotation error on the toy pier."""
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.print_summary = False
+    ba.refine_focal_length = ba.refine_extra_params = opts.intrinsics is None
+    ba.ceres.loss_function_type = pycolmap.LossFunctionType.HUBER
+    ba.ceres.loss_function_scale = 1.0
+    ba.ceres.solver_options.num_threads = opts.num_threads
+    ba.ceres.solver_options.max_num_iterations = 100
+    pycolmap.bundle_adjustment(rec, ba)
+
+
+def _best(recs: dict):
+    return max(recs.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if recs else None
+
+
+def _undistort(pycolmap, rec, folder: Path, work: Path) -> tuple[Any, Path]:
+    """Undistorted images and PINHOLE model via pycolmap; returns (reconstruction, image folder)."""
+    model_dir, out_dir = work / "model", work / "undistorted"
+    model_dir.mkdir(exist_ok=True)
+    rec.write(model_dir)
+    pycolmap.undistort_images(out_dir, model_dir, folder, output_type="COLMAP")
+    return pycolmap.Reconstruction(out_dir / "sparse"), out_dir / "images"
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    return None
+
+
+def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions(),
+        progress: Progress | None = None) -> SfmResult:
+    """Recover camera poses of the photos in ``images`` and write the scene folder ``out``.
+
+    Raises :class:`InputError` for fewer than 2 images, unreadable images, ``intrinsics`` with
+    images of several sizes, or images that do not connect (no model with 2 or more images).
+    """
+    import PIL.Image  # noqa: F401  (before pycolmap: see the module docstring)
+    import pycolmap
+
+    progress = progress or _noop
+    folder, out = Path(images), Path(out)
+    names = list_images(folder)
+    sizes = image_sizes(folder, names)
+    if options.intrinsics is not None and len(sizes) > 1:
+        raise InputError(f"--intrinsics needs images of one size, found {len(sizes)} sizes "
+                         f"({', '.join(f'{w}x{h}' for w, h in sizes)})", folder)
+    pycolmap.logging.minloglevel = 2  # warnings and errors only
+    with tempfile.TemporaryDirectory(prefix="damagemap-sfm-") as tmp:
+        work = Path(tmp)
+        db = work / "database.db"
+        _extract(pycolmap, db, folder, names, options, len(sizes) > 1, progress)
+        _match(pycolmap, db, len(names), options, progress)
+        rec, mapper = _map(pycolmap, db, folder, work, len(names), options, progress)
+        if rec is None or rec.num_reg_images() < 2:
+            raise InputError("no two images could be matched into a model (the images share too few "
+                             "features: too little overlap or texture)", folder)
+        progress("mapping", len(names), len(names))
+        progress("bundle adjustment", 0, 1)
+        _refine(pycolmap, rec, options)
+        progress("bundle adjustment", 1, 1)
+        mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
+        image_dir = folder
+        has_dist = any(c.model.name not in ("SIMPLE_PINHOLE", "PINHOLE") for c in rec.cameras.values())
+        if options.undistort and has_dist:
+            progress("undistorting", 0, 1)
+            rec, image_dir = _undistort(pycolmap, rec, folder, work)
+            progress("undistorting", 1, 1)
+        poses = _poses_from_reconstruction(rec)
+        result = SfmResult(poses, len(names), n_reg, float(mean_err), int(n_pts), mapper)
+        if options.marker_size_m is not None:
+            from damagemap.sfm.markers import apply_marker_scale
+
+            progress("markers", 0, len(poses.names))
+            result.poses, result.markers = apply_marker_scale(
+                poses, image_dir, size_m=options.marker_size_m, dictionary=options.marker_dict,
+                set_up=options.marker_up, progress=lambda d, t: progress("markers", d, t))
+        else:
+            from damagemap.sfm.markers import marker_frame
+
+            scale, rot, t, report = marker_frame(poses, {}, size_m=None, set_up=options.marker_up)
+            result.poses = poses.transformed(scale, rot, t)
+            result.markers = {**report, "reason": "no --marker-size given"}
+        result.poses = replace(result.poses, meta={**result.poses.meta, "sfm": {
+            "registered": n_reg, "total": len(names), "mean_reprojection_px": float(mean_err),
+            "points": int(n_pts), "mapper": mapper}})
+        progress("writing", 0, 1)
+        _write(result.poses, out, image_dir)
+        progress("writing", 1, 1)
+    return result
+
+
+def _write(poses: PoseSet, out: Path, image_dir: Path) -> None:
+    """Write the scene folder: images first into a staging folder, then transforms.json last."""
+    from damagemap.atomic import staged_dir
+
+    with staged_dir(out) as stage:
+        for name in poses.names:
+            (stage / "images" / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(image_dir / name, stage / "images" / name)
+        write_scene(poses, stage, image_dir=stage / "images")
+
+
+def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
+    """``"fx,fy,cx,cy"`` (pixels, pixel-corner origin) or the path of a transforms.json to take them from."""
+    path = Path(text)
+    if path.suffix == ".json" or path.is_dir():
+        from damagemap.scene import load_scene
+
+        cam = load_scene(path, require_images=False).cameras[0]
+        if cam.has_distortion:
+            raise InputError("its camera has distortion; --intrinsics takes a pinhole camera", path)
+        return (cam.fx, cam.fy, cam.cx, cam.cy)
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--intrinsics {text!r}: expected 'fx,fy,cx,cy' or a transforms.json") from None
+    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
+        raise InputError(f"--intrinsics {text!r}: expected four finite numbers 'fx,fy,cx,cy' with fx, fy > 0")
+    return vals  # type: ignore[return-value]
