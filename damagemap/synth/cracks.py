@@ -283,7 +283,8 @@ class CrackField:
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
         a = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(counts.sum()))
         row = np.repeat(np.arange(len(q)), counts)
-        e = self._seg_excess(q[row], a, self.next[a])  # at a last vertex: the distance to it
+        e = self._seg_excess(q[row], a, self.next[a])
+        e[self.next[a] < 0] = np.inf  # a last vertex starts no segment (its segment starts one before)
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         out[finite] = np.minimum.reduceat(e, starts)  # every row has >= 1 vertex (pre-filter)
         return out

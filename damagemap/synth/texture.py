@@ -29,8 +29,12 @@ def _hash01(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
 
 
 def value_noise(uv: np.ndarray, cell_m: float, seed: int) -> np.ndarray:
-    """(N,) smooth value noise in [0, 1) on a square lattice of ``cell_m`` metres."""
-    q = np.asarray(uv, dtype=np.float64) / cell_m
+    """(N,) smooth value noise in [0, 1) on a square lattice of ``cell_m`` metres, turned by an
+    angle drawn from ``seed`` (so the octaves' lattices are not aligned with each other)."""
+    a = (seed * 0.6180339887) % 1.0 * np.pi
+    c, s = np.cos(a), np.sin(a)
+    uv = np.asarray(uv, dtype=np.float64)
+    q = np.stack([c * uv[:, 0] - s * uv[:, 1], s * uv[:, 0] + c * uv[:, 1]], axis=-1) / cell_m
     f = np.floor(q)
     ix, iy = f[:, 0].astype(np.int64), f[:, 1].astype(np.int64)
     fr = (q - f).astype(np.float32)
