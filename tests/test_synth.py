@@ -183,8 +183,8 @@ def test_gt_polyline_points_project_onto_mask_pixels(tiny_pier):
         mask = read_probability_png(scene.mask_path(f))
         depth = read_depth(scene.depth_path(f))
         for c in gt["cracks"]:
-            p = np.array(c["polyline"])[::10]
-            w = np.array(c["widths_m"])[::10]
+            p = np.array(c["polyline"])[::4]
+            w = np.array(c["widths_m"])[::4]
             uv, z = cam.project(p)
             col, row = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
             ok = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
@@ -192,7 +192,7 @@ def test_gt_polyline_points_project_onto_mask_pixels(tiny_pier):
             ok &= w / cam.ground_sampling_distance(z) >= 2.0  # at least 2 px wide there
             values += list(mask[row[ok], col[ok]])
     values = np.array(values)
-    assert len(values) > 200
+    assert len(values) > 400
     assert (values > 0.5).mean() > 0.97
 
 

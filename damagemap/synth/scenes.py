@@ -3,7 +3,8 @@
 Frame: metres, z up, ground at z = 0 (see :mod:`damagemap.synth.geometry`).
 
 - ``pier``: box ``[-0.3, 0.3] x [-0.3, 0.3] x [0, 1.2]`` on a 8 m x 8 m ground; cameras orbit it
-  in three rings (low ring looks at the foot, so ground markers are in view), all looking at it.
+  in three rings (two below 12 views, one below 4); the low ring looks at the foot, so ground
+  markers are in view.
 - ``wall``: box ``[-1, 1] x [0, 0.15] x [0, 1.2]`` whose front face ``y = 0`` (face "-y") carries
   the cracks; cameras stand in front on a gently curved arc, heights cycling over three levels,
   with small orientation jitter.
@@ -85,8 +86,11 @@ def pier_rig(n: int, *, dist_m: float, rng: np.random.Generator, test: bool = Fa
     if n <= 0:
         return []
     radius = 0.3 + dist_m
-    rings = [(0.30, 0.08), (0.70, 0.55), (1.30, 0.95)] if not test else [(0.50, 0.30), (1.00, 0.80)]
-    rings = rings[: max(1, min(len(rings), n // 4))]
+    low, mid, top = (0.30, 0.08), (0.70, 0.55), (1.30, 0.95)  # (eye height, target height) in m
+    if test:
+        rings = [(0.50, 0.30), (1.00, 0.80)][: 1 if n < 2 else 2]
+    else:
+        rings = [mid] if n < 4 else [low, top] if n < 12 else [low, mid, top]
     counts = [n // len(rings) + (1 if i < n % len(rings) else 0) for i in range(len(rings))]
     poses = []
     for r, ((z_eye, z_target), m) in enumerate(zip(rings, counts)):
