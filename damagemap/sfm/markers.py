@@ -11,7 +11,8 @@ Contract:
 - :func:`marker_frame` -> the similarity ``x_new = scale * R @ x + t`` that makes the frame
   metric (``scale = size_m / measured side``, the median over markers) and z-up. Up is the mean
   "up" axis of the cameras (photos are taken roughly upright), replaced by the markers' normal
-  when the markers lie within 30 deg of horizontal (markers on the ground); ground markers also
+  when the markers lie within 30 deg of horizontal (markers on the ground; with 3 or more
+  coplanar markers, the normal of the plane fitted to all their corners); ground markers also
   put z = 0 on their plane. Otherwise z = 0 is the 1st percentile of the sparse points' height.
   x, y are centred on the mean camera centre.
 - :func:`apply_marker_scale` runs the three on a :class:`PoseSet` and an image folder, and falls
@@ -227,6 +228,11 @@ def marker_frame(poses: PoseSet, markers: dict[int, np.ndarray], *, size_m: floa
             normals.append(n / np.linalg.norm(n))
         normal = np.mean(normals, axis=0)
         normal /= np.linalg.norm(normal)
+        pts = np.concatenate(list(markers.values()))
+        if len(markers) >= 3:  # coplanar markers spread out: their common plane is much better
+            _, sv, vt = np.linalg.svd(pts - pts.mean(0))
+            if sv[2] < 0.05 * sv[1] and abs(np.dot(vt[2], normal)) > np.cos(np.radians(20.0)):
+                normal = vt[2] * np.sign(np.dot(vt[2], normal))
         if np.dot(normal, centers.mean(0) - np.mean([c.mean(0) for c in markers.values()], axis=0)) < 0:
             normal = -normal
         if np.degrees(np.arccos(np.clip(np.dot(normal, cam_up), -1, 1))) < GROUND_MAX_TILT_DEG:

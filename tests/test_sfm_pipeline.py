@@ -1,0 +1,136 @@
+"""`damagemap sfm` end to end on a tiny toy pier (12 views, 320x240, 5 ground markers) and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from damagemap.errors import InputError
+
+MARKER_M = 0.10
+
+
+@pytest.fixture(scope="module")
+def tiny_pier(tmp_path_factory) -> Path:
+    """12 cameras on a 100 deg arc round the synth pier, two heights, the ground markers in view."""
+    from damagemap.atomic import write_json
+    from damagemap.cameras import Camera, look_at
+    from damagemap.synth import build, write_views
+    from damagemap.synth.make import ground_truth
+
+    root = tmp_path_factory.mktemp("tiny_pier")
+    spec = build("pier", seed=3, gsd_m=0.002, markers=True, crack_width_mm=(3.0, 9.0), n_cracks=2)
+    assert spec.markers[0].size_m == MARKER_M
+    az0 = math.atan2(spec.markers[0].center[1], spec.markers[0].center[0])
+    cams = []
+    for k in range(12):
+        az = az0 - 0.9 + 1.8 * (k // 2) / 5
+        z, z_target = (0.75, 0.45) if k % 2 == 0 else (1.25, 0.25)
+        eye = [1.3 * math.cos(az), 1.3 * math.sin(az), z]
+        cams.append(Camera(320, 240, 333.0, 333.0, 160.0, 120.0, look_at(eye, [0.0, 0.0, z_target])))
+    write_views(root, spec.world, cams, supersample=2)
+    write_json(root / "gt.json", ground_truth(spec, seed=3, gsd_m=0.002, size=(320, 240)))
+    return root
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "damagemap", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, tmp_path: Path) -> None:
+    from damagemap.export.ply import read_ply
+    from damagemap.scene import load_scene
+    from damagemap.sfm.accuracy import pose_errors
+
+    out = tmp_path / "scene"
+    run = _cli("sfm", str(tiny_pier / "images"), "--out", str(out), "--marker-size", str(MARKER_M))
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "registered 12/12 images" in run.stdout and "metric scale from 5 marker(s)" in run.stdout
+    data = json.loads((out / "transforms.json").read_text())
+    assert data["units"] == "m" and data["scale_source"] == "markers" and data["sfm"]["registered"] == 12
+    est, true = load_scene(out), load_scene(tiny_pier)
+    assert [f.name for f in est.frames] == [f.name for f in true.frames]
+    assert all(f.image_path.parent == out / "images" for f in est.frames)
+    e = pose_errors(np.array([f.camera.world_from_camera for f in est.frames]),
+                    np.array([f.camera.world_from_camera for f in true.frames]))
+    assert np.median(e["rotation_deg"]) < 0.5
+    assert np.median(e["position"]) < 0.005 * e["scene_size"]
+    assert abs(e["scale"] - 1.0) < 0.01  # metric from the markers: no scale left to align
+    assert abs(est.frames[0].camera.fx / 333.0 - 1.0) < 0.02
+    # z-up with the ground markers at z = 0: the true frame up to a turn about z
+    np.testing.assert_allclose(e["rotation"][:, 2], [0, 0, 1], atol=0.01)
+    ply = read_ply(out / "sparse.ply")
+    assert len(ply["points"]) > 100 and np.isfinite(ply["points"]).all()
+
+    # the same poses without a known marker dictionary: scale unknown, said so
+    from damagemap.sfm.markers import apply_marker_scale
+
+    with pytest.warns(UserWarning, match="no DICT_6X6_250 marker found"):
+        poses, report = apply_marker_scale(est_poses(est), out / "images", size_m=MARKER_M, dictionary="DICT_6X6_250")
+    assert poses.units == "scene units" and poses.scale_source == "unknown" and "no DICT_6X6_250" in report["reason"]
+
+
+def est_poses(scene):
+    from damagemap.sfm.poses import PoseSet
+
+    return PoseSet(scene.cameras, [f.image_path.name for f in scene.frames])
+
+
+def test_sfm_with_fixed_intrinsics(tiny_pier: Path, tmp_path: Path) -> None:
+    from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
+
+    assert parse_intrinsics(str(tiny_pier / "transforms.json")) == (333.0, 333.0, 160.0, 120.0)
+    images = tmp_path / "images"
+    images.mkdir()
+    for p in sorted((tiny_pier / "images").glob("*.png"))[:8]:
+        shutil.copy(p, images / p.name)
+    res = sfm(images, tmp_path / "s", options=SfmOptions(intrinsics=(333.0, 333.0, 160.0, 120.0), affine_sift=False))
+    assert res.registered == 8 and res.poses.units == "scene units"
+    cam = res.poses.cameras[0]
+    assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.model) == (333.0, 333.0, 160.0, 120.0, "PINHOLE")
+    assert "scene units (scale unknown" in res.summary()
+
+
+def test_sfm_bad_input(tmp_path: Path) -> None:
+    from damagemap.scene import write_image
+    from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    run = _cli("sfm", str(empty), "--out", str(tmp_path / "o"))
+    assert run.returncode == 2 and "needs at least 2 images, found 0" in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "o" / "transforms.json").exists()
+    rng = np.random.default_rng(0)
+    one = tmp_path / "one"
+    write_image(one / "a.png", rng.integers(0, 255, (120, 160, 3)))
+    with pytest.raises(InputError, match="found 1"):
+        sfm(one, tmp_path / "o")
+    noise = tmp_path / "noise"  # two unrelated images: no shared features
+    write_image(noise / "a.png", rng.integers(0, 255, (120, 160, 3)))
+    write_image(noise / "b.png", rng.integers(0, 255, (120, 160, 3)))
+    with pytest.raises(InputError, match="noise: no two images could be matched"):
+        sfm(noise, tmp_path / "o", options=SfmOptions(affine_sift=False))
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+    write_image(noise / "c.png", rng.integers(0, 255, (100, 160, 3)))
+    with pytest.raises(InputError, match="needs images of one size, found 2 sizes"):
+        sfm(noise, tmp_path / "o", options=SfmOptions(intrinsics=(100.0, 100.0, 80.0, 60.0)))
+    (noise / "d.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match="d.png: unreadable image"):
+        sfm(noise, tmp_path / "o")
+    with pytest.raises(InputError, match="expected four finite numbers"):
+        parse_intrinsics("1,2,3")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputError, match="marker size must be positive"):
+            from damagemap.sfm.markers import apply_marker_scale
+            from damagemap.sfm.poses import PoseSet
+
+            apply_marker_scale(PoseSet([], []), noise, size_m=-1.0)
