@@ -92,12 +92,9 @@ def sample_bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarr
     return (top * (1 - ay) + bottom * ay).astype(np.float32)
 
 
-def _unit_normals(normals: np.ndarray | None, n: int) -> np.ndarray | None:
-    if normals is None:
-        return None
+def _unit_normals(normals: np.ndarray) -> np.ndarray:
+    """(n, 3) float32 unit normals; rows of zero length or not finite become zero."""
     normals = np.asarray(normals, dtype=np.float32)
-    if normals.shape != (n, 3):
-        raise ValueError(f"normals must be ({n}, 3) like points, got {normals.shape}")
     length = np.sqrt(np.einsum("ij,ij->i", normals, normals))[:, None]
     ok = np.isfinite(length) & (length > 0)
     return np.where(ok, normals / np.where(ok, length, np.float32(1.0)), np.float32(0.0))
@@ -155,20 +152,32 @@ class _Accumulator:
         self.count[idx] += (w > 0).astype(np.int32)
 
     def result(self, per_view: PerViewSamples | None = None, order: np.ndarray | None = None) -> VoteResult:
-        """The vote; with ``order``, accumulator slot k belongs to point ``order[k]``."""
+        """The vote (consumes the accumulator: its arrays are reused in place to bound memory);
+        with ``order``, accumulator slot k belongs to point ``order[k]``."""
         seen = self.sw > 0
-        safe = np.where(seen, self.sw, 1.0)
-        mean = np.where(seen, self.swp / safe, 0.0)
-        var = np.where(seen, self.swp2 / safe - mean * mean, 0.0)
-        spread = np.sqrt(np.clip(var, 0.0, 0.25))
+        unseen = ~seen
+        denom = np.where(seen, self.sw, 1.0)
+        mean = self.swp
+        mean /= denom
+        mean[unseen] = 0.0
+        np.clip(mean, 0.0, 1.0, out=mean)
+        var = self.swp2
+        var /= denom
+        del denom
+        var -= mean * mean
+        var[unseen] = 0.0
+        spread = np.sqrt(np.clip(var, 0.0, 0.25, out=var), out=var)
+        n_eff = self.sw2
         with np.errstate(all="ignore"):  # w^2 may under/overflow for extreme weights
-            n_eff = self.sw * self.sw / self.sw2
-        n_eff = np.clip(np.where(np.isfinite(n_eff), n_eff, 1.0), 1.0, np.maximum(self.count, 1))
-        n_eff = np.where(seen, n_eff, 0.0)
-        confidence = np.clip((1.0 - np.exp(-n_eff)) * (1.0 - 2.0 * spread), 0.0, 1.0)
-        out = {"prob": np.clip(mean, 0.0, 1.0).astype(np.float32), "views": self.count.copy(),
-               "weight": self.sw.astype(np.float32), "confidence": confidence.astype(np.float32),
-               "spread": spread.astype(np.float32)}
+            np.divide(self.sw * self.sw, n_eff, out=n_eff)
+        n_eff[~np.isfinite(n_eff)] = 1.0
+        np.clip(n_eff, 1.0, np.maximum(self.count, 1), out=n_eff)
+        n_eff[unseen] = 0.0
+        confidence = np.clip((1.0 - np.exp(-n_eff)) * (1.0 - 2.0 * spread), 0.0, 1.0).astype(np.float32)
+        out = {"prob": mean.astype(np.float32), "views": self.count, "weight": self.sw.astype(np.float32),
+               "confidence": confidence, "spread": spread.astype(np.float32)}
+        del mean, var, spread, n_eff
+        self.sw = self.sw2 = self.swp = self.swp2 = None
         if order is not None:
             for key, value in out.items():
                 unsorted = np.empty_like(value)
@@ -224,7 +233,7 @@ def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
             if progress is not None:
                 progress(min(1.0, (start + chunk) / n))
             continue
-        nrm = None if normals is None else normals[sel]
+        nrm = None if normals is None else _unit_normals(normals[sel])
         if finite.all():
             lo, hi = local.min(axis=0), local.max(axis=0)
         else:
@@ -255,7 +264,10 @@ def single_blas_thread():
 def _prepare(points, normals, chunk: int, cull: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Checked points, unit normals, and a Morton order when culling more than one chunk."""
     points = _check_points(points)
-    normals = _unit_normals(normals, len(points))
+    if normals is not None:
+        normals = np.asarray(normals)
+        if normals.shape != points.shape:
+            raise ValueError(f"normals must be ({len(points)}, 3) like points, got {normals.shape}")
     if chunk < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
     return points, normals, (morton_order(points) if cull and len(points) > chunk else None)
