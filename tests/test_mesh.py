@@ -123,6 +123,22 @@ def test_open_wall_is_trimmed_and_decimated(tmp_path):
     assert summary.crack_area == pytest.approx(stripe_area(), rel=0.3)
 
 
+def test_crack_narrower_than_the_cells_keeps_its_area(tmp_path):
+    """A 4 mm stripe on a depth-6 mesh (~1 cm cells): refinement around crack points and
+    nearest-point transfer keep its thresholded area near the cloud's own (~6 % low here)."""
+    thin = {"start": (-0.2, -0.05), "end": (0.2, 0.05), "width": 0.004}
+    pts, nrm, col, sc = box_cloud(20000, stripes=(thin,))
+    cloud = tmp_path / "thin.ply"
+    write_ply(cloud, pts, normals=nrm, colors=col, scalars=sc)
+    truth = stripe_area(thin)
+    plain = make_mesh(cloud, tmp_path / "plain.ply", depth=6, refine_cracks=False, transfer_k=4)
+    refined = make_mesh(cloud, tmp_path / "refined.ply", depth=6)
+    assert refined.faces_crack_refinement > 300
+    assert refined.crack_area_thresholded == pytest.approx(truth, rel=0.2)
+    assert plain.crack_area_thresholded < 0.6 * truth  # coarse faces + IDW dilute it below 0.5
+    assert refined.two_manifold and refined.boundary_edges == 0
+
+
 def test_missing_normals_are_estimated(tmp_path):
     pts, _, _, sc = box_cloud(6000, seed=2)
     cloud = tmp_path / "nonormals.ply"

@@ -5,18 +5,22 @@ Contract:
             ``scalar_*``), scene frame, scene units (metres when the scene is metric).
     output  ``mesh.ply`` written by :func:`damagemap.export.ply.write_ply`: vertices (float32
             positions), per-vertex ``nx ny nz``, ``red green blue`` (when the cloud has colours),
-            every scalar of the cloud transferred to the vertices (``scalar_crack_prob`` by inverse
-            distance weighting, integer scalars such as ``scalar_crack_id`` from the nearest point),
+            every scalar of the cloud transferred to the vertices (from the nearest cloud point by
+            default, inverse-distance weighted over ``transfer_k`` points if asked; integer scalars
+            such as ``scalar_crack_id`` always from the nearest point),
             plus ``scalar_support_dist`` (distance to the nearest cloud point, scene units), and
             triangles. CloudCompare, MeshLab, Open3D and :func:`load_polydata` read it.
 
 Pipeline: estimate normals if missing (open3d) -> screened Poisson (new layer) -> drop faces
-farther than ``support_factor x spacing`` from any cloud point (Poisson closes holes with surface
+farther than ``support_factor x local spacing`` from the nearest cloud point (Poisson closes holes with surface
 nobody saw) -> drop components below ``min_component_fraction`` of the faces -> repair
 non-manifold edges and vertices -> optional Taubin smoothing -> optional quadric decimation to
-``face_budget`` -> transfer scalars from the cloud (pymeshlab moves only quality/colour/normal).
+``face_budget`` -> subdivision of the faces around crack points to ~ one spacing (then, with a
+budget, a crack-sparing decimation back to it) -> transfer scalars from the cloud (pymeshlab
+moves only quality/colour/normal).
 Every length parameter defaults to a multiple of the cloud spacing (points per area, see
-:func:`cloud_spacing`); the Poisson octree depth defaults to the one whose finest cell is about one spacing.
+:func:`cloud_spacing`); the Poisson octree depth defaults to the one whose finest cell is about
+one spacing.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ MIN_POINTS = 200  # screened Poisson needs a few points per octree cell over the
 MIN_EXTENT_IN_SPACINGS = 12.0  # below this the octree is too coarse to hold any surface detail
 CRACK_THRESHOLD = 0.5
 MIN_DEPTH = 5
+SPARSE_FACTOR = 2.0  # local spacing above this x the median: a sparsely seen region, not a hole
 MAX_DEFAULT_DEPTH = 10  # ~1 M faces and under a minute on 2 cores; pass depth= for finer octrees
 
 
@@ -54,6 +59,7 @@ class MeshSummary:
     faces_poisson: int  # faces straight out of Poisson, before clean-up
     faces_low_support: int  # faces removed for being far from every cloud point
     faces_small_components: int  # faces removed with components below the size limit
+    faces_crack_refinement: int  # faces added by subdividing around crack points
     two_manifold: bool
     boundary_edges: int
     area: float  # total surface area
@@ -69,23 +75,28 @@ class MeshSummary:
         return d
 
 
-def cloud_spacing(points: np.ndarray, *, k: int = 6) -> float:
-    """Sampling spacing of a surface cloud (scene units): 1 / sqrt(points per unit area).
+def local_spacing(points: np.ndarray, *, k: int = 6) -> np.ndarray:
+    """(N,) sampling spacing around each point: ``r_k sqrt(pi / k)``, ``r_k`` its k-th neighbour distance.
 
-    The local density is ``k / (pi r_k^2)`` with ``r_k`` the distance to the k-th neighbour; the
-    spacing is the median over points of ``1 / sqrt(density)``. On a square grid of pitch h this
-    is ~h (the median nearest-neighbour distance is also h there), while on randomly placed points
-    the nearest-neighbour distance is only about half the pitch and would under-state it.
+    The local density is ``k / (pi r_k^2)`` points per unit area and the spacing is
+    ``1 / sqrt(density)``. On a square grid of pitch h this is ~h (the nearest-neighbour distance
+    is also h there), while on randomly placed points the nearest-neighbour distance is only about
+    half the pitch and would under-state it.
     """
     from scipy.spatial import cKDTree
 
     points = np.asarray(points, dtype=np.float64)
     if len(points) <= k:
-        return float("inf")
+        return np.full(len(points), np.inf)
     dist, _ = cKDTree(points).query(points, k=k + 1)
-    r = dist[:, k]
-    r = r[r > 0]
-    return float(np.median(r * math.sqrt(math.pi / k))) if len(r) else float("inf")
+    return dist[:, k] * math.sqrt(math.pi / k)
+
+
+def cloud_spacing(points: np.ndarray, *, k: int = 6) -> float:
+    """Sampling spacing of a surface cloud (scene units): the median of :func:`local_spacing`."""
+    s = local_spacing(points, k=k)
+    s = s[np.isfinite(s) & (s > 0)]
+    return float(np.median(s)) if len(s) else float("inf")
 
 
 def poisson_depth(points: np.ndarray, spacing: float, *, cell_in_spacings: float = 1.0) -> int:
@@ -212,15 +223,19 @@ def _units(comments: list[str]) -> str:
     return "m"
 
 
-def _clean_up(ms, cloud_points: np.ndarray, *, support: float, min_component_fraction: float) -> dict:
-    """Remove low-support faces and small components, repair non-manifold parts (in place)."""
+def _clean_up(ms, cloud_points: np.ndarray, *, support: np.ndarray, min_component_fraction: float) -> dict:
+    """Remove low-support faces and small components, repair non-manifold parts (in place).
+
+    ``support`` (N,): how far from cloud point i a vertex may lie and still count as seen.
+    """
     import pymeshlab
     from scipy.spatial import cKDTree
 
     m = ms.current_mesh()
     verts, faces = m.vertex_matrix(), m.face_matrix()
-    dist, _ = cKDTree(cloud_points).query(verts, k=1)
-    keep = (dist[faces] <= support).all(axis=1)
+    dist, nearest = cKDTree(cloud_points).query(verts, k=1)
+    seen = dist <= support[nearest]
+    keep = seen[faces].all(axis=1)
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces[keep]), "supported")
     ms.meshing_remove_unreferenced_vertices()
     n_before = ms.current_mesh().face_number()
@@ -235,19 +250,77 @@ def _clean_up(ms, cloud_points: np.ndarray, *, support: float, min_component_fra
     return {"faces_low_support": int((~keep).sum()), "faces_small_components": int(n_small)}
 
 
+def _refine_cracks(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, spacing: float,
+                   prob_floor: float = 0.02, max_iterations: int = 6) -> int:
+    """Subdivide the faces around crack points until their edges are ~ one cloud spacing.
+
+    A mesh coarser than the crack width cannot hold the crack's outline: the interpolated
+    probability is spread over whole coarse faces. Faces touching a vertex that is the nearest
+    vertex of some cloud point with ``crack_prob > prob_floor`` are refined (midpoint subdivision of
+    edges longer than ``spacing``; pymeshlab keeps the mesh conforming). Returns faces added.
+    """
+    import pymeshlab
+    from scipy.spatial import cKDTree
+
+    m = ms.current_mesh()
+    verts, faces = m.vertex_matrix(), m.face_matrix()
+    hot = cloud_points[crack_prob > prob_floor]
+    if len(hot) == 0 or len(faces) == 0:
+        return 0
+    mark = np.zeros(len(verts))
+    mark[np.unique(cKDTree(verts).query(hot, k=1)[1])] = 1.0
+    edges = np.linalg.norm(verts[faces[:, [1, 2, 0]]] - verts[faces], axis=2)
+    longest = float(np.median(edges.max(axis=1)[mark[faces].max(axis=1) > 0]))
+    iterations = int(np.clip(math.ceil(math.log2(max(longest / spacing, 1.0))) + 1, 1, max_iterations))
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=mark), "crack band")
+    ms.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
+    ms.compute_selection_transfer_vertex_to_face(inclusive=False)  # any selected corner
+    ms.meshing_surface_subdivision_midpoint(iterations=iterations, threshold=pymeshlab.PureValue(spacing),
+                                            selected=True)
+    ms.set_selection_none()
+    return ms.current_mesh().face_number() - len(faces)
+
+
+def _decimate_sparing_cracks(ms, crack_points: np.ndarray, face_budget: int) -> None:
+    """Quadric decimation to ``face_budget`` with the vertices nearest crack points weighted x100
+    (pymeshlab's quality weighting), so the refined crack band is collapsed last."""
+    import pymeshlab
+    from scipy.spatial import cKDTree
+
+    m = ms.current_mesh()
+    verts, faces = m.vertex_matrix(), m.face_matrix()
+    weight = np.ones(len(verts))
+    if len(crack_points):
+        weight[np.unique(cKDTree(verts).query(crack_points, k=1)[1])] = 100.0
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=weight), "weighted")
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=face_budget, preservenormal=True, preserveboundary=True,
+                                                planarquadric=True, qualityweight=True, autoclean=True)
+    ms.meshing_repair_non_manifold_edges()
+    ms.meshing_repair_non_manifold_vertices()
+    ms.meshing_remove_unreferenced_vertices()
+
+
 def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None = None,
               face_budget: int | None = None, smooth: bool = False, smooth_steps: int = 10,
               support_factor: float = 2.0, min_component_fraction: float = 0.01,
-              spacing: float | None = None, threads: int = 1, progress=None) -> MeshSummary:
+              spacing: float | None = None, refine_cracks: bool = True, transfer_k: int = 1,
+              threads: int = 1, progress=None) -> MeshSummary:
     """Reconstruct a clean mesh from ``cloud_ply`` and write it to ``out_ply``.
 
     Args:
         depth: screened Poisson octree depth (default: finest cell ~ one cloud spacing, 5..10).
         face_budget: decimate (quadric edge collapse) to at most this many faces.
         smooth: apply Taubin smoothing (``smooth_steps`` iterations, lambda 0.5, mu -0.53).
-        support_factor: faces with a vertex farther than this many spacings from the cloud go.
+        support_factor: faces with a vertex farther than this many spacings from the nearest cloud
+            point go (the median spacing; the local one where it is > 2x coarser).
         min_component_fraction: components with fewer faces than this fraction of the mesh go.
         spacing: cloud spacing in scene units (default: :func:`cloud_spacing`).
+        refine_cracks: subdivide faces around crack points to ~ one spacing, so that a crack
+            narrower than the Poisson cell keeps its outline and its thresholded area (with a
+            ``face_budget``, a second decimation weighted to spare the crack band keeps the budget).
+        transfer_k: cloud points per vertex for float scalars and colours: 1 = the nearest (keeps a
+            crack narrower than the cloud spacing sharp), k > 1 = inverse-distance weights (smoother,
+            but it dilutes thin cracks below 0.5: see docs/benchmarks/mesh.md).
         progress: optional callable ``progress(stage_name)`` called as each stage starts.
     Raises:
         InputError: no points, or a cloud too sparse for Poisson (the message gives the spacing).
@@ -292,7 +365,11 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     lap("poisson")
 
     step("clean")
-    removed = _clean_up(ms, pts, support=support_factor * h, min_component_fraction=min_component_fraction)
+    # Regions sampled > 2x coarser than the median (far ground) keep a radius of their own spacing;
+    # elsewhere the median is used, since the points along a cloud's border read ~sqrt(2) coarser.
+    local = np.nan_to_num(local_spacing(pts), posinf=h)
+    local = np.where(local > SPARSE_FACTOR * h, local, h)
+    removed = _clean_up(ms, pts, support=support_factor * local, min_component_fraction=min_component_fraction)
     if ms.current_mesh().face_number() == 0:
         raise InputError(f"no surface left after clean-up: every Poisson face lies farther than "
                          f"{support_factor:g} x spacing ({support_factor * h:.4g} {units}) from the cloud", cloud_ply)
@@ -302,7 +379,14 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
         ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(face_budget), preservenormal=True,
                                                     preserveboundary=True, planarquadric=True, autoclean=True)
         ms.meshing_repair_non_manifold_edges()
+        ms.meshing_repair_non_manifold_vertices()
         ms.meshing_remove_unreferenced_vertices()
+    refined = 0
+    if refine_cracks and "crack_prob" in data["scalars"]:
+        prob = np.asarray(data["scalars"]["crack_prob"], np.float64)
+        refined = _refine_cracks(ms, pts, prob, spacing=h)
+        if face_budget and ms.current_mesh().face_number() > face_budget:
+            _decimate_sparing_cracks(ms, pts[prob > 0.02], int(face_budget))
     ms.compute_normal_per_vertex()
     topo = ms.get_topological_measures()
     lap("clean")
@@ -311,7 +395,7 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     m = ms.current_mesh()
     verts, faces = m.vertex_matrix(), m.face_matrix()
     vnormals = m.vertex_normal_matrix()
-    moved = transfer_scalars(pts, verts, data["scalars"], data["colors"], radius=2.0 * h)
+    moved = transfer_scalars(pts, verts, data["scalars"], data["colors"], k=transfer_k, radius=2.0 * h)
     scalars = dict(moved["scalars"])
     scalars["support_dist"] = moved["support_dist"]
     prob = scalars.get("crack_prob")
@@ -331,4 +415,4 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
         n_vertices=len(verts), n_faces=len(faces), faces_poisson=int(faces_poisson), two_manifold=bool(
             topo["is_mesh_two_manifold"]), boundary_edges=int(topo["boundary_edges"]),
         area=float(triangle_areas(verts, faces).sum()), crack_area=weighted, crack_area_thresholded=thresholded,
-        crack_area_by_id=by_id, timings_s=timings, **removed)
+        crack_area_by_id=by_id, timings_s=timings, faces_crack_refinement=int(refined), **removed)
