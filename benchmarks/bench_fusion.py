@@ -28,7 +28,7 @@ import tracemalloc  # noqa: E402
 import numpy as np  # noqa: E402
 
 from damagemap.cameras import Camera, look_at  # noqa: E402
-from damagemap.fusion import ViewSet, points_from_depth, vote  # noqa: E402
+from damagemap.fusion import ViewSet, points_from_depth, vote, vote_per_view  # noqa: E402
 
 
 def wall_views(n_views: int, *, scene: str = "wall", width: int = 480, height: int = 360, seed: int = 0):
@@ -75,13 +75,13 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        root = make_scene(Path(tmp) / kind, kind=kind, seed=0, views=views, size=size, test_views=0, gsd_m=gsd_m,
+        root = make_scene(Path(tmp) / kind, kind=kind, seed=0, views=views, size=size, test_views=2, gsd_m=gsd_m,
                           crack_width_mm=(6.0, 12.0))
         t_make = time.perf_counter() - t0
         gt = json.loads((root / "gt.json").read_text())
         vs = load_views(load_scene(root), with_colors=False)
     lo, hi = (np.array(b) for b in gt["bounds"])
-    on, n_on, beside, n_beside = [], [], [], []
+    on, n_on, beside, n_beside, on_w = [], [], [], [], []
     for crack in gt["cracks"]:
         line, widths = np.array(crack["polyline"]), np.array(crack["widths_m"])
         n = np.zeros_like(line)
@@ -93,16 +93,22 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
         good = (widths >= 0.5 * widths.max()) & (np.abs(n).sum(1) == 1)
         on.append(line[good])
         n_on.append(n[good])
+        on_w.append(widths[good])
         for sgn in (-1, 1):
             beside.append(line[good] + sgn * 0.02 * side[good])
             n_beside.append(n[good])
     lines = np.concatenate([np.array(c["polyline"]) for c in gt["cracks"]])
     tree = cKDTree(lines)
-    on, n_on, beside, n_beside = (np.concatenate(a) for a in (on, n_on, beside, n_beside))
+    on, n_on, beside, n_beside, on_w = (np.concatenate(a) for a in (on, n_on, beside, n_beside, on_w))
     keep = (tree.query(beside)[0] > 0.015) & np.all((beside >= lo - 1e-9) & (beside <= hi + 1e-9), axis=1)
     beside, n_beside = beside[keep], n_beside[keep]
     a, b = vote(on, n_on, vs), vote(beside, n_beside, vs)
     sa, sb = a.views > 0, b.views > 0
+    _, weights = vote_per_view(on, n_on, vs)
+    apparent = on_w * weights.max(axis=0)  # weight = cos / GSD: px per metre, worst-case foreshortening
+    bins = [(0.0, 0.6), (0.6, 0.8), (0.8, 1.0), (1.0, 1.5), (1.5, np.inf)]
+    by_px = ", ".join(f"{lo:g}-{hi:g} px: {np.mean(a.prob[m] > 0.5):.2f} (n={m.sum()})"
+                      for lo, hi in bins if (m := sa & (apparent >= lo) & (apparent < hi)).any())
     t0 = time.perf_counter()
     cloud = points_from_depth(vs, stride=2)
     res = vote(cloud.points, cloud.normals, vs)
@@ -114,6 +120,7 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
           f"(rendered in {t_make:.1f} s)")
     print(f"  on polylines: {sa.sum()} of {len(on)} seen, prob > 0.5 for {np.mean(a.prob[sa] > 0.5):.3f}, "
           f"median prob {np.median(a.prob[sa]):.3f}, median views {np.median(a.views[sa]):.0f}")
+    print(f"  prob > 0.5 by the crack's width in its best view: {by_px}")
     print(f"  20 mm beside: {sb.sum()} of {len(beside)} seen, prob < 0.05 for {np.mean(b.prob[sb] < 0.05):.3f}, "
           f"max prob {b.prob[sb].max():.3f}")
     print(f"  fused cloud (stride 2): {len(cloud)} points, spacing {cloud.spacing_m * 1000:.2f} mm, "

@@ -1,7 +1,8 @@
 """fusion on the synthetic pier and wall (damagemap.synth) with its TRUE masks and depth maps.
 
-Points on the ground-truth crack polylines (away from the tapered tips) must vote > 0.5; points
-20 mm beside them on the same face, and away from every crack, must vote < 0.05.
+Points on the ground-truth crack polylines (away from the tapered tips, where the crack spans at
+least 1 px in the best view) must vote > 0.5; points 20 mm beside them on the same face, and away
+from every crack, must vote < 0.05.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from damagemap.fusion import load_views, points_from_depth, vote
+from damagemap.fusion import load_views, points_from_depth, vote, vote_per_view
 from damagemap.scene import load_scene
 
 
@@ -33,7 +34,7 @@ def _face_normal(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarr
 def _probe_points(gt: dict, offset_m: float):
     """Per crack vertex away from the tips: the vertex, its normal, and points offset_m beside it."""
     lo, hi = (np.array(b) for b in gt["bounds"])
-    on, normals, beside, beside_n = [], [], [], []
+    on, normals, beside, beside_n, on_w = [], [], [], [], []
     for crack in gt["cracks"]:
         line, widths = np.array(crack["polyline"]), np.array(crack["widths_m"])
         n = _face_normal(line, lo, hi)
@@ -42,10 +43,11 @@ def _probe_points(gt: dict, offset_m: float):
         side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
         good = (widths >= 0.5 * widths.max()) & (np.abs(n).sum(1) == 1)
         on.append(line[good])
+        on_w.append(widths[good])
         normals.append(n[good])
         beside += [line[good] + s * offset_m * side[good] for s in (-1, 1)]
         beside_n += [n[good], n[good]]
-    on, normals = np.concatenate(on), np.concatenate(normals)
+    on, normals, on_w = np.concatenate(on), np.concatenate(normals), np.concatenate(on_w)
     beside, beside_n = np.concatenate(beside), np.concatenate(beside_n)
     # keep offset points that stay on a face and are away from every crack
     all_lines = np.concatenate([np.array(c["polyline"]) for c in gt["cracks"]])
@@ -53,20 +55,28 @@ def _probe_points(gt: dict, offset_m: float):
 
     clear = cKDTree(all_lines).query(beside)[0] > 0.75 * offset_m
     inside = np.all((beside >= lo - 1e-9) & (beside <= hi + 1e-9), axis=1)
-    return on, normals, beside[clear & inside], beside_n[clear & inside]
+    return on, normals, on_w, beside[clear & inside], beside_n[clear & inside]
 
 
 def test_true_masks_vote_on_and_beside_the_cracks(pier):
     gt = json.loads((pier / "gt.json").read_text())
     views = load_views(load_scene(pier), with_colors=False)
-    on, n_on, beside, n_beside = _probe_points(gt, 0.020)
+    on, n_on, width_on, beside, n_beside = _probe_points(gt, 0.020)
     assert len(on) > 100 and len(beside) > 100
     res_on = vote(on, n_on, views)
     res_beside = vote(beside, n_beside, views)
     seen_on, seen_beside = res_on.views > 0, res_beside.views > 0
-    # a 16-view rig leaves some face strips seen only at grazing angles (cut by min_cos)
+    # an 8-view rig leaves some face strips seen only at grazing angles (cut by min_cos)
     assert seen_on.mean() > 0.8 and seen_beside.mean() > 0.8
-    assert np.mean(res_on.prob[seen_on] > 0.5) > 0.95
+    # The masks are pixel coverage, so a crack narrower than a pixel in every view that sees it
+    # is < 0.5 everywhere. weight = cos / GSD is pixels per metre across the crack at worst-case
+    # foreshortening: keep the points whose crack spans >= 1 px in their best view (on tiny_pier
+    # 0.6-0.8 px gave 80 % > 0.5, 0.8-1 px 97 %, >= 1 px 100 %).
+    probs, weights = vote_per_view(on, n_on, views)
+    apparent_px = width_on * weights.max(axis=0)
+    resolved = seen_on & (apparent_px >= 1.0)
+    assert resolved.mean() > 0.5
+    assert np.mean(res_on.prob[resolved] > 0.5) > 0.95
     assert np.median(res_on.prob[seen_on]) > 0.8
     assert np.mean(res_beside.prob[seen_beside] < 0.05) > 0.95
 
