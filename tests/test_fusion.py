@@ -354,3 +354,14 @@ def test_distorted_cameras_fuse_and_vote_like_pinhole():
     res = vote(np.vstack([on, off]), up_normals(len(on) + len(off)), views)
     assert np.all(res.views == 3)
     assert np.allclose(res.prob[: len(on)], 1.0) and np.allclose(res.prob[len(on):], 0.0)
+
+
+def test_empty_inputs():
+    empty = ViewSet([], [], [], None, [])
+    res = vote(np.zeros((3, 3)), None, empty)
+    assert res.prob.tolist() == [0, 0, 0] and res.views.tolist() == [0, 0, 0]
+    assert vote_per_view(np.zeros((3, 3)), None, empty)[0].shape == (0, 3)
+    res = vote(np.zeros((0, 3)), np.zeros((0, 3)), plane_views(EYES3), keep_per_view=True)
+    assert res.prob.shape == (0,) and res.per_view.point.shape == (0,)
+    with pytest.raises(ValueError, match="normals must be"):
+        vote(np.zeros((2, 3)), np.zeros((3, 3)), plane_views(EYES3))
