@@ -1,0 +1,137 @@
+"""Library entry points of the segment stage (the CLI verbs call these).
+
+``segment_images(images, ...)`` -> list of (H, W) float32 crack probabilities in [0, 1], one per
+input image (path or array, see :func:`damagemap.segment.infer.as_rgb`), same size as it.
+``segment_folder(input, out, ...)`` writes ``out/<image stem>.png`` (8- or 16-bit probability,
+:func:`damagemap.scene.write_probability_png`) for a scene folder (the frames of its
+transforms.json) or a plain folder of images; all files appear together or none (staged_dir).
+``segment_eval(pred, true, ...)`` scores probability PNGs against true masks matched by stem.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Literal, Sequence
+
+import numpy as np
+
+from damagemap.errors import InputError
+
+Method = Literal["strnet", "classical"]
+_MODELS: dict = {}
+
+
+def _model(weights, device: str):
+    from damagemap.segment.infer import fuse_batchnorm
+    from damagemap.segment.weights import DEFAULT_WEIGHTS, load_model
+
+    path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+    key = (str(path.resolve()), path.stat().st_mtime_ns if path.exists() else 0, device)
+    if key not in _MODELS:
+        _MODELS.clear()
+        _MODELS[key] = fuse_batchnorm(load_model(path, device=device))
+    return _MODELS[key]
+
+
+def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: bool = False,
+                   method: Method = "strnet", device: str = "cpu", batch: int = 4, tile: int = 512,
+                   overlap: int = 64, threads: int | None = None,
+                   progress: Callable[[int], None] | None = None) -> list[np.ndarray]:
+    """Crack probability maps for ``images``; ``progress(1)`` is called after each image."""
+    from damagemap.segment.infer import as_rgb, predict_strnet
+
+    if method not in ("strnet", "classical"):
+        raise InputError(f"unknown method {method!r}; expected 'strnet' or 'classical'")
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+    model = _model(weights, device) if method == "strnet" else None
+    out = []
+    for i, image in enumerate(images):
+        rgb = as_rgb(image, name=str(image) if isinstance(image, (str, Path)) else f"image {i}")
+        if method == "strnet":
+            out.append(predict_strnet(model, rgb, tile=tile, overlap=overlap, batch=batch, tta=tta, device=device))
+        else:
+            from damagemap.segment.classical import classical_probability
+
+            out.append(classical_probability(rgb))
+        if progress:
+            progress(1)
+    return out
+
+
+def list_images(folder: str | Path) -> list[tuple[str, Path]]:
+    """(stem, path) of a scene folder's frames, or of the images in a plain folder (sorted)."""
+    from damagemap.segment.data import IMAGE_EXTS
+
+    folder = Path(folder)
+    if not folder.exists():
+        raise InputError("input folder not found", folder)
+    if folder.is_file():
+        return [(folder.stem, folder)]
+    if (folder / "transforms.json").exists():
+        from damagemap.scene import load_scene
+
+        return [(f.name, f.image_path) for f in load_scene(folder).frames]
+    base = folder / "images" if (folder / "images").is_dir() else folder
+    found = [(p.stem, p) for p in sorted(base.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_EXTS]
+    if not found:
+        raise InputError("no images (png, jpg, tif, bmp) in this folder", base)
+    return found
+
+
+def segment_folder(input: str | Path, out: str | Path | None = None, *, bits: int = 8,
+                   progress: Callable[[int], None] | None = None, **options) -> list[Path]:
+    """Write ``out/<stem>.png`` for every image of ``input`` (default ``out``: input/masks)."""
+    from damagemap.atomic import staged_dir
+    from damagemap.scene import write_probability_png
+
+    items = list_images(input)
+    out = Path(out) if out is not None else Path(input) / "masks"
+    written = []
+    with staged_dir(out) as stage:
+        for stem, path in items:
+            prob = segment_images([path], progress=None, **options)[0]
+            write_probability_png(stage / f"{stem}.png", prob, bits=bits)
+            written.append(out / f"{stem}.png")
+            if progress:
+                progress(1)
+    return written
+
+
+def read_masks(folder: str | Path, stems: list[str] | None = None) -> dict[str, np.ndarray]:
+    """{stem: (H, W) float32 0..1} of the PNGs of a folder (or its masks/ sub-folder)."""
+    from damagemap.scene import read_probability_png
+
+    folder = Path(folder)
+    if (folder / "masks").is_dir() and not any(folder.glob("*.png")):
+        folder = folder / "masks"
+    if not folder.is_dir():
+        raise InputError("mask folder not found", folder)
+    files = {p.stem: p for p in sorted(folder.glob("*.png"))}
+    if stems is not None:
+        files = {s: files[s] for s in stems if s in files}
+    if not files:
+        raise InputError("no PNG masks here", folder)
+    return {s: read_probability_png(p) for s, p in files.items()}
+
+
+def segment_eval(pred: str | Path, true: str | Path, *, threshold: float = 0.5, tol_px: float = 2.0,
+                 true_threshold: float = 0.5) -> dict:
+    """Scores of the probability PNGs in ``pred`` against the true masks in ``true`` (by stem);
+    true pixels are those >= ``true_threshold``. Adds ``names`` to :func:`metrics.evaluate`."""
+    from damagemap.segment.metrics import evaluate
+
+    preds = read_masks(pred)
+    trues = read_masks(true, stems=list(preds))
+    names = [s for s in preds if s in trues]
+    if not names:
+        raise InputError(f"no predicted mask has a true mask of the same name in {true}", pred)
+    for s in names:
+        if preds[s].shape != trues[s].shape:
+            raise InputError(f"{s}.png is {preds[s].shape[::-1]} but its true mask is {trues[s].shape[::-1]}", pred)
+    result = evaluate([preds[s] for s in names], [trues[s] >= true_threshold for s in names],
+                      threshold=threshold, tol_px=tol_px)
+    result["names"] = names
+    return result

@@ -1,0 +1,152 @@
+"""STRNet inference: any image -> (H, W) float32 crack probability in [0, 1], same size.
+
+Input handling (:func:`as_rgb`): (H, W) grey, (H, W, 1), (H, W, 3) RGB, (H, W, 4) RGBA (alpha
+dropped); uint8, uint16 (scaled by 1/65535) or float in 0..1; or a path read with
+:func:`damagemap.scene.read_image`. Images smaller than the network's stride or not a multiple
+of it are edge-padded and the output cropped back.
+
+Tiling: images larger than ``tile`` are cut into ``tile`` x ``tile`` windows overlapping by
+``overlap`` px; each window's probabilities are weighted by a separable ramp (1 in the middle,
+falling towards the window's inner edges) and the weighted mean is taken, so memory is bounded by
+``batch`` windows whatever the image size. TTA averages the probabilities of the 8 dihedral
+transforms (4 rotations x optional horizontal flip), each mapped back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from damagemap.errors import InputError
+
+DIHEDRAL = [(k, f) for f in (False, True) for k in range(4)]  # (quarter turns, flip first)
+
+
+def as_rgb(image, *, name: str = "image") -> np.ndarray:
+    """(H, W, 3) float32 RGB in 0..1 from an array or a path (see the module docstring)."""
+    from pathlib import Path
+
+    if isinstance(image, (str, Path)):
+        from damagemap.scene import read_image
+
+        arr = read_image(image)
+        name = str(image)
+    else:
+        arr = np.asarray(image)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[..., 0]
+    if arr.ndim == 2:
+        arr = np.repeat(arr[..., None], 3, axis=2)
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4) or arr.size == 0:
+        raise InputError(f"expected an (H, W), (H, W, 3) or (H, W, 4) image, got shape {arr.shape}", name)
+    arr = arr[..., :3]
+    if arr.dtype == np.uint8:
+        return arr.astype(np.float32) / 255.0
+    if arr.dtype == np.uint16:
+        return arr.astype(np.float32) / 65535.0
+    if np.issubdtype(arr.dtype, np.floating):
+        if not np.isfinite(arr).all():
+            raise InputError("image has non-finite values", name)
+        return np.clip(arr.astype(np.float32), 0.0, 1.0)
+    if arr.dtype == bool:
+        return arr.astype(np.float32)
+    raise InputError(f"unsupported pixel type {arr.dtype}", name)
+
+
+def _pad_to(x: np.ndarray, h: int, w: int) -> np.ndarray:
+    return np.pad(x, ((0, h - x.shape[0]), (0, w - x.shape[1]), (0, 0)), mode="edge")
+
+
+def _ramp(n: int, overlap: int, lo_edge: bool, hi_edge: bool) -> np.ndarray:
+    """1-D window weight: linear ramps of ``overlap`` px at inner edges, floor 1e-3."""
+    w = np.ones(n, np.float32)
+    r = np.linspace(1e-3, 1.0, overlap, dtype=np.float32) if overlap > 0 else None
+    if r is not None and not lo_edge:
+        w[:overlap] = r
+    if r is not None and not hi_edge:
+        w[-overlap:] = np.minimum(w[-overlap:], r[::-1])
+    return w
+
+
+def _starts(n: int, tile: int, step: int) -> list[int]:
+    if n <= tile:
+        return [0]
+    s = list(range(0, n - tile, step)) + [n - tile]
+    return sorted(set(s))
+
+
+def _forward(model, windows: list[np.ndarray], *, tta: bool, device: str) -> list[np.ndarray]:
+    """Probabilities (h, w) for equally sized (h, w, 3) windows, h, w multiples of the stride."""
+    import torch
+
+    x = torch.from_numpy(np.stack(windows).transpose(0, 3, 1, 2).copy()).to(device)
+    with torch.inference_mode():
+        if not tta:
+            p = torch.sigmoid(model(x))
+        else:
+            p = torch.zeros_like(x[:, :1])
+            for k, f in DIHEDRAL:
+                xt = torch.flip(x, dims=(3,)) if f else x
+                yt = torch.sigmoid(model(torch.rot90(xt, k, dims=(2, 3))))
+                yt = torch.rot90(yt, -k, dims=(2, 3))
+                p += torch.flip(yt, dims=(3,)) if f else yt
+            p /= len(DIHEDRAL)
+    return [a[0] for a in p.float().cpu().numpy()]
+
+
+def predict_strnet(model, rgb: np.ndarray, *, tile: int = 512, overlap: int = 64, batch: int = 4,
+                   tta: bool = False, device: str = "cpu") -> np.ndarray:
+    """(H, W) float32 probability for an (H, W, 3) float RGB image (tiled when larger than ``tile``).
+
+    TTA needs square windows (rotations), so with ``tta`` every window is padded to a square.
+    """
+    from damagemap.segment.model import STRIDE
+
+    if tile % STRIDE or tile < 2 * STRIDE or not 0 <= overlap < tile // 2:
+        raise ValueError(f"tile must be a multiple of {STRIDE} (>= {2 * STRIDE}) and 0 <= overlap < tile/2")
+    H, W = rgb.shape[:2]
+    up = lambda n: max(STRIDE * 2, -(-n // STRIDE) * STRIDE)  # noqa: E731
+    if H <= tile and W <= tile:
+        h, w = up(H), up(W)
+        if tta:
+            h = w = max(h, w)
+        return _forward(model, [_pad_to(rgb, h, w)], tta=tta, device=device)[0][:H, :W]
+    img = _pad_to(rgb, max(H, tile), max(W, tile))
+    Hp, Wp = img.shape[:2]
+    step = tile - overlap
+    ys, xs = _starts(Hp, tile, step), _starts(Wp, tile, step)
+    acc = np.zeros((Hp, Wp), np.float32)
+    wsum = np.zeros((Hp, Wp), np.float32)
+    jobs = [(y, x) for y in ys for x in xs]
+    for i in range(0, len(jobs), batch):
+        chunk = jobs[i:i + batch]
+        probs = _forward(model, [img[y:y + tile, x:x + tile] for y, x in chunk], tta=tta, device=device)
+        for (y, x), p in zip(chunk, probs):
+            wy = _ramp(tile, overlap, y == 0, y + tile >= Hp)
+            wx = _ramp(tile, overlap, x == 0, x + tile >= Wp)
+            wgt = wy[:, None] * wx[None, :]
+            acc[y:y + tile, x:x + tile] += p * wgt
+            wsum[y:y + tile, x:x + tile] += wgt
+    return (acc / np.maximum(wsum, 1e-6))[:H, :W]
+
+
+def fuse_batchnorm(model):
+    """Fold every eval-mode BatchNorm that follows a conv (our ``_conv_bn`` pairs) into the conv.
+
+    Returns the model (modified in place: call it on a model loaded for inference only).
+    """
+    import torch
+    from torch import nn
+
+    for module in model.modules():
+        if isinstance(module, nn.Sequential) and len(module) == 2 and isinstance(module[0], nn.Conv2d) \
+                and isinstance(module[1], nn.BatchNorm2d):
+            conv, bn = module[0], module[1]
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            with torch.no_grad():
+                conv.weight.mul_(scale.view(-1, 1, 1, 1))
+                bias = bn.bias - bn.running_mean * scale
+                if conv.bias is not None:
+                    bias = bias + conv.bias * scale
+                conv.bias = nn.Parameter(bias)
+            module[1] = nn.Identity()
+    return model

@@ -1,0 +1,167 @@
+"""STRNet training on CPU (or any torch device): labelled pairs + synthesised samples.
+
+``train_strnet(data, out, config=TrainConfig(...))``: ``data`` is a pair folder (images/,
+masks/; e.g. CrackForest) restricted to ``config.stems`` (e.g. "001-080"); ``config.textures``
+are pair or scene folders whose images become crack-free backgrounds for the synthesis trick
+(:mod:`damagemap.segment.data`). Every epoch (``steps_per_epoch`` steps) the exponential moving
+average of the weights is written to ``out`` (fp16, :mod:`damagemap.segment.weights`) and the
+full state to ``out`` + ".state" (fp32 + optimiser, for ``resume``), so a stopped run still
+leaves usable weights. Returns the per-epoch mean losses.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+
+@dataclass
+class TrainConfig:
+    """Options of :func:`train_strnet`."""
+
+    stems: str | None = None          # stem ranges of ``data`` to train on, e.g. "001-080"; None = all
+    textures: list[str] = field(default_factory=list)  # pair/scene folders for crack-free backgrounds
+    toy_seeds: str | None = None      # also render toy scenes (pier + wall) of these seeds as textures
+    epochs: int = 18                  # epochs; weights are written after each
+    steps_per_epoch: int = 25         # optimiser steps per epoch
+    batch: int = 8                    # samples per step
+    crop: int = 128                   # training window, px (multiple of 8)
+    lr: float = 2e-3                  # peak AdamW learning rate (cosine decay to 2 % after warm-up)
+    weight_decay: float = 1e-4
+    synth_fraction: float = 0.5       # share of synthesised samples
+    bce_weight: float = 0.5           # BCE term added to focal-Tversky
+    ema: float = 0.995                # EMA decay of the saved weights (0 = save raw weights)
+    threads: int = 1                  # torch CPU threads (1 is faster than 2 on a shared, busy CPU)
+    seed: int = 0
+    device: str = "cpu"
+    resume: bool = False              # continue from ``out``.state when it exists
+    init: str | None = None           # start from these weights (fine-tuning)
+
+
+def _build_sampler(data: Path, cfg: TrainConfig):
+    import numpy as np
+
+    from damagemap.segment import data as D
+
+    rng = np.random.default_rng(cfg.seed)
+    pairs = D.load_pairs(data, stems=D.parse_stems(cfg.stems))
+    backgrounds = [D.inpaint_cracks(i, l) for i, l in pairs]
+    backgrounds += D.texture_backgrounds(cfg.textures, rng=rng)
+    if cfg.toy_seeds:
+        backgrounds += toy_backgrounds(sorted(int(v) for v in D.parse_stems(cfg.toy_seeds)), rng=rng)
+    crops = D.crack_crops(pairs, size=96, per_image=6, rng=rng)
+    return D.Sampler(pairs, backgrounds, crops, size=cfg.crop, synth_fraction=cfg.synth_fraction,
+                     seed=cfg.seed + 1), len(pairs), len(backgrounds), len(crops)
+
+
+def toy_backgrounds(seeds: list[int], *, rng) -> list:
+    """Crack-free concrete backgrounds from toy scenes (:func:`damagemap.synth.make_scene`) of
+    ``seeds``, pier and wall, at two ground sampling distances; their cracks are inpainted away."""
+    import tempfile
+
+    from damagemap.segment import data as D
+    from damagemap.synth import make_scene
+
+    import numpy as np
+
+    cache = Path(tempfile.gettempdir()) / f"damagemap-strnet-toy-bg-{'-'.join(map(str, seeds))}.npz"
+    if cache.exists():  # rendering costs minutes on a busy CPU; the result is deterministic per seed
+        with np.load(cache) as z:
+            return [z[k] for k in sorted(z.files)]
+    out = []
+    with tempfile.TemporaryDirectory(prefix="strnet-toy-") as tmp:
+        for seed in seeds:
+            for kind, gsd in (("pier", 0.002), ("wall", 0.0015 if seed % 2 else 0.003)):
+                folder = make_scene(Path(tmp) / f"{kind}{seed}", kind=kind, seed=seed, views=6,
+                                    size=(480, 360), test_views=0, gsd_m=gsd)
+                out += D.texture_backgrounds([folder], rng=rng)
+    np.savez(cache, **{f"{i:04d}": a for i, a in enumerate(out)})
+    return out
+
+
+def _lr_at(step: int, total: int, peak: float) -> float:
+    warm = max(1, min(100, total // 20))
+    if step < warm:
+        return peak * (step + 1) / warm
+    t = (step - warm) / max(1, total - warm)
+    return peak * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
+
+
+def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | None = None,
+                 log: Callable[[str], None] | None = print,
+                 progress: Callable[[int], None] | None = None) -> list[float]:
+    import torch
+
+    from damagemap.segment.losses import segmentation_loss
+    from damagemap.segment.model import STRNet, count_parameters
+    from damagemap.segment.weights import load_model, save_weights
+
+    cfg = config or TrainConfig()
+    if cfg.crop % 8:
+        raise ValueError(f"crop must be a multiple of 8, got {cfg.crop}")
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out, state_path = Path(out), Path(str(out) + ".state")
+    sampler, n_pairs, n_bg, n_crops = _build_sampler(Path(data), cfg)
+    model = (load_model(cfg.init).train() if cfg.init else STRNet()).to(cfg.device)
+    ema = copy.deepcopy(model).eval()
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    total, start_epoch, history = cfg.epochs * cfg.steps_per_epoch, 0, []
+    if cfg.resume and state_path.exists():
+        st = torch.load(state_path, map_location=cfg.device, weights_only=True)
+        model.load_state_dict(st["model"]); ema.load_state_dict(st["ema"]); opt.load_state_dict(st["opt"])
+        start_epoch, history = int(st["epoch"]), list(st["history"])
+        sampler.rng = __import__("numpy").random.default_rng(cfg.seed + 1 + start_epoch)
+    if log:
+        log(f"STRNet {count_parameters(model):,} parameters; {n_pairs} labelled images, {n_bg} backgrounds, "
+            f"{n_crops} crack crops; {total} steps of {cfg.batch} x {cfg.crop}^2")
+    for epoch in range(start_epoch, cfg.epochs):
+        t0, losses = time.time(), []
+        model.train()
+        for s in range(cfg.steps_per_epoch):
+            step = epoch * cfg.steps_per_epoch + s
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(step, total, cfg.lr)
+            x, y = sampler.batch(cfg.batch)
+            x, y = torch.from_numpy(x).to(cfg.device), torch.from_numpy(y).to(cfg.device)
+            loss = segmentation_loss(model(x), y, bce_weight=cfg.bce_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+            if progress:
+                progress(1)
+            with torch.no_grad():
+                d = cfg.ema if cfg.ema and step > 50 else 0.0
+                for pe, pm in zip(ema.state_dict().values(), model.state_dict().values()):
+                    if pe.is_floating_point():
+                        pe.mul_(d).add_(pm.detach(), alpha=1 - d)
+                    else:
+                        pe.copy_(pm)
+        history.append(sum(losses) / len(losses))
+        meta = {"epoch": epoch + 1, "steps": (epoch + 1) * cfg.steps_per_epoch, "loss": history[-1],
+                "data": str(data), "config": asdict(cfg), "parameters": count_parameters(model)}
+        save_weights(ema if cfg.ema else model, out, meta=meta)
+        _save_state(state_path, model, ema, opt, epoch + 1, history)
+        if log:
+            log(f"epoch {epoch + 1}/{cfg.epochs} loss {history[-1]:.4f} ({time.time() - t0:.0f} s) -> {out}")
+    return history
+
+
+def _save_state(path: Path, model, ema, opt, epoch: int, history: list[float]) -> None:
+    import torch
+
+    from damagemap.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
+                    "epoch": epoch, "history": history}, tmp)
+
+
+def config_json(cfg: TrainConfig) -> str:
+    return json.dumps(asdict(cfg), sort_keys=True)

@@ -1,0 +1,61 @@
+"""STRNet weight files: ``{"format": "damagemap-strnet/1", "state_dict": {name: fp16 tensor},
+"meta": {...}}`` written with ``torch.save`` and read with ``torch.load(weights_only=True)`` (no
+pickled code runs). ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
+command in docs/segment.md); nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from damagemap.errors import InputError
+
+FORMAT = "damagemap-strnet/1"
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "strnet.pt"
+
+
+def save_weights(model, path: str | Path, *, meta: dict | None = None, half: bool = True) -> None:
+    """Write the model's state_dict (fp16 floats when ``half``) atomically."""
+    import torch
+
+    from damagemap.atomic import atomic_path
+
+    sd = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).cpu().clone()
+          for k, v in model.state_dict().items()}
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, "state_dict": sd, "meta": dict(meta or {})}, tmp)
+
+
+def load_model(path: str | Path | None = None, *, device: str = "cpu"):
+    """An eval-mode :class:`STRNet` on ``device`` from a weight file (default: the shipped one).
+
+    A missing, truncated, foreign or mismatched file raises InputError naming it.
+    """
+    import torch
+
+    from damagemap.segment.model import STRNet
+
+    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+    if not path.is_file():
+        raise InputError("weights file not found", path)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated zip, random bytes, pickled code: all unusable
+        raise InputError(f"not a readable weights file ({err.__class__.__name__})", path) from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT or not isinstance(blob.get("state_dict"), dict):
+        raise InputError(f"not a damagemap STRNet weights file (expected format {FORMAT})", path)
+    model = STRNet()
+    sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+    try:
+        model.load_state_dict(sd, strict=True)
+    except RuntimeError as err:
+        first = str(err).splitlines()[0]
+        raise InputError(f"weights do not fit this STRNet ({first})", path) from None
+    return model.eval().to(device)
+
+
+def weights_meta(path: str | Path | None = None) -> dict:
+    import torch
+
+    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+    return dict(torch.load(path, map_location="cpu", weights_only=True).get("meta", {}))

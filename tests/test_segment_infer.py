@@ -1,0 +1,226 @@
+"""Inference (tiling, TTA, odd inputs), metrics, classical baseline, folder I/O and the CLI verbs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from PIL import Image
+
+from damagemap.errors import InputError
+from damagemap.segment import DEFAULT_WEIGHTS, segment_images
+from damagemap.segment.infer import DIHEDRAL, _forward, as_rgb, fuse_batchnorm, predict_strnet
+from damagemap.segment.metrics import counts, evaluate, scores
+from damagemap.segment.model import STRNet
+
+torch.set_num_threads(1)
+
+
+def crack_image(h: int = 96, w: int = 128, *, seed: int = 0, width: int = 3):
+    """Grey noisy concrete with one dark diagonal crack of ``width`` px: (rgb uint8, truth bool)."""
+    rng = np.random.default_rng(seed)
+    img = rng.normal(150, 8, (h, w)).clip(0, 255)
+    yy, xx = np.mgrid[:h, :w]
+    truth = np.abs((yy - 0.5 * xx - h * 0.2)) < width / 2
+    img[truth] = 70
+    rgb = np.repeat(img[..., None], 3, axis=2).astype(np.uint8)
+    return rgb, truth
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    m = STRNet().eval()
+    if DEFAULT_WEIGHTS.exists():
+        from damagemap.segment.weights import load_model
+
+        m = load_model()
+    return m
+
+
+def test_shipped_weights_exist_and_are_small():
+    assert DEFAULT_WEIGHTS.exists()
+    assert DEFAULT_WEIGHTS.stat().st_size < 6_000_000
+
+
+def test_tta_is_the_mean_of_the_eight_transformed_passes(model):
+    rgb = as_rgb(crack_image(64, 64)[0])
+    got = predict_strnet(model, rgb, tta=True)
+    x = torch.from_numpy(rgb.transpose(2, 0, 1)[None].copy())
+    passes = []
+    with torch.no_grad():
+        for k, flip in DIHEDRAL:
+            xt = torch.flip(x, dims=(3,)) if flip else x
+            y = torch.rot90(torch.sigmoid(model(torch.rot90(xt, k, dims=(2, 3)))), -k, dims=(2, 3))
+            passes.append((torch.flip(y, dims=(3,)) if flip else y)[0, 0].numpy())
+    assert len(passes) == 8
+    np.testing.assert_allclose(got, np.mean(passes, axis=0), atol=1e-5)
+    plain = predict_strnet(model, rgb)
+    assert not np.allclose(got, plain, atol=1e-4)  # the transforms do change the answer
+
+
+def test_tiled_equals_untiled_within_tolerance(model):
+    rgb = as_rgb(crack_image(136, 200, seed=3)[0])
+    whole = predict_strnet(model, rgb, tile=256)
+    tiled = predict_strnet(model, rgb, tile=96, overlap=32, batch=3)
+    assert tiled.shape == whole.shape == (136, 200)
+    diff = np.abs(tiled - whole)
+    assert diff.mean() < 0.03, diff.mean()
+    assert np.mean(diff > 0.25) < 0.01
+
+
+def test_batchnorm_folding_keeps_the_output(model):
+    import copy
+
+    x = torch.rand(1, 3, 32, 48)
+    with torch.no_grad():
+        a = torch.sigmoid(model(x))
+        b = torch.sigmoid(fuse_batchnorm(copy.deepcopy(model))(x))
+    assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_grey_rgba_16bit_float_and_tiny_images(model):
+    rgb, _ = crack_image(40, 56)
+    grey = rgb[..., 0]
+    rgba = np.dstack([rgb, np.full(grey.shape, 255, np.uint8)])
+    p_rgb = segment_images([rgb])[0]
+    p_grey, p_rgba, p_16, p_f = segment_images([grey, rgba, grey.astype(np.uint16) * 257, grey / 255.0])
+    for p in (p_grey, p_rgba, p_16, p_f):
+        assert p.shape == (40, 56) and p.dtype == np.float32
+        np.testing.assert_allclose(p, p_rgb, atol=1e-5)
+    for shape in [(1, 1), (3, 5), (7, 9, 3), (9, 700, 3)]:
+        out = segment_images([np.full(shape, 120, np.uint8)])[0]
+        assert out.shape == shape[:2] and np.isfinite(out).all() and 0 <= out.min() <= out.max() <= 1
+
+
+@pytest.mark.parametrize("bad", [np.zeros((0, 5, 3), np.uint8), np.zeros((4, 4, 2), np.uint8),
+                                 np.full((8, 8), np.nan)])
+def test_bad_arrays_raise_input_error(bad):
+    with pytest.raises(InputError):
+        segment_images([bad])
+
+
+def test_metrics_by_hand():
+    true = np.zeros((10, 10), bool)
+    true[:, 4:6] = True                      # 20 crack pixels
+    pred = np.zeros_like(true)
+    pred[:, 5:7] = True                      # shifted by one pixel
+    c = counts(pred, true, tol_px=2)
+    s = scores(c)
+    assert (c["tp"], c["fp"], c["fn"]) == (10, 10, 10)
+    assert s.precision == s.recall == s.f1 == pytest.approx(0.5)
+    assert s.miou == pytest.approx(0.5 * (10 / 30 + 70 / 90))
+    assert s.f1_tol == pytest.approx(1.0)
+    far = np.zeros_like(true)
+    far[:, 9] = True                         # 3 px away from column 6... 4 px from column 5
+    assert scores(counts(far, true, tol_px=2)).f1_tol == pytest.approx(0.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000))
+def test_tolerant_scores_never_below_strict(seed):
+    rng = np.random.default_rng(seed)
+    true = rng.random((16, 16)) > 0.8
+    pred = rng.random((16, 16)) > 0.7
+    s = scores(counts(pred, true))
+    assert s.precision_tol >= s.precision - 1e-12 and s.recall_tol >= s.recall - 1e-12
+    assert 0 <= s.miou <= 1
+    same = scores(counts(true, true))
+    assert same.f1 == same.f1_tol == same.miou == 1.0
+
+
+def test_evaluate_finds_the_best_threshold():
+    true = np.zeros((20, 20), bool)
+    true[5:8] = True
+    prob = np.where(true, 0.72, 0.6).astype(np.float32)  # only thresholds in (0.6, 0.72] separate
+    r = evaluate([prob], [true], threshold=0.5)
+    assert r["overall"].precision == pytest.approx(60 / 400)
+    assert 0.6 < r["best_threshold"] <= 0.72 and r["best_f1"] == pytest.approx(1.0)
+
+
+def test_classical_baseline_finds_a_line_and_ignores_pores():
+    from damagemap.segment.classical import classical_probability
+
+    rgb, truth = crack_image(128, 160, width=3)
+    rng = np.random.default_rng(1)
+    img = rgb.astype(np.int32)
+    for y, x in rng.integers(4, 120, (25, 2)):  # dark pores, 3x3
+        if not truth[y - 3:y + 4, x - 3:x + 4].any():
+            img[y - 1:y + 2, x - 1:x + 2] = 70
+    prob = classical_probability(as_rgb(img.astype(np.uint8)))
+    s = scores(counts(prob >= 0.5, truth))
+    assert s.f1_tol > 0.85, s
+    assert segment_images([img.astype(np.uint8)], method="classical")[0].shape == truth.shape
+
+
+def test_strnet_segments_a_synthetic_crack():
+    rgb, truth = crack_image(128, 160, width=4, seed=2)
+    prob = segment_images([rgb])[0]
+    s = scores(counts(prob >= 0.5, truth))
+    assert s.f1_tol > 0.7, s
+
+
+def _folder(tmp_path, n=2):
+    d = tmp_path / "imgs"
+    d.mkdir()
+    truths = tmp_path / "true"
+    truths.mkdir()
+    for i in range(n):
+        rgb, t = crack_image(48, 64, seed=i)
+        Image.fromarray(rgb).save(d / f"v{i}.jpg" if i % 2 else d / f"v{i}.png")
+        Image.fromarray((t * 255).astype(np.uint8)).save(truths / f"v{i}.png")
+    return d, truths
+
+
+def test_segment_folder_and_eval_cli(tmp_path, capsys):
+    from damagemap.cli import main
+
+    d, truths = _folder(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["segment", str(d), "--out", str(tmp_path / "masks"), "--method", "classical"])
+    assert e.value.code == 0
+    files = sorted(p.name for p in (tmp_path / "masks").iterdir())
+    assert files == ["v0.png", "v1.png"]
+    assert np.asarray(Image.open(tmp_path / "masks" / "v1.png")).shape == (48, 64)
+    with pytest.raises(SystemExit) as e:
+        main(["segment-eval", str(tmp_path / "masks"), str(truths)])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "overall (2)" in out and "best threshold" in out
+
+
+def test_unreadable_image_exits_2_and_writes_nothing(tmp_path, capsys):
+    from damagemap.cli import main
+
+    d, _ = _folder(tmp_path)
+    (d / "v9.png").write_bytes(b"\x89PNG broken")
+    with pytest.raises(SystemExit) as e:
+        main(["segment", str(d), "--out", str(tmp_path / "masks"), "--method", "classical"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "v9.png" in err and len(err.strip().splitlines()) == 1
+    assert not any(p.suffix == ".png" for p in (tmp_path / "masks").rglob("*")) if (tmp_path / "masks").exists() else True
+
+
+def test_corrupt_weights_via_cli_exit_2(tmp_path):
+    from damagemap.cli import main
+
+    d, _ = _folder(tmp_path, n=1)
+    (tmp_path / "w.pt").write_bytes(b"garbage")
+    with pytest.raises(SystemExit) as e:
+        main(["segment", str(d), "--out", str(tmp_path / "m"), "--weights", str(tmp_path / "w.pt")])
+    assert e.value.code == 2
+
+
+def test_shipped_weights_on_crackforest_test_images(shared_dir):
+    from damagemap.scene import read_probability_png
+
+    cf = shared_dir / "data" / "crackforest"
+    stems = ["081", "090", "100", "110"]
+    probs = segment_images([cf / "images" / f"{s}.jpg" for s in stems])
+    trues = [read_probability_png(cf / "masks" / f"{s}.png") > 0.5 for s in stems]
+    r = evaluate(probs, trues, sweep=(0.5,))
+    assert r["overall"].f1_tol > 0.7, r["overall"]
+    assert r["overall"].f1 > 0.45, r["overall"]
