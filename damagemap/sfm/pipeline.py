@@ -3,8 +3,9 @@
 Steps: list and check the images -> SIFT features (one shared camera per image size; the model
 ``SIMPLE_RADIAL`` with COLMAP's focal guess 1.2 x max(w, h), or ``PINHOLE`` fixed by
 ``intrinsics``) -> matching (exhaustive up to ``exhaustive_max_images``, else sequential) ->
-incremental mapping (global mapping as a fallback when the incremental mapper leaves images
-out) -> undistortion when the camera has distortion -> optional ArUco marker scale and up
+global mapping (pycolmap's GLOMAP; incremental as a fallback) -> a final bundle adjustment ->
+undistortion when the camera has distortion (:mod:`damagemap.sfm.undistort`: same size and
+intrinsics, so masks of the original images stay aligned) -> optional ArUco marker scale and up
 (:mod:`damagemap.sfm.markers`) -> the scene folder: ``transforms.json`` (OpenGL camera-to-world,
 pixel-corner origin), ``images/`` (undistorted when needed), ``sparse.ply`` (SfM points, scene
 frame). Without markers the frame is in arbitrary "scene units" (``units`` absent,
@@ -209,7 +210,7 @@ def _global(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptio
     if opts.intrinsics is not None:
         o.mapper.bundle_adjustment.refine_focal_length = False
         o.mapper.bundle_adjustment.refine_extra_params = False
-    progress("mapping (global)", 0, n)
+    progress("mapping", 0, n)
     (work / "glob").mkdir(exist_ok=True)
     return pycolmap.global_mapping(db, folder, work / "glob", options=o)
 
@@ -243,15 +244,6 @@ def _refine(pycolmap, rec, opts: SfmOptions) -> None:
 
 def _best(recs: dict):
     return max(recs.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if recs else None
-
-
-def _undistort(pycolmap, rec, folder: Path, work: Path) -> tuple[Any, Path]:
-    """Undistorted images and PINHOLE model via pycolmap; returns (reconstruction, image folder)."""
-    model_dir, out_dir = work / "model", work / "undistorted"
-    model_dir.mkdir(exist_ok=True)
-    rec.write(model_dir)
-    pycolmap.undistort_images(out_dir, model_dir, folder, output_type="COLMAP")
-    return pycolmap.Reconstruction(out_dir / "sparse"), out_dir / "images"
 
 
 def _noop(stage: str, done: int, total: int) -> None:
@@ -291,12 +283,12 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
         progress("bundle adjustment", 1, 1)
         mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
         image_dir = folder
-        has_dist = any(c.model.name not in ("SIMPLE_PINHOLE", "PINHOLE") for c in rec.cameras.values())
-        if options.undistort and has_dist:
-            progress("undistorting", 0, 1)
-            rec, image_dir = _undistort(pycolmap, rec, folder, work)
-            progress("undistorting", 1, 1)
         poses = _poses_from_reconstruction(rec)
+        if options.undistort and any(c.has_distortion for c in poses.cameras):
+            from damagemap.sfm.undistort import undistort_folder
+
+            image_dir = work / "undistorted"
+            poses = undistort_folder(poses, folder, image_dir, progress=lambda d, t: progress("undistorting", d, t))
         result = SfmResult(poses, len(names), n_reg, float(mean_err), int(n_pts), mapper)
         if options.marker_size_m is not None:
             from damagemap.sfm.markers import apply_marker_scale

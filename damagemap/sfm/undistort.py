@@ -1,0 +1,59 @@
+"""Undistort images in place of their size and intrinsics, with damagemap's one camera model.
+
+``undistort_image(rgb, camera)`` returns the (H, W, C) image a PINHOLE camera with the same
+``width, height, fx, fy, cx, cy`` would have taken: each output pixel centre is mapped through
+:meth:`Camera.normalized_to_pixel` (which applies the OPENCV distortion) to the input image and
+sampled bilinearly (cv2.remap, whose pixel centres are at integers: damagemap pixels - 0.5).
+Keeping size and principal point (unlike COLMAP's undistorter, which crops a 480x360 image to
+479x359 and moves cx by 0.5 px) keeps masks and depth maps of the original images aligned.
+Pixels that map outside the input are black.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.cameras import Camera
+from damagemap.sfm.poses import PoseSet
+
+
+def pinhole(camera: Camera) -> Camera:
+    """The same camera without distortion."""
+    return replace(camera, model="PINHOLE", distortion=(0.0, 0.0, 0.0, 0.0))
+
+
+def undistort_image(rgb: np.ndarray, camera: Camera) -> np.ndarray:
+    """(H, W[, C]) image of ``camera`` -> the image of :func:`pinhole` (``camera``), same size."""
+    import cv2
+
+    if rgb.shape[:2] != (camera.height, camera.width):
+        raise ValueError(f"image is {rgb.shape[1]}x{rgb.shape[0]}, camera is {camera.width}x{camera.height}")
+    if not camera.has_distortion:
+        return rgb.copy()
+    uv = camera.pixel_centers().reshape(-1, 2)
+    xy = np.stack([(uv[:, 0] - camera.cx) / camera.fx, (uv[:, 1] - camera.cy) / camera.fy], axis=-1)
+    src = camera.normalized_to_pixel(xy).reshape(camera.height, camera.width, 2) - 0.5
+    return cv2.remap(rgb, src[..., 0].astype(np.float32), src[..., 1].astype(np.float32),
+                     interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def undistort_folder(poses: PoseSet, src_dir: Path, dst_dir: Path,
+                     progress: Callable[[int, int], None] | None = None) -> PoseSet:
+    """Undistort every image of ``poses`` from ``src_dir`` into ``dst_dir`` (same names)."""
+    from PIL import Image
+
+    from damagemap.scene import read_image
+
+    cams = []
+    for k, (cam, name) in enumerate(zip(poses.cameras, poses.names)):
+        out = dst_dir / name
+        out.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(undistort_image(read_image(src_dir / name), cam)).save(out, quality=95)
+        cams.append(pinhole(cam))
+        if progress:
+            progress(k + 1, len(poses.names))
+    return replace(poses, cameras=cams)
