@@ -281,3 +281,12 @@ def test_load_world_rebuilds_the_scene_exactly(tmp_path):
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(InputError, match="bad.json"):
         load_world(tmp_path / "bad.json")
+
+
+@pytest.mark.parametrize("kind", ["pier", "wall"])
+def test_markers_do_not_change_the_cracks(kind):
+    a = build(kind, seed=5, gsd_m=0.002, markers=False, crack_width_mm=(3.0, 9.0), n_cracks=None)
+    b = build(kind, seed=5, gsd_m=0.002, markers=True, crack_width_mm=(3.0, 9.0), n_cracks=None)
+    assert len(b.markers) >= 4 and not a.markers
+    for ca, cb in zip(a.cracks, b.cracks, strict=True):
+        assert np.array_equal(ca.points, cb.points) and np.array_equal(ca.widths_m, cb.widths_m)

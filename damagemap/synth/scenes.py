@@ -1,4 +1,4 @@
-"""The two toy scenes (``pier``, ``wall``), their camera rigs, and :func:`make_scene`.
+"""The two toy scenes (``pier``, ``wall``): geometry, cracks, markers and camera rigs.
 
 Frame: metres, z up, ground at z = 0 (see :mod:`damagemap.synth.geometry`).
 
@@ -7,7 +7,8 @@ Frame: metres, z up, ground at z = 0 (see :mod:`damagemap.synth.geometry`).
   markers are in view.
 - ``wall``: box ``[-1, 1] x [0, 0.15] x [0, 1.2]`` whose front face ``y = 0`` (face "-y") carries
   the cracks; cameras stand in front on a gently curved arc, heights cycling over three levels,
-  with small orientation jitter.
+  with small orientation jitter; markers (when asked) in a row along its foot, below the cracks.
+Cracks and cameras do not depend on ``markers`` (separate random streams).
 
 Intrinsics: ``fx = fy = 500 * W / 480`` px, principal point at the image centre. A camera stands
 ``gsd_m * fx`` metres from the surface it faces, so a fronto-parallel surface is ``gsd_m`` per
@@ -55,16 +56,18 @@ def build(kind: str, *, seed: int, gsd_m: float, markers: bool, crack_width_mm: 
     widths = (crack_width_mm[0] / 1000.0, crack_width_mm[1] / 1000.0)
     if kind == "pier":
         box = PIER
-        mk = ground_markers(n=5, radius_m=0.64, size_m=MARKER_SIZE_M, rng=rng) if markers else []
+        mk = (ground_markers(n=5, radius_m=0.64, size_m=MARKER_SIZE_M, rng=np.random.default_rng([seed, 4]))
+              if markers else [])
         region = StripRegion(0.0, box.perimeter, 0.10, 1.10, periodic=True)
         cracks = make_cracks(box, region, rng, n=6 if n_cracks is None else n_cracks, width_range_m=widths,
                              require_edge_crossing=True)
     elif kind == "wall":
         box = WALL
-        mk = wall_markers(centers_xz=[(-0.88, 0.16), (0.88, 0.16), (-0.88, 1.04), (0.88, 1.04)], y_face=0.0,
+        # a row of markers along the foot of the wall, below the band where cracks are drawn
+        mk = wall_markers(centers_xz=[(-0.8, 0.16), (-0.27, 0.16), (0.27, 0.16), (0.8, 0.16)], y_face=0.0,
                           size_m=MARKER_SIZE_M) if markers else []
         s0, s1 = box.face_s_range("-y")
-        region = StripRegion(s0 + 0.22, s1 - 0.22, 0.10, 1.10, periodic=False)
+        region = StripRegion(s0 + 0.22, s1 - 0.22, 0.27, 1.12, periodic=False)
         cracks = make_cracks(box, region, rng, n=5 if n_cracks is None else n_cracks, width_range_m=widths)
     else:
         raise ValueError(kind)
