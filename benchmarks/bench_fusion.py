@@ -5,7 +5,8 @@ Scenes: ``wall`` a 6 m x 3 m wall (plane z = 0) seen by V cameras of 480x360 px 
 3 m away (each view sees ~1/10 of it: what a bridge survey looks like). N points uniformly on the
 wall with normals +z; exact depth maps and a random probability mask per view. Each N is voted
 with the default fast path (Morton order + chunk x view culling) and with ``cull=False`` in the
-same run. Mpv/s = N x V / time (point-views offered per second). Peak memory: tracemalloc (numpy
+same run. Mpv/cpu_s = N x V / CPU seconds (point-views offered per CPU second; on the shared
+2-core machine wall time is several times CPU time). Peak memory: tracemalloc (numpy
 allocations made during the call) and the process's max RSS. ``--repeat k``: best of k runs.
 
     nice -n 10 .venv/bin/python benchmarks/bench_fusion.py --scene wall --points 1000000 4000000
@@ -131,13 +132,14 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
 
 
 def measure(fn):
+    """(result, wall s, CPU s of this process, tracemalloc peak bytes) of fn()."""
     tracemalloc.start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return out, dt, peak
+    return out, dt, cpu, peak
 
 
 def main() -> None:
@@ -159,31 +161,33 @@ def main() -> None:
     views, half = wall_views(args.views, scene=args.scene)
     kw = {} if args.chunk is None else {"chunk": args.chunk}
     print(f"scene {args.scene}, {len(views)} views of 480x360, chunk {kw.get('chunk', 'default')}")
-    print(f"{'points':>10} {'mode':>8} {'time_s':>8} {'Mpv/s':>7} {'seen/pt':>7} {'peak_MB':>8} {'maxrss_MB':>9}")
+    print(f"{'points':>10} {'mode':>8} {'wall_s':>7} {'cpu_s':>7} {'Mpv/cpu_s':>9} {'seen/pt':>7} {'peak_MB':>8} "
+          f"{'maxrss_MB':>9}")
     for n in args.points:
         rng = np.random.default_rng(1)
         pts = np.column_stack([rng.uniform(-half, half, n), rng.uniform(-1.5, 1.5, n), np.zeros(n)])
         nrm = np.tile(np.float32([0, 0, 1]), (n, 1))
         modes = [("fast", True)] + ([] if args.no_reference else [("no-cull", False)])
         results = {}
-        best: dict[str, float] = {}
-        for _ in range(args.repeat - 1):  # alternate the modes; report the best time of each
+        best: dict[str, tuple[float, float]] = {}
+        for _ in range(args.repeat - 1):  # alternate the modes; report the best CPU time of each
             for mode, cull in modes:
-                best[mode] = min(best.get(mode, math.inf), measure(lambda: vote(pts, nrm, views, cull=cull, **kw))[1])
+                _, dt, cpu, _ = measure(lambda: vote(pts, nrm, views, cull=cull, **kw))
+                best[mode] = min(best.get(mode, (math.inf, math.inf)), (cpu, dt))
         for mode, cull in modes:
-            res, dt, peak = measure(lambda: vote(pts, nrm, views, cull=cull, **kw))
-            dt = min(dt, best.get(mode, math.inf))
-            results[mode] = (res, dt)
+            res, dt, cpu, peak = measure(lambda: vote(pts, nrm, views, cull=cull, **kw))
+            cpu, dt = min((cpu, dt), best.get(mode, (math.inf, math.inf)))
+            results[mode] = (res, cpu)
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            print(f"{n:>10} {mode:>8} {dt:>8.2f} {n * len(views) / dt / 1e6:>7.2f} {res.views.mean():>7.1f} "
-                  f"{peak / 2**20:>8.0f} {rss:>9.0f}", flush=True)
+            print(f"{n:>10} {mode:>8} {dt:>7.2f} {cpu:>7.2f} {n * len(views) / cpu / 1e6:>9.2f} "
+                  f"{res.views.mean():>7.1f} {peak / 2**20:>8.0f} {rss:>9.0f}", flush=True)
         if len(results) == 2:
             (a, ta), (b, tb) = results["fast"], results["no-cull"]
             same = np.array_equal(a.views, b.views) and np.allclose(a.prob, b.prob, atol=1e-6)
-            print(f"{'':>10} speed-up of the fast path: {tb / ta:.2f}x, identical result: {same}")
+            print(f"{'':>10} CPU-time speed-up of the fast path: {tb / ta:.2f}x, identical result: {same}")
     if args.cloud:
-        cloud, dt, peak = measure(lambda: points_from_depth(views))
-        print(f"points_from_depth: {len(cloud)} points from {len(views)} views in {dt:.2f} s, "
+        cloud, dt, cpu, peak = measure(lambda: points_from_depth(views))
+        print(f"points_from_depth: {len(cloud)} points from {len(views)} views in {dt:.2f} s wall, {cpu:.2f} s CPU, "
               f"spacing {cloud.spacing_m * 1000:.2f} mm, peak {peak / 2**20:.0f} MB")
 
 

@@ -106,59 +106,79 @@ def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_c
     return pts[ok], normals[ok].astype(np.float32), colors
 
 
-def _reduce(keys: np.ndarray, sums: np.ndarray, counts: np.ndarray):
-    """Sum the rows of ``sums`` (M, C) and ``counts`` (M,) that share a voxel key (M, 3) int64.
-    Returns the unique keys (K, 3) ascending (lexicographic z, y, x), sums (K, C), counts (K,)."""
+def _reduce(keys: np.ndarray, pos: np.ndarray, attrs: np.ndarray, counts: np.ndarray):
+    """Sum the rows that share a voxel key: ``keys`` (M, 3) int32, ``pos`` (M, 3) float64 position
+    sums, ``attrs`` (M, 6) float32 normal + colour sums, ``counts`` (M,) int32. Returns the same
+    four arrays with one row per voxel, keys ascending (lexicographic z, y, x)."""
     if len(keys) == 0:
-        return keys, sums, counts
-    lo = keys.min(axis=0)
-    dims = keys.max(axis=0) - lo + 1
+        return keys, pos, attrs, counts
+    lo = keys.min(axis=0).astype(np.int64)
+    dims = keys.max(axis=0).astype(np.int64) - lo + 1
     if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0**62:
-        k = keys - lo
+        k = keys - lo  # int64
         linear = k[:, 0] + dims[0] * (k[:, 1] + dims[1] * k[:, 2])
+        del k
         _, first, inverse = np.unique(linear, return_index=True, return_inverse=True)
+        del linear
     else:  # extents beyond 2^62 voxels: slower row-wise unique
         _, first, inverse = np.unique(keys[:, ::-1], axis=0, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
-    out = np.stack([np.bincount(inverse, weights=sums[:, c], minlength=len(first)) for c in range(sums.shape[1])],
-                   axis=1)
-    return keys[first], out, np.bincount(inverse, weights=counts, minlength=len(first)).astype(np.int64)
+    k = len(first)
+
+    def summed(values: np.ndarray, dtype) -> np.ndarray:
+        out = np.empty((k, values.shape[1]), dtype)
+        for c in range(values.shape[1]):
+            out[:, c] = np.bincount(inverse, weights=values[:, c], minlength=k)
+        return out
+
+    return (keys[first], summed(pos, np.float64), summed(attrs, np.float32),
+            np.bincount(inverse, weights=counts, minlength=k).astype(np.int32))
 
 
 class _VoxelGrid:
-    """Running per-voxel sums of position (3), normal (3) and colour (3), merged in batches so
-    memory stays O(occupied voxels + one batch of samples)."""
+    """Running per-voxel sums of position (float64), normal and colour (float32), 64 bytes per
+    row. Samples are merged into the running set when they reach ``batch`` rows or half the
+    running set (amortised O(M log M) work), so memory stays O(occupied voxels + one batch)."""
 
     def __init__(self, voxel_m: float, batch: int = 500_000):
         if not voxel_m > 0:
             raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
         self.voxel_m, self.batch = voxel_m, batch
-        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.parts: list[tuple[np.ndarray, ...]] = []
         self.pending = 0
-        self.merged = (np.zeros((0, 3), np.int64), np.zeros((0, 9)), np.zeros(0, np.int64))
+        self.merged: tuple[np.ndarray, ...] = (np.zeros((0, 3), np.int32), np.zeros((0, 3)),
+                                               np.zeros((0, 6), np.float32), np.zeros(0, np.int32))
 
     def add(self, points: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> None:
-        keys = np.floor(points / self.voxel_m).astype(np.int64)
-        sums = np.concatenate([points, normals, colors], axis=1, dtype=np.float64)
-        self.parts.append((keys, sums, np.ones(len(points), np.int64)))
+        keys = np.floor(points / self.voxel_m)
+        if keys.size and np.abs(keys).max() >= 2**31:
+            raise ValueError(f"points span more than 2^31 voxels of {self.voxel_m} (choose a larger voxel_m)")
+        attrs = np.concatenate([normals, colors], axis=1, dtype=np.float32)
+        self.parts.append((keys.astype(np.int32), np.asarray(points, np.float64), attrs,
+                           np.ones(len(points), np.int32)))
         self.pending += len(points)
-        if self.pending >= self.batch:
+        if self.pending >= max(self.batch, len(self.merged[0]) // 2):
             self._flush()
 
     def _flush(self) -> None:
         parts = [self.merged] + self.parts
-        self.merged = _reduce(*(np.concatenate([p[k] for p in parts]) for k in range(3)))
-        self.parts, self.pending = [], 0
+        self.parts, self.merged = [], ()
+        columns = [np.concatenate([p[k] for p in parts]) for k in range(4)]
+        del parts  # keep only the concatenated copy alive while reducing
+        self.merged = _reduce(*columns)
+        self.pending = 0
 
     def means(self):
         """Mean positions (K, 3), unit mean normals (K, 3), mean colours (K, 3), counts (K,);
         voxels whose normals cancel (|mean| <= 1e-3) are dropped."""
         self._flush()
-        _, sums, counts = self.merged
-        mean = sums / np.maximum(counts, 1)[:, None]
-        length = np.linalg.norm(mean[:, 3:6], axis=1)
+        _, pos, attrs, counts = self.merged
+        self.merged = ()
+        n = np.maximum(counts, 1)[:, None]
+        normals = attrs[:, :3] / n
+        length = np.linalg.norm(normals, axis=1)
         ok = length > 1e-3
-        return mean[ok, :3], mean[ok, 3:6] / length[ok, None], mean[ok, 6:9], counts[ok]
+        return pos[ok] / n[ok], normals[ok] / length[ok, None], attrs[ok, 3:] / n[ok], counts[ok]
 
 
 def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, voxel_m: float):
