@@ -74,6 +74,9 @@ def test_colmap_binary_read_back_by_pycolmap(tmp_path: Path) -> None:
     (tmp_path / "theirs").mkdir()
     rec.write_text(str(tmp_path / "theirs"))
     assert_same_poses(poses, read_colmap_model(tmp_path / "theirs"), tol=1e-6)
+    (tmp_path / "theirs_bin").mkdir()
+    rec.write_binary(str(tmp_path / "theirs_bin"))  # COLMAP 3.12+ layout (with rigs.bin, frames.bin)
+    assert_same_poses(poses, read_colmap_model(tmp_path / "theirs_bin"), tol=1e-12)
 
 
 def test_colmap_malformed_files(tmp_path: Path) -> None:
