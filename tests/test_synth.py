@@ -290,3 +290,23 @@ def test_markers_do_not_change_the_cracks(kind):
     assert len(b.markers) >= 4 and not a.markers
     for ca, cb in zip(a.cracks, b.cracks, strict=True):
         assert np.array_equal(ca.points, cb.points) and np.array_equal(ca.widths_m, cb.widths_m)
+
+
+@pytest.mark.parametrize("kind, twice", [("pier", 0.95), ("wall", 0.7)])
+def test_tiny_fixture_rig_sees_every_crack_point_twice(kind, twice):
+    """The fixtures' 8 views (240x180, 4 mm/px) see all of every crack, most of it twice (the
+    wall's 8 views spread over 1.5 m, so the tops of its highest cracks are in one view only)."""
+    from damagemap.synth import cameras_for
+
+    spec = build(kind, seed=0, gsd_m=0.004, markers=False, crack_width_mm=(6.0, 12.0), n_cracks=None)
+    cams = cameras_for(kind, 8, size=(240, 180), gsd_m=0.004, seed=0, test=False)
+    for c in spec.cracks:
+        pts = c.points[::5]
+        count = np.zeros(len(pts))
+        for cam in cams:
+            uv, z = cam.project(pts)
+            inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+            o, d = cam.rays(uv)
+            count += inside & (np.abs(intersect(spec.world.box, 4.0, o, d).t - z) < 1e-6)
+        assert (count >= 1).mean() >= 0.99, f"crack {c.id}: {(count >= 1).mean():.2f} seen"
+        assert (count >= 2).mean() >= twice, f"crack {c.id}: {(count >= 2).mean():.2f} seen twice"

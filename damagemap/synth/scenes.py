@@ -93,7 +93,8 @@ def pier_rig(n: int, *, dist_m: float, rng: np.random.Generator, test: bool = Fa
     if test:
         rings = [(0.50, 0.30), (1.00, 0.80)][: 1 if n < 2 else 2]
     else:
-        rings = [mid] if n < 4 else [low, top] if n < 12 else [low, mid, top]
+        # below 12 views: low + mid (each point of every crack in >= 2 of 8 views; low + top: 11 %)
+        rings = [mid] if n < 4 else [low, mid] if n < 12 else [low, mid, top]
     counts = [n // len(rings) + (1 if i < n % len(rings) else 0) for i in range(len(rings))]
     poses = []
     for r, ((z_eye, z_target), m) in enumerate(zip(rings, counts)):
