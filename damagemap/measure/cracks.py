@@ -1,0 +1,291 @@
+"""Crack instances on a voted cloud, measured on their surface: length, width, orientation.
+
+Input: a :class:`~damagemap.fusion.DenseCloud` (N points, scene frame, metres in a metric scene),
+its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
+:class:`~damagemap.fusion.ViewSet` it was voted from. Output: a :class:`CrackSet`.
+
+1. **Instances**: points with ``prob >= low_threshold`` linked within ``cluster_radius``
+   (cKDTree pairs + connected components); a component is a crack instance when it holds a point
+   ``>= seed_threshold`` (hysteresis in 3-D).
+2. **Surface grid**: the instance and the cloud around it give one or two facets
+   (:mod:`damagemap.measure.surface`; two when the crack runs over an edge, the second unfolded
+   into the first's 2-D frame). A regular grid of ``grid_cell`` covers the instance (cells within
+   ``margin`` of its points); each cell is snapped along its facet normal onto the cloud (mean
+   offset of its 4 nearest cloud points) and dropped when no cloud point lies within 2 spacings.
+   The probability on the grid is **voted again** from the views (``fusion.vote`` on the grid
+   points with the facet normals), not rasterised from the sparse cloud.
+3. **2-D measurement** on that grid: :func:`damagemap.measure.trace2d.trace_cracks` (hysteresis,
+   skeleton graph, pruning, smoothed length with end correction, integrated and DT widths).
+   Only traces that contain instance points are kept.
+4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
+   record of the vote); ``width_uncertainty_m = sqrt(std_views^2 + cell^2 / 12)`` where
+   ``std_views`` is the spread of the per-view mean widths (each rescaled over the vertices that
+   view saw) and ``cell / sqrt(12)`` the grid quantisation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from damagemap.measure.params import MeasureParams, width_class
+from damagemap.measure.surface import Patch, fit_patch, orientation_deg
+from damagemap.measure.trace2d import Trace2D, cross_widths, tangents_of, trace_cracks
+
+
+@dataclass
+class Crack:
+    """One measured crack; lengths and widths in scene units (metres in a metric scene).
+
+    ``polyline`` (K, 3) the smoothed main path, end to end, in the scene frame;
+    ``width_profile_m`` (K,) the integrated width at each of its vertices; ``centroid`` /
+    ``normal`` (3,); ``orientation_deg`` in [0, 180) from horizontal in the first facet's plane;
+    ``faces`` the number of planar facets the main path runs over (1, or 2 over an edge).
+    ``mean_width_m`` / ``max_width_m`` are sub-cell (probability integrated across the crack),
+    ``mean_width_dt_m`` / ``max_width_dt_m`` the quantised ``2 x distance transform`` widths.
+    """
+
+    id: int
+    length_m: float
+    mean_width_m: float
+    max_width_m: float
+    width_uncertainty_m: float
+    orientation_deg: float
+    centroid: np.ndarray
+    normal: np.ndarray
+    polyline: np.ndarray
+    n_points: int
+    n_views: int
+    width_class: str
+    mean_width_dt_m: float
+    max_width_dt_m: float
+    width_profile_m: np.ndarray
+    faces: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: DESIGN.md's cracks.json keys plus the extras."""
+        out: dict[str, Any] = {}
+        for key, value in self.__dict__.items():
+            if isinstance(value, np.ndarray):
+                out[key] = np.asarray(value, dtype=np.float64).round(7).tolist()
+            elif isinstance(value, (np.floating, float)):
+                out[key] = float(value)
+            elif isinstance(value, (np.integer, int)):
+                out[key] = int(value)
+            else:
+                out[key] = value
+        return out
+
+
+@dataclass
+class CrackSet:
+    """``cracks`` sorted by decreasing length (ids 0, 1, ...); ``point_crack_id`` (N,) int32 the
+    crack of each cloud point, -1 for none."""
+
+    cracks: list[Crack]
+    point_crack_id: np.ndarray = field(repr=False)
+
+
+def find_instances(points: np.ndarray, prob: np.ndarray, *, radius: float, seed: float, low: float) -> list[np.ndarray]:
+    """Indices (into ``points``) of each crack instance (see the module docstring, step 1)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    cand = np.flatnonzero(np.asarray(prob) >= low)
+    if len(cand) == 0:
+        return []
+    pairs = cKDTree(points[cand]).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(cand), len(cand)))
+    _, labels = connected_components(graph, directed=False)
+    seeded = np.zeros(labels.max() + 1, bool)
+    seeded[labels[np.asarray(prob)[cand] >= seed]] = True
+    order = np.argsort(labels, kind="stable")
+    groups = np.split(cand[order], np.cumsum(np.bincount(labels))[:-1])
+    return [g for g, s in zip(groups, seeded) if s and len(g) >= 3]
+
+
+@dataclass
+class _Grid:
+    """Surface grid of one instance: (H, W) cells, ``uv0`` the (u, v) of cell [0, 0] (metres)."""
+
+    patch: Patch
+    cell: float
+    uv0: np.ndarray
+    shape: tuple[int, int]
+    flat: np.ndarray  # (M,) flat indices of the valid cells
+    points: np.ndarray  # (M, 3) their surface points
+    normals: np.ndarray  # (M, 3)
+
+    def cells_to_uv(self, rc: np.ndarray) -> np.ndarray:
+        """(K, 2) continuous (row, col) -> (K, 2) (u, v); rows run along v, columns along u."""
+        return self.uv0 + np.asarray(rc, dtype=np.float64)[:, ::-1] * self.cell
+
+    def uv_to_cells(self, uv: np.ndarray) -> np.ndarray:
+        return ((np.asarray(uv) - self.uv0) / self.cell)[:, ::-1]
+
+    def image(self, values: np.ndarray) -> np.ndarray:
+        img = np.zeros(self.shape[0] * self.shape[1])
+        img[self.flat] = values
+        return img.reshape(self.shape)
+
+
+def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing) -> _Grid | None:
+    near = cloud_tree.query_ball_point(inst_pts, r=margin)
+    idx = np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
+    patch = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
+    uv_inst = patch.to_2d(inst_pts)
+    lo = uv_inst.min(axis=0) - margin
+    hi = uv_inst.max(axis=0) + margin
+    nu, nv = (np.ceil((hi - lo) / cell).astype(int) + 1)
+    if nu * nv > 4_000_000:
+        return None
+    from scipy.spatial import cKDTree
+
+    uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+    d, _ = cKDTree(uv_inst).query(uv, distance_upper_bound=margin)
+    flat = np.flatnonzero(np.isfinite(d))
+    pts, nrm = patch.to_3d(uv[flat])
+    dist, nn = cloud_tree.query(pts, k=4, distance_upper_bound=3.0 * spacing)
+    ok = np.isfinite(dist[:, 0]) & (dist[:, 0] <= 2.0 * spacing)
+    flat, pts, nrm, nn, dist = flat[ok], pts[ok], nrm[ok], nn[ok], dist[ok]
+    valid = np.isfinite(dist)
+    safe = np.where(valid, nn, 0)
+    offs = np.einsum("mkj,mj->mk", cloud.points[safe] - pts[:, None, :], nrm)
+    offset = np.sum(np.where(valid, offs, 0.0), axis=1) / np.maximum(valid.sum(axis=1), 1)
+    pts = pts + np.clip(offset, -2 * spacing, 2 * spacing)[:, None] * nrm
+    return _Grid(patch, cell, lo, (int(nv), int(nu)), flat, pts, nrm)
+
+
+def _view_gsd(views, centre: np.ndarray) -> float:
+    gsd = []
+    for cam in views.cameras:
+        uv, z = cam.project(centre[None, :])
+        if z[0] > 0 and 0 <= uv[0, 0] < cam.width and 0 <= uv[0, 1] < cam.height:
+            gsd.append(float(cam.ground_sampling_distance(z)[0]))
+    return float(np.median(gsd)) if gsd else float("nan")
+
+
+def _width_spread(grid: _Grid, tr: Trace2D, per_view, fused: np.ndarray) -> tuple[float, int]:
+    """Std (cells) of per-view mean widths over the main path, and the number of views seeing it."""
+    path = tr.paths[0]
+    tan = tangents_of(path)
+    hw = float(np.max(tr.widths[0])) + 3.0
+    cells = np.clip(np.round(path).astype(int), 0, np.array(grid.shape) - 1)
+    vertex_flat = cells[:, 0] * grid.shape[1] + cells[:, 1]
+    lookup = np.full(grid.shape[0] * grid.shape[1], -1, np.int64)
+    lookup[grid.flat] = np.arange(len(grid.flat))
+    vertex_idx = lookup[vertex_flat]
+    means, seen_by = [], 0
+    for v in np.unique(per_view.view):
+        sel = per_view.view == v
+        vals = np.zeros(len(grid.flat))
+        vals[per_view.point[sel]] = per_view.prob[sel]
+        saw = np.zeros(len(grid.flat), bool)
+        saw[per_view.point[sel]] = True
+        vis = (vertex_idx >= 0) & saw[np.maximum(vertex_idx, 0)]
+        if vis.sum() == 0:
+            continue
+        seen_by += 1
+        if vis.mean() < 0.3:
+            continue
+        w_view = cross_widths(grid.image(vals), path[vis], tan[vis], hw)
+        ref = float(np.mean(tr.widths[0][vis]))
+        if ref > 0:
+            means.append(float(np.mean(w_view)) / ref * tr.mean_width)
+    return (float(np.std(means)) if len(means) >= 2 else 0.0), seen_by
+
+
+def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float):
+    from damagemap.fusion import vote
+
+    cell = params.grid_cell(spacing)
+    grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing)
+    if grid is None or len(grid.flat) == 0:
+        return None
+    res = vote(grid.points, grid.normals, views, keep_per_view=True)
+    img = grid.image(res.prob)
+    gsd = _view_gsd(views, cloud.points[inst].mean(axis=0))
+    gsd = gsd if np.isfinite(gsd) else spacing
+    blur = float(np.sqrt(gsd ** 2 / 4.0 + cell ** 2 / 6.0) / cell)
+    traces = trace_cracks(img, seed_threshold=params.seed_threshold, low_threshold=params.low_threshold,
+                          spur_length_factor=params.spur_length_factor, smooth_sigma=params.smooth_sigma_cells,
+                          blur_sigma=blur, min_length=params.min_length_m / cell)
+    rc = np.round(grid.uv_to_cells(grid.patch.to_2d(cloud.points[inst]))).astype(int)
+    inside = (rc >= 0).all(axis=1) & (rc < np.array(grid.shape)).all(axis=1)
+    rc = rc[inside]
+    best, best_hits = None, 0
+    for tr in traces:
+        hits = int(tr.mask[rc[:, 0], rc[:, 1]].sum())
+        if hits > best_hits:
+            best, best_hits = tr, hits
+    if best is None or best_hits < 0.2 * len(rc):
+        return None
+    std_cells, n_views = _width_spread(grid, best, res.per_view, res.prob)
+    return grid, best, std_cells, n_views
+
+
+def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n_views: int,
+              params: MeasureParams) -> Crack:
+    c = grid.cell
+    uv = grid.cells_to_uv(tr.paths[0])
+    poly, _ = grid.patch.to_3d(uv)
+    facets = grid.patch.facet_of(uv)
+    seg = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+    on = [float(seg[(facets[1:] == f) & (facets[:-1] == f)].sum()) for f in range(grid.patch.n_facets)]
+    faces = max(1, sum(x >= max(0.005, 5 * c) for x in on))
+    direction = poly[-1] - poly[0]
+    if np.linalg.norm(direction) < 1e-12 or len(poly) < 3:
+        direction = np.array([1.0, 0.0, 0.0])
+    else:
+        centred = poly - poly.mean(axis=0)
+        direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    f0 = facets == 0
+    normal = grid.patch.normals[0]
+    orient = orientation_deg(direction if f0.sum() < 3 else
+                             np.linalg.svd(poly[f0] - poly[f0].mean(axis=0), full_matrices=False)[2][0], normal)
+    max_w = tr.max_width(window=params.max_width_window_m / c) * c
+    return Crack(id=k, length_m=tr.length * c, mean_width_m=tr.mean_width * c, max_width_m=max_w,
+                 width_uncertainty_m=float(np.hypot(std_cells * c, c / np.sqrt(12.0))),
+                 orientation_deg=orient, centroid=cloud.points[inst].mean(axis=0), normal=normal,
+                 polyline=poly, n_points=int(len(inst)), n_views=int(n_views),
+                 width_class=width_class(max_w, params.width_thresholds_mm),
+                 mean_width_dt_m=tr.mean_width_dt * c, max_width_dt_m=tr.max_width_dt() * c,
+                 width_profile_m=tr.widths[0] * c, faces=int(faces))
+
+
+def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams(),
+                   progress: Callable[[int, int], None] | None = None) -> CrackSet:
+    """Find and measure every crack of a voted cloud (see the module docstring).
+
+    ``progress(done, total)`` is called after each instance. An empty cloud or one without any
+    point above ``seed_threshold`` gives zero cracks (no error).
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(cloud.points)
+    point_id = np.full(n, -1, np.int32)
+    prob = np.asarray(votes.prob, dtype=np.float64)
+    if n == 0 or not np.any(prob >= params.seed_threshold):
+        return CrackSet([], point_id)
+    spacing = float(cloud.spacing_m)
+    instances = find_instances(cloud.points, prob, radius=params.cluster_radius(spacing),
+                               seed=params.seed_threshold, low=params.low_threshold)
+    tree = cKDTree(cloud.points)
+    found = []
+    for i, inst in enumerate(instances):
+        out = _measure_instance(inst, cloud, votes, views, tree, params, spacing)
+        if out is not None:
+            found.append((inst, *out))
+        if progress is not None:
+            progress(i + 1, len(instances))
+    found.sort(key=lambda f: -f[2].length)
+    cracks = []
+    for k, (inst, grid, tr, std_cells, n_views) in enumerate(found):
+        cracks.append(_to_crack(k, inst, cloud, grid, tr, std_cells, n_views, params))
+        point_id[inst] = k
+    return CrackSet(cracks, point_id)

@@ -1,0 +1,50 @@
+"""Measurement settings and width classes.
+
+Width classes (``width_thresholds_mm``, default 0.1 / 0.2 / 0.3 / 0.4 mm: the EN 1992-1-1
+Table 7.1N limits 0.2 / 0.3 / 0.4 mm and the ACI 224R tolerable widths 0.10 ... 0.41 mm, see
+DESIGN.md) are named by their bounds in millimetres: ``"<=0.1 mm"``, ``"0.1-0.2 mm"``,
+``"0.2-0.3 mm"``, ``"0.3-0.4 mm"``, ``">0.4 mm"``; a crack's class is that of its max width.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MeasureParams:
+    """Settings of :func:`damagemap.measure.measure_cracks` (lengths in scene units, metres)."""
+
+    seed_threshold: float = 0.5  #: probability (0..1) a point / grid cell needs to seed a crack
+    low_threshold: float = 0.2  #: probability (0..1) to which a seeded crack grows (hysteresis)
+    cluster_radius_m: float | None = None  #: crack points closer than this join one instance; None: 3 x cloud spacing
+    min_length_m: float = 0.03  #: cracks shorter than this (m) are dropped
+    grid_cell_m: float | None = None  #: cell of the 2-D surface grid (m); None: spacing / 2, at least 0.25 mm
+    spur_length_factor: float = 2.0  #: end branches shorter than this x the local width are pruned (-)
+    smooth_sigma_cells: float = 1.5  #: Gaussian smoothing of skeleton paths along their arc (grid cells)
+    margin_m: float | None = None  #: grid reaches this far (m) from the instance's points; None: max(20 mm, 8 x spacing)
+    max_width_window_m: float = 0.005  #: the width profile is averaged over this arc (m) before taking its max
+    width_thresholds_mm: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)  #: width-class bounds (mm), increasing
+
+    def cluster_radius(self, spacing_m: float) -> float:
+        return float(self.cluster_radius_m) if self.cluster_radius_m else 3.0 * spacing_m
+
+    def grid_cell(self, spacing_m: float) -> float:
+        return float(self.grid_cell_m) if self.grid_cell_m else max(spacing_m / 2.0, 0.00025)
+
+    def margin(self, spacing_m: float) -> float:
+        return float(self.margin_m) if self.margin_m else max(0.02, 8.0 * spacing_m)
+
+
+def width_class(width_m: float, thresholds_mm: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)) -> str:
+    """Name of the class of a width in metres (see the module docstring)."""
+    mm = width_m * 1000.0
+    t = [float(x) for x in thresholds_mm]
+    if not t:
+        return "all"
+    if mm <= t[0]:
+        return f"<={t[0]:g} mm"
+    for lo, hi in zip(t[:-1], t[1:]):
+        if mm <= hi:
+            return f"{lo:g}-{hi:g} mm"
+    return f">{t[-1]:g} mm"

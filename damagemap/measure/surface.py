@@ -1,0 +1,179 @@
+"""A crack's surface patch: one or two planar facets and an isometric 2-D frame over them.
+
+Frames: points and normals are in the scene frame (metres in a metric scene). A :class:`Patch`
+maps 3-D points to 2-D surface coordinates ``(u, v)`` (metres) and back:
+
+- one facet: ``(u, v)`` are coordinates in the facet's plane, ``u`` horizontal
+  (``normalize(z x n)``), ``v`` up the plane;
+- two facets (a crack running over an edge of the structure): ``u`` runs along the planes'
+  intersection line, ``v >= 0`` is facet 0 (``v`` = distance from the line inside facet 0) and
+  ``v < 0`` is facet 1 *unfolded* about the line (``-v`` = distance inside facet 1). Unfolding is
+  an isometry of each facet, so lengths and widths measured in ``(u, v)`` are lengths and widths
+  on the surface, and every ``(u, v)`` maps back to a 3-D point on its own facet.
+
+Facets come from the normals of the crack points and the cloud points around them: if they split
+into two clusters more than ``min_angle_deg`` apart, each with at least ``min_share`` of the
+points and ``min_count`` points (a crack may reach only a few millimetres over an edge), two planes are fitted (PCA of each cluster's well-aligned points), else one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+@dataclass(frozen=True)
+class Patch:
+    """Planar facets of a crack and their 2-D frame (see the module docstring).
+
+    ``origin`` (3,); ``axes`` (2, 3): the ``u`` and ``v`` unit vectors of facet 0; ``normals``
+    (F, 3) unit facet normals (F = 1 or 2); ``v_axis1`` (3,) unit vector pointing into facet 1
+    away from the edge (only meaningful when F = 2).
+    """
+
+    origin: np.ndarray
+    axes: np.ndarray
+    normals: np.ndarray
+    v_axis1: np.ndarray
+
+    @property
+    def n_facets(self) -> int:
+        return len(self.normals)
+
+    def to_2d(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) points -> (N, 2) ``(u, v)`` metres (each point on its nearer facet)."""
+        d = np.asarray(points, dtype=np.float64) - self.origin
+        u = d @ self.axes[0]
+        v0 = d @ self.axes[1]
+        if self.n_facets == 1:
+            return np.stack([u, v0], axis=-1)
+        v1 = d @ self.v_axis1
+        return np.stack([u, np.where(v0 >= v1, v0, -v1)], axis=-1)
+
+    def facet_of(self, uv: np.ndarray) -> np.ndarray:
+        """(N,) int facet index of 2-D points."""
+        uv = np.asarray(uv, dtype=np.float64)
+        return (uv[:, 1] < 0).astype(np.int64) if self.n_facets == 2 else np.zeros(len(uv), np.int64)
+
+    def to_3d(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 2) ``(u, v)`` -> (N, 3) points on their facet and (N, 3) facet normals."""
+        uv = np.asarray(uv, dtype=np.float64)
+        face = self.facet_of(uv)
+        v_dir = np.where(face[:, None] == 1, self.v_axis1[None, :], self.axes[1][None, :])
+        pts = self.origin + uv[:, :1] * self.axes[0] + np.abs(uv[:, 1:2]) * v_dir
+        if self.n_facets == 1:
+            pts = self.origin + uv[:, :1] * self.axes[0] + uv[:, 1:2] * self.axes[1]
+        return pts, self.normals[face]
+
+
+def _plane(points: np.ndarray, normal_hint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane (centroid, unit normal oriented like ``normal_hint``)."""
+    c = points.mean(axis=0)
+    if len(points) < 3:
+        return c, _unit(normal_hint)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    n = vt[-1]
+    return c, n if n @ normal_hint >= 0 else -n
+
+
+def _two_means(normals: np.ndarray, iters: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Spherical 2-means of unit normals: labels (N,) and the two mean directions (2, 3)."""
+    mean = _unit(normals.mean(axis=0))
+    a = normals[np.argmin(normals @ mean)]
+    b = normals[np.argmin(normals @ a)]
+    centres = np.stack([a, b])
+    labels = np.zeros(len(normals), np.int64)
+    for _ in range(iters):
+        labels = np.argmax(normals @ centres.T, axis=1)
+        new = []
+        for k in range(2):
+            sel = normals[labels == k]
+            new.append(_unit(sel.sum(axis=0)) if len(sel) else centres[k])
+        centres = np.stack(new)
+    return labels, centres
+
+
+def _single(points: np.ndarray, normal_hint: np.ndarray) -> Patch:
+    c, n = _plane(points, normal_hint)
+    horiz = np.cross(UP, n)
+    if np.linalg.norm(horiz) < 1e-6:  # a horizontal facet: u along world x
+        horiz = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    horiz = _unit(horiz)
+    return Patch(origin=c, axes=np.stack([horiz, np.cross(n, horiz)]), normals=n[None, :],
+                 v_axis1=np.cross(n, horiz))
+
+
+def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarray | None = None,
+              min_angle_deg: float = 25.0, min_share: float = 0.02, min_count: int = 20,
+              align_deg: float = 15.0, min_crack_points: int = 3) -> Patch:
+    """Fit one or two facets to (N, 3) points with (N, 3) normals (see the module docstring).
+
+    Two facets need two normal clusters ``min_angle_deg`` apart, each with ``min_count`` points
+    within ``align_deg`` of its mean normal (and ``min_share`` of all points); with
+    ``crack_points`` (M, 3) each facet must also hold ``min_crack_points`` of them (a ground or
+    side plane next to a one-face crack is not a facet of it), and facet 0 is the one holding more.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    length = np.linalg.norm(nrm, axis=1)
+    ok = np.isfinite(length) & (length > 0)
+    points, nrm = points[ok], nrm[ok] / length[ok, None]
+    hint = _unit(nrm.mean(axis=0)) if len(nrm) else UP
+    if len(points) < 6:
+        return _single(points, hint)
+    labels, centres = _two_means(nrm)
+    share = np.bincount(labels, minlength=2) / len(labels)
+    angle = math.degrees(math.acos(float(np.clip(centres[0] @ centres[1], -1.0, 1.0))))
+    cos_tol = math.cos(math.radians(align_deg))
+    aligned = [(labels == k) & (nrm @ centres[k] >= cos_tol) for k in range(2)]
+    if angle < min_angle_deg or share.min() < min_share or min(int(a.sum()) for a in aligned) < min_count:
+        return _single(points, hint)
+    planes = [_plane(points[aligned[k]], centres[k]) for k in range(2)]
+    patch = _two_facets(planes, points, labels)
+    if patch is None:
+        return _single(points, hint)
+    if crack_points is not None:
+        counts = np.bincount(patch.facet_of(patch.to_2d(crack_points)), minlength=2)
+        if counts.min() < min_crack_points:
+            keep = int(np.argmax(counts))
+            return _single(points[aligned[keep]], planes[keep][1])
+        if counts[1] > counts[0]:
+            patch = _two_facets(planes[::-1], points, 1 - labels)
+    return patch
+
+
+def _two_facets(planes, points, labels) -> Patch | None:
+    (c0, n0), (c1, n1) = planes
+    d = np.cross(n0, n1)
+    if np.linalg.norm(d) < 1e-6:
+        return None
+    d = _unit(d)
+    a = np.stack([n0, n1, d])
+    origin = np.linalg.solve(a, np.array([n0 @ c0, n1 @ c1, d @ (0.5 * (c0 + c1))]))
+    v0, v1 = np.cross(n0, d), np.cross(n1, d)
+    if np.sum((points[labels == 0] - origin) @ v0) < 0:
+        v0 = -v0
+    if np.sum((points[labels == 1] - origin) @ v1) < 0:
+        v1 = -v1
+    return Patch(origin=origin, axes=np.stack([d, v0]), normals=np.stack([n0, n1]), v_axis1=v1)
+
+
+def orientation_deg(direction: np.ndarray, normal: np.ndarray) -> float:
+    """Angle in [0, 180) of a 3-D ``direction`` in the plane of ``normal`` from horizontal
+    (world +z is up); a horizontal facet measures from world +x."""
+    n = _unit(np.asarray(normal, dtype=np.float64))
+    horiz = np.cross(UP, n)
+    if np.linalg.norm(horiz) < 1e-6:
+        horiz = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    horiz = _unit(horiz)
+    up = np.cross(n, horiz)
+    ang = math.degrees(math.atan2(float(direction @ up), float(direction @ horiz)))
+    return ang % 180.0

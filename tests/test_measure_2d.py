@@ -1,0 +1,160 @@
+"""2-D measurement kernels on hand-made probability images (damagemap.measure.trace2d).
+
+Images are area-coverage renderings: each cell holds the exact fraction of its area inside the
+crack (supersampled), the probability a perfect segmenter would give. Coordinates: (row, col),
+cell centres at integers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from damagemap.measure.trace2d import cross_widths, smooth_path, trace_cracks
+
+
+def render_band(shape, polyline, widths, *, ss: int = 8) -> np.ndarray:
+    """Area coverage (H, W) of a band of full width ``widths`` (per vertex, cells) around a
+    ``(K, 2)`` polyline, with blunt (square) ends. Distances to the polyline come from a dense
+    resampling of it (0.02-cell steps)."""
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(polyline, dtype=np.float64)
+    w = np.broadcast_to(np.asarray(widths, dtype=np.float64), (len(p),))
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    s = np.linspace(0.0, arc[-1], int(arc[-1] / 0.02) + 2)
+    dense = np.stack([np.interp(s, arc, p[:, 0]), np.interp(s, arc, p[:, 1])], axis=-1)
+    w_dense = np.interp(s, arc, w)
+    lo = np.maximum(np.floor(p.min(axis=0) - w.max()) - 2, 0).astype(int)
+    hi = np.minimum(np.ceil(p.max(axis=0) + w.max()) + 3, shape).astype(int)
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    rr = (np.arange(lo[0], hi[0])[:, None] + off).ravel()
+    cc = (np.arange(lo[1], hi[1])[:, None] + off).ravel()
+    q = np.stack(np.meshgrid(rr, cc, indexing="ij"), axis=-1).reshape(-1, 2)
+    dist, idx = cKDTree(dense).query(q, distance_upper_bound=w.max())
+    inside = dist <= 0.5 * w_dense[np.minimum(idx, len(s) - 1)]
+    t0 = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    t1 = (p[-1] - p[-2]) / np.linalg.norm(p[-1] - p[-2])
+    inside &= ((q - p[0]) @ t0 >= 0) & ((q - p[-1]) @ t1 <= 0)
+    cov = inside.reshape(hi[0] - lo[0], ss, hi[1] - lo[1], ss).mean(axis=(1, 3))
+    out = np.zeros(shape)
+    out[lo[0]:hi[0], lo[1]:hi[1]] = cov
+    return out
+
+
+def test_straight_3px_crack_100px():
+    img = np.zeros((60, 130))
+    img[29:32, 10:110] = 1.0  # 3 cells wide, cells 10..109: ends at 9.5 and 109.5
+    (tr,) = trace_cracks(img)
+    assert tr.length == pytest.approx(100.0, rel=0.01)
+    assert tr.mean_width == pytest.approx(3.0, abs=0.1)
+    assert tr.mean_width_dt == pytest.approx(3.0, abs=0.1)  # 2 * DT - 1 is exact for odd widths
+    assert len(tr.paths) == 1
+
+
+def _pixel_count_lengths(img):
+    """The two naive lengths of the raw skeleton: pixel count and 8-connected step sum."""
+    import skan
+    from skimage.morphology import skeletonize
+
+    skel = skeletonize(img >= 0.2)
+    steps = float(skan.summarize(skan.Skeleton(skel), separator="_")["branch_distance"].sum())
+    return float(skel.sum()), steps
+
+
+@pytest.mark.parametrize("radius", [40.0, 80.0])
+def test_quarter_circle_length(radius):
+    th = np.linspace(0.0, math.pi / 2, 600)
+    arc = np.stack([radius + 10 - radius * np.sin(th), 10 + radius * np.cos(th)], axis=-1)
+    img = render_band((int(radius) + 20, int(radius) + 20), arc, 3.0)
+    (tr,) = trace_cracks(img)
+    true = math.pi * radius / 2
+    err = abs(tr.length - true) / true
+    assert err < 0.01
+    count, steps = _pixel_count_lengths(img)
+    assert abs(count - true) / true > 3 * err  # pixel count: diagonals counted as 1
+    assert abs(steps - true) / true > err  # 8-connected steps: stair-casing
+    assert tr.mean_width == pytest.approx(3.0, abs=0.1)
+
+
+def test_tapering_width_profile_follows():
+    line = np.array([[40.0, 10.0], [40.0, 130.0]])
+    img = render_band((80, 140), line, [6.0, 1.5], ss=16)
+    (tr,) = trace_cracks(img)
+    path, w = tr.paths[0], tr.widths[0]
+    col = path[:, 1]
+    expected = 6.0 + (1.5 - 6.0) * (col - 10.0) / 120.0
+    body = (col > 20) & (col < 120)
+    assert np.max(np.abs(w[body] - expected[body])) < 0.2
+    assert tr.length == pytest.approx(120.0, rel=0.01)
+    assert tr.mean_width == pytest.approx(3.75, abs=0.1)
+
+
+def test_y_crack_sums_branches_and_prunes_noise_spurs():
+    junction = np.array([60.0, 60.0])
+    ends = [np.array([60.0, 5.0]), np.array([10.0, 110.0]), np.array([110.0, 110.0])]
+    img = np.zeros((120, 120))
+    for e in ends:
+        img = np.maximum(img, render_band(img.shape, np.stack([junction, e]), 3.0))
+    rng = np.random.default_rng(3)
+    for c in rng.integers(15, 50, size=4):  # 2x2 bumps stuck to the trunk's side (rows 59..61)
+        img[57:59, c:c + 2] = 1.0
+    (tr,) = trace_cracks(img)
+    true = sum(float(np.linalg.norm(e - junction)) for e in ends)
+    assert len(tr.paths) == 2  # main path + one branch: no spur survived
+    assert tr.length == pytest.approx(true, rel=0.02)
+    assert tr.mean_width == pytest.approx(3.0, abs=0.25)
+
+
+def test_empty_and_faint_inputs_give_no_crack():
+    assert trace_cracks(np.zeros((50, 50))) == []
+    assert trace_cracks(np.full((50, 50), 0.3)) == []  # nothing reaches the seed threshold
+    assert trace_cracks(np.zeros((0, 0))) == []
+
+
+def test_one_pixel_wide_crack():
+    img = render_band((60, 120), np.array([[30.0, 10.0], [30.0, 110.0]]), 1.0)
+    (tr,) = trace_cracks(img)
+    assert np.isfinite(tr.length) and np.isfinite(tr.mean_width)
+    assert tr.length == pytest.approx(100.0, rel=0.01)
+    assert tr.mean_width == pytest.approx(1.0, abs=0.1)
+
+
+def test_smoothing_keeps_a_straight_path_straight():
+    raw = np.stack([np.full(50, 3.0), np.arange(50.0)], axis=-1)
+    sm = smooth_path(raw, 3.0)
+    assert np.allclose(sm[:, 0], 3.0)
+    assert sm[0, 1] == 0.0 and sm[-1, 1] == 49.0
+
+
+@settings(max_examples=15, deadline=None)
+@given(width=st.floats(0.8, 6.0), angle=st.floats(0.0, math.pi), offset=st.floats(-0.5, 0.5))
+def test_cross_section_integral_is_the_width(width, angle, offset):
+    """Averaged along the band (one cross-section of a bilinear image aliases by up to ~10 % for
+    a 1-cell band; its mean along the band does not)."""
+    t = np.array([math.sin(angle), math.cos(angle)])
+    c = np.array([30.0 + offset, 30.0 - offset])
+    img = render_band((60, 60), np.stack([c - 15 * t, c + 15 * t]), width, ss=16)
+    centres = c + np.linspace(-10, 10, 81)[:, None] * t
+    w = cross_widths(img, centres, np.tile(t, (81, 1)), width / 2 + 3)
+    assert np.mean(w) == pytest.approx(width, abs=2 / 16 + 0.02)  # 2 / ss: the renderer's quantisation
+    assert np.all(np.abs(w - width) < 0.15 * width + 0.1)
+
+
+@settings(max_examples=8, deadline=None)
+@given(angle=st.floats(0.0, math.pi), length=st.floats(40.0, 70.0), width=st.floats(1.5, 4.0))
+def test_scaling_the_image_scales_length_and_width(angle, length, width):
+    t = np.array([math.sin(angle), math.cos(angle)])
+    out = []
+    for k in (1, 2):
+        c = np.array([40.0, 40.0]) * k
+        img = render_band((80 * k, 80 * k), np.stack([c - k * length / 2 * t, c + k * length / 2 * t]), k * width)
+        (tr,) = trace_cracks(img)
+        out.append((tr.length, tr.mean_width))
+    assert out[1][0] / out[0][0] == pytest.approx(2.0, rel=0.02)
+    assert out[1][1] / out[0][1] == pytest.approx(2.0, rel=0.04)
+    assert out[0][0] == pytest.approx(length, rel=0.02)
