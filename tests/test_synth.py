@@ -310,3 +310,36 @@ def test_tiny_fixture_rig_sees_every_crack_point_twice(kind, twice):
             count += inside & (np.abs(intersect(spec.world.box, 4.0, o, d).t - z) < 1e-6)
         assert (count >= 1).mean() >= 0.99, f"crack {c.id}: {(count >= 1).mean():.2f} seen"
         assert (count >= 2).mean() >= twice, f"crack {c.id}: {(count >= 2).mean():.2f} seen twice"
+
+
+def test_rewriting_a_folder_leaves_no_stale_frames(tmp_path):
+    kw = dict(kind="pier", size=(64, 48), gsd_m=0.02, crack_width_mm=(20.0, 40.0))
+    out = make_scene(tmp_path / "s", views=4, test_views=2, **kw)
+    assert (out / "images/0003.png").exists() and (out / "test/depth/0001.npy").exists()
+    make_scene(out, views=2, test_views=0, **kw)
+    assert sorted(p.name for p in (out / "images").iterdir()) == ["0000.png", "0001.png"]
+    assert sorted(p.name for p in (out / "depth").iterdir()) == ["0000.npy", "0001.npy"]
+    assert not (out / "test" / "transforms.json").exists() and not list((out / "test").rglob("*.png"))
+    assert not list(out.glob(".staging-*"))
+    assert len(load_scene(out).frames) == 2
+
+
+def test_a_failed_run_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    import damagemap.synth.make as make
+
+    kw = dict(kind="wall", size=(64, 48), gsd_m=0.02, crack_width_mm=(20.0, 40.0), test_views=0)
+    out = make_scene(tmp_path / "s", views=2, seed=1, **kw)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    original, calls = make.render_view, []
+
+    def failing(*args, **kwargs):  # the second view of the new run fails
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("disk full")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(make, "render_view", failing)
+    with pytest.raises(RuntimeError, match="disk full"):
+        make_scene(out, views=3, seed=2, **kw)
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before

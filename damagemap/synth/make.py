@@ -1,6 +1,7 @@
 """``make_scene``: write a toy scene folder with exact ground truth (see the package docstring).
 
-Output layout (every file written atomically):
+Output layout (rendered into a staging folder and moved in only when everything succeeded; frame
+files of an earlier, larger scene in the same folder are removed):
 ``transforms.json`` (PINHOLE, shared intrinsics, OpenGL camera-to-world, ``units="m"``,
 ``scale_source="given"``), ``images/0000.png`` (RGB 8-bit), ``masks/0000.png`` (8-bit crack
 coverage), ``depth/0000.npy`` (float32 z-depth in metres, NaN = sky), ``test/`` (the same layout
@@ -15,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from damagemap.atomic import atomic_path, write_json
+from damagemap.atomic import atomic_path, staged_dir, write_json
 from damagemap.cameras import Camera
 from damagemap.errors import InputError
 from damagemap.scene import write_image, write_probability_png, write_transforms
@@ -40,6 +41,20 @@ def _check(kind: str, views: int, size: tuple[int, int], test_views: int, gsd_m:
         raise InputError(f"crack_width_mm must be 0 < min <= max < 100, got {crack_width_mm}", out)
     if supersample < 1:
         raise InputError(f"supersample must be >= 1, got {supersample}", out)
+
+
+def _remove_stale_frames(out: Path, written: set[Path]) -> None:
+    """Delete frame files (``NNNN.png`` / ``NNNN.npy`` in images/, masks/, depth/, also under
+    test/) left by an earlier, larger scene in ``out`` and not written this time."""
+    import re
+
+    pattern = re.compile(r"\d{4}\.(png|npy)")
+    for sub in ("images", "masks", "depth", "test/images", "test/masks", "test/depth"):
+        for f in (out / sub).glob("*") if (out / sub).is_dir() else []:
+            if pattern.fullmatch(f.name) and f.relative_to(out) not in written:
+                f.unlink()
+    if "test/transforms.json" not in {str(p) for p in written} and (out / "test" / "transforms.json").exists():
+        (out / "test" / "transforms.json").unlink()
 
 
 def write_views(folder: Path, world: World, cameras: list[Camera], *, supersample: int,
@@ -119,14 +134,16 @@ def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed:
         raise InputError(str(err), out) from None
     train = cameras_for(kind, views, size=size, gsd_m=gsd_m, seed=seed, test=False)
     test = cameras_for(kind, test_views, size=size, gsd_m=gsd_m, seed=seed, test=True)
-    out.mkdir(parents=True, exist_ok=True)
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):  # (N, 3) @ (3, 3) products: threads only cost
-        write_views(out, spec.world, train, supersample=supersample, progress=progress)
-        if test:
-            write_views(out / "test", spec.world, test, supersample=supersample, progress=progress)
     params = {"views": views, "test_views": test_views, "markers": markers, "crack_width_mm": list(crack_width_mm),
               "n_cracks": n_cracks, "supersample": supersample}
-    write_json(out / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size, params=params))
+    # everything is rendered into a staging folder and moved in only when all of it succeeded
+    with staged_dir(out) as stage, threadpool_limits(limits=1, user_api="blas"):  # BLAS threads only cost here
+        write_views(stage, spec.world, train, supersample=supersample, progress=progress)
+        if test:
+            write_views(stage / "test", spec.world, test, supersample=supersample, progress=progress)
+        write_json(stage / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size, params=params))
+        written = {p.relative_to(stage) for p in stage.rglob("*") if p.is_file()}
+    _remove_stale_frames(out, written)
     return out
