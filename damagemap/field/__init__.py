@@ -10,7 +10,7 @@ Public API (torch is imported only when these are called):
 Module map: encodings (hash grid, SH, contraction), attention, networks (proposal nets, DANN-A/B),
 sampling (bins, PDF resampling), rendering (volume rendering), losses (+ metrics), model (the
 whole field), frame (scene <-> field similarity, scene analysis), config (presets), checkpoint
-(run folder I/O), trainer, render.
+(run folder I/O), trainer, inference (render, render_depth_maps).
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ def train(*args, **kwargs):
 
 
 def render(*args, **kwargs):
-    from damagemap.field.render import render as _render
+    from damagemap.field.inference import render as _render
 
     return _render(*args, **kwargs)
 
 
 def render_depth_maps(*args, **kwargs):
-    from damagemap.field.render import render_depth_maps as _rdm
+    from damagemap.field.inference import render_depth_maps as _rdm
 
     return _rdm(*args, **kwargs)

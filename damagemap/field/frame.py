@@ -105,9 +105,8 @@ def analyse_scene(scene, images: list[np.ndarray], *, stride: int = 8, max_views
         d_all = np.concatenate(dists)
         gsd, near, far = float(np.median(np.concatenate(gsds))), float(np.percentile(d_all, 1)), float(np.percentile(d_all, 99))
         source = "depth maps"
-        inside = np.all(np.abs(pts_all - 0.5 * (lo + hi)) <= 0.5 * (hi - lo) + 1e-9, axis=1).mean()
-        bounded = hit_all and inside > 0.97
-        if bounded:  # the whole surface, not 90 % of it, must fit
+        bounded = hit_all  # every sampled pixel sees a surface: no background to model
+        if bounded:  # then the whole surface, not 90 % of it, must fit
             lo, hi = pts_all.min(axis=0), pts_all.max(axis=0)
     else:
         focus = focus_point(centers, axes)
@@ -126,5 +125,5 @@ def analyse_scene(scene, images: list[np.ndarray], *, stride: int = 8, max_views
         near, far = max(0.0, near * 0.8), far * 1.2
     means = np.array([np.median(img.reshape(-1, 3).mean(axis=1)) for img in images], dtype=np.float64)
     exposure_varies = bool(np.std(np.log(np.maximum(means, 1.0))) > 0.25)
-    return SceneStats(FieldFrame(center, scale), gsd * scale, (near * scale, far * scale), bounded,
+    return SceneStats(FieldFrame(center, scale), float(gsd * scale), (float(near * scale), float(far * scale)), bool(bounded),
                       exposure_varies, source)

@@ -122,7 +122,7 @@ def _step_loss(model, batch, cfg: FieldConfig, step: int):
 def evaluate(run, scene_dir: Path, *, max_views: int | None = None) -> dict[str, Any]:
     """PSNR / SSIM / MSE (seed eqs. 17, 19, 20) of the run's renders at the frames of ``scene_dir``."""
     from damagemap.field.losses import mse, psnr, ssim
-    from damagemap.field.render import render_camera
+    from damagemap.field.inference import render_camera
     from damagemap.scene import load_scene, read_image
 
     scene = load_scene(scene_dir)
@@ -149,7 +149,7 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
     from damagemap.field.checkpoint import (CHECKPOINT, check_compatible, load_checkpoint, save_checkpoint,
                                             write_frame)
     from damagemap.field.model import FieldModel
-    from damagemap.field.render import Run, check_device
+    from damagemap.field.inference import Run, check_device
     from damagemap.scene import load_scene
 
     device = check_device(device)
@@ -182,7 +182,7 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
     write_frame(out_dir, stats.frame)
     write_json(out_dir / "scene_stats.json", {"source": stats.source, "gsd_field": stats.gsd_field,
                                                "depth_range_field": list(stats.depth_range_field),
-                                               "bounded": stats.bounded, "exposure_varies": stats.exposure_varies})
+                                               "bounded": bool(stats.bounded), "exposure_varies": bool(stats.exposure_varies)})
 
     batcher = RayBatcher(scene.cameras, images, stats.frame, seed=cfg.seed + step)
     model.train()

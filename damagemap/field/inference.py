@@ -121,7 +121,8 @@ def render(run_dir: str | Path, cameras_json: str | Path, out_dir: str | Path, *
     """Render the frames of ``cameras_json`` (a transforms.json; images need not exist) into ``out_dir``.
 
     Writes ``<stem>.png`` (RGB) and with ``depth`` ``<stem>.npy`` (float32 z-depth, scene units,
-    NaN where accumulation < 0.5). Returns the written paths.
+    NaN where accumulation < 0.5 or the depth is inconsistent, as :func:`render_depth_maps`).
+    Returns the written paths.
     """
     from damagemap.atomic import staged_dir
     from damagemap.scene import load_scene, write_image
@@ -136,7 +137,7 @@ def render(run_dir: str | Path, cameras_json: str | Path, out_dir: str | Path, *
             write_image(stage / f"{frame.name}.png", np.round(rendered["rgb"] * 255.0).astype(np.uint8))
             written.append(out_dir / f"{frame.name}.png")
             if depth:
-                z = np.where(rendered["accumulation"] >= 0.5, rendered["depth"], np.nan).astype(np.float32)
+                z = consistent_depth(rendered, frame.camera, min_accumulation=0.5)
                 np.save(stage / f"{frame.name}.npy", z)
                 written.append(out_dir / f"{frame.name}.npy")
             if progress is not None:
