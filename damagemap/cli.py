@@ -80,6 +80,44 @@ def import_cameras_cmd(
                f"scale: {poses.scale_source}{offset})")
 
 
+@app.command("sfm")
+def sfm_cmd(
+    images: Path = typer.Argument(..., help="Folder of photos (PNG/JPEG/TIFF)."),
+    out: Path = typer.Option(..., "--out", help="Scene folder to write (transforms.json, images/, sparse.ply)."),
+    intrinsics: Optional[str] = typer.Option(None, help="Fix the camera: 'fx,fy,cx,cy' (pixels) or a transforms.json."),
+    marker_size: Optional[float] = typer.Option(None, help="Side of the ArUco markers' black square, metres (gives metric scale)."),
+    marker_dict: str = typer.Option("DICT_4X4_50", help="OpenCV ArUco dictionary of the markers."),
+    marker_up: bool = typer.Option(True, "--marker-up/--no-marker-up", help="Rotate the frame to z-up (markers / cameras)."),
+    camera_model: str = typer.Option("SIMPLE_RADIAL", help="COLMAP camera model estimated when --intrinsics is not given."),
+    matcher: str = typer.Option("auto", help="auto | exhaustive | sequential."),
+    mapper: str = typer.Option("auto", help="auto (global, then incremental if images are left out) | global | incremental."),
+    threads: int = typer.Option(2, help="CPU threads."),
+    seed: int = typer.Option(0, help="Random seed of the mapper."),
+) -> None:
+    """Camera poses from photos (pycolmap SfM), metric scale from ArUco markers."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
+
+    if matcher not in ("auto", "exhaustive", "sequential") or mapper not in ("auto", "incremental", "global"):
+        raise InputError(f"--matcher {matcher!r} / --mapper {mapper!r}: unknown choice")
+    opts = SfmOptions(intrinsics=parse_intrinsics(intrinsics) if intrinsics else None, camera_model=camera_model,
+                      matcher=matcher, mapper=mapper, num_threads=threads, marker_size_m=marker_size,  # type: ignore[arg-type]
+                      marker_dict=marker_dict, marker_up=marker_up, seed=seed)
+    with Progress(TextColumn("{task.description:<18}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeElapsedColumn(), transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total)
+            bar.update(tasks[stage], completed=done, total=total)
+
+        result = sfm(images, out, options=opts, progress=progress)
+    typer.echo(result.summary())
+    typer.echo(f"scene -> {out / 'transforms.json'}")
+
+
 @app.command("mesh")
 def mesh_cmd(
     cloud: Path = typer.Argument(..., help="Point cloud PLY (cloud.ply of extract)."),
@@ -123,25 +161,6 @@ def view_cmd(
         typer.echo(f"screenshot -> {shot}")
 
 
-@app.command("report")
-def report_cmd(
-    out: Path = typer.Argument(..., help="Output folder of extract (cracks.json; mesh.ply and cloud.ply if present)."),
-    code: str = typer.Option("en1992", help="Crack-width code: en1992 (EN 1992-1-1 Table 7.1N) or aci224r."),
-    exposure: Optional[str] = typer.Option(None, help="Exposure key of the code [default: XC2-XC4 / humid]."),
-    pdf: bool = typer.Option(False, "--pdf", help="Also print report.pdf with headless chromium."),
-) -> None:
-    """Self-contained report.html: scene summary, crack table, renders, width profiles, histogram."""
-    from rich.progress import Progress
-
-    from damagemap.export.report import write_report
-
-    with Progress(transient=True) as bar:
-        task = bar.add_task("report", total=6)
-        path = write_report(out, code=code, exposure=exposure, pdf=pdf,
-                            progress=lambda stage: bar.update(task, advance=1, description=stage))
-    typer.echo(f"report -> {path}" + (f" and {path.with_suffix('.pdf')}" if pdf else ""))
-
-
 @app.command("synth")
 def synth_cmd(
     out: Path = typer.Argument(..., help="Scene folder to write (transforms.json, images/, masks/, depth/, test/, gt.json)."),
@@ -176,6 +195,164 @@ def synth_cmd(
     for c in gt["cracks"]:
         typer.echo(f"  crack {c['id']}: {c['orientation']:<10} length {c['length_m'] * 1000:6.0f} mm, width mean "
                    f"{c['mean_width_m'] * 1000:4.1f} max {c['max_width_m'] * 1000:4.1f} mm, faces {','.join(c['faces'])}")
+
+
+@app.command("report")
+def report_cmd(
+    out: Path = typer.Argument(..., help="Output folder of extract (cracks.json; mesh.ply and cloud.ply if present)."),
+    code: str = typer.Option("en1992", help="Crack-width code: en1992 (EN 1992-1-1 Table 7.1N) or aci224r."),
+    exposure: Optional[str] = typer.Option(None, help="Exposure key of the code [default: XC2-XC4 / humid]."),
+    pdf: bool = typer.Option(False, "--pdf", help="Also print report.pdf with headless chromium."),
+) -> None:
+    """Self-contained report.html: scene summary, crack table, renders, width profiles, histogram."""
+    from rich.progress import Progress
+
+    from damagemap.export.report import write_report
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task("report", total=6)
+        path = write_report(out, code=code, exposure=exposure, pdf=pdf,
+                            progress=lambda stage: bar.update(task, advance=1, description=stage))
+    typer.echo(f"report -> {path}" + (f" and {path.with_suffix('.pdf')}" if pdf else ""))
+
+
+@app.command("segment")
+def segment_cmd(
+    input: Path = typer.Argument(..., help="Scene folder (transforms.json) or a folder of images."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for the probability PNGs [default: INPUT/masks]."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="STRNet weights [default: the shipped strnet.pt]."),
+    method: str = typer.Option("strnet", help="strnet or classical (multi-scale black-top-hat baseline)."),
+    tta: bool = typer.Option(False, "--tta", help="Average the 8 flips/rotations (8x slower)."),
+    batch: int = typer.Option(4, help="Tiles per forward pass."),
+    tile: int = typer.Option(512, help="Tile size in px (multiple of 8); larger images are tiled with overlap."),
+    bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
+    device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
+) -> None:
+    """Crack probability per pixel (STRNet) for every image: OUT/<image stem>.png."""
+    import time
+
+    from rich.progress import Progress
+
+    from damagemap.segment.api import list_images, segment_folder
+
+    n, t0 = len(list_images(input)), time.perf_counter()
+    with Progress(transient=True) as bar:
+        task = bar.add_task(f"segment ({method})", total=n)
+        written = segment_folder(input, out, bits=bits, weights=weights, method=method, tta=tta, batch=batch,
+                                 tile=tile, device=device, progress=lambda k: bar.update(task, advance=k))
+    dt = time.perf_counter() - t0
+    typer.echo(f"{len(written)} masks ({method}{', TTA' if tta else ''}) in {dt:.1f} s "
+               f"({len(written) / max(dt, 1e-9):.2f} images/s) -> {written[0].parent}")
+
+
+@app.command("segment-train")
+def segment_train_cmd(
+    data: Path = typer.Argument(..., help="Labelled folder with images/ and masks/ (e.g. CrackForest)."),
+    out: Path = typer.Option(..., "--out", help="Weights file to write (fp16; rewritten after every epoch)."),
+    stems: Optional[str] = typer.Option(None, help="Image stems to train on, e.g. 001-080 [default: all]."),
+    textures: list[Path] = typer.Option([], "--textures", help="Scene/pair folders whose images become crack-free backgrounds."),
+    toy_seeds: Optional[str] = typer.Option(None, "--toy-seeds", help="Render toy scenes of these seeds as backgrounds, e.g. 1-4."),
+    epochs: int = typer.Option(16), steps: int = typer.Option(60, "--steps-per-epoch"),
+    batch: int = typer.Option(8), crop: int = typer.Option(128, help="Training window in px (multiple of 8)."),
+    lr: float = typer.Option(2e-3), threads: int = typer.Option(2), seed: int = typer.Option(0),
+    synth_fraction: float = typer.Option(0.5, "--synth-fraction", help="Share of synthesised samples."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
+    init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
+    device: str = typer.Option("cpu"),
+) -> None:
+    """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
+    from rich.progress import Progress
+
+    from damagemap.segment.train import TrainConfig, train_strnet
+
+    cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
+                      steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
+                      synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device)
+    with Progress() as bar:
+        task = bar.add_task("segment-train", total=epochs * steps)
+        history = train_strnet(data, out, config=cfg, log=bar.console.print,
+                               progress=lambda k: bar.update(task, advance=k))
+    typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
+
+
+@app.command("segment-eval")
+def segment_eval_cmd(
+    pred: Path = typer.Argument(..., help="Folder of predicted probability PNGs."),
+    true: Path = typer.Argument(..., help="Folder of true masks (PNG, same stems; a scene's masks/ works)."),
+    threshold: float = typer.Option(0.5, help="Probability threshold for a crack pixel."),
+    tol: float = typer.Option(2.0, "--tol-px", help="Tolerance in px for the tolerant F1."),
+    per_image: bool = typer.Option(True, "--per-image/--overall-only"),
+) -> None:
+    """Recall, precision, F1, mIoU (seed eqs. 21-24), 2-px tolerant F1, per image and overall."""
+    from damagemap.segment.api import segment_eval
+
+    r = segment_eval(pred, true, threshold=threshold, tol_px=tol)
+    head = f"{'image':<16}{'P':>7}{'R':>7}{'F1':>7}{'mIoU':>7}{'P@tol':>7}{'R@tol':>7}{'F1@tol':>8}"
+    row = lambda n, s: (f"{n:<16}{s.precision:7.3f}{s.recall:7.3f}{s.f1:7.3f}{s.miou:7.3f}"  # noqa: E731
+                        f"{s.precision_tol:7.3f}{s.recall_tol:7.3f}{s.f1_tol:8.3f}")
+    typer.echo(head)
+    if per_image:
+        for n, s in zip(r["names"], r["per_image"]):
+            typer.echo(row(n, s))
+    typer.echo(row(f"overall ({len(r['names'])})", r["overall"]))
+    typer.echo(f"threshold {threshold:g}, tolerance {tol:g} px; best threshold {r['best_threshold']:g} "
+               f"(F1 {r['best_f1']:.3f}), best for tolerant F1 {r['best_threshold_tol']:g} (F1@tol {r['best_f1_tol']:.3f})")
+
+
+@app.command("train")
+def train_cmd(
+    scene: Path = typer.Argument(..., help="Scene folder (transforms.json, images/; test/ for held-out views)."),
+    out: Path = typer.Option(..., "--out", help="Run folder to write (config, frame, checkpoint, metrics)."),
+    preset: str = typer.Option("auto", help="auto | fast | nerfacto | modified-1 | modified-2 | abm."),
+    iters: Optional[int] = typer.Option(None, help="Training steps [default: the preset's]."),
+    device: str = typer.Option("cpu", help="cpu or cuda."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the checkpoint in --out."),
+    set_: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set nerf_samples=24."),
+) -> None:
+    """Train the ABM-Nerfacto radiance field on a scene (progress: rays/s, loss, PSNR)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from damagemap.field import train
+
+    overrides = {}
+    for item in set_:
+        if "=" not in item:
+            raise InputError(f"--set {item!r}: expected FIELD=VALUE")
+        key, value = item.split("=", 1)
+        overrides[key.strip()] = value.strip()
+    with Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TextColumn("{task.fields[info]}"), TimeElapsedColumn()) as bar:
+        task = bar.add_task("train", total=None, info="")
+        def progress(step, total, info):
+            bar.update(task, completed=step, total=total,
+                       info=f"{info['rays_per_s']:,.0f} rays/s  loss {info['loss']:.4f}  PSNR {info['psnr']:.2f} dB")
+        metrics = train(scene, out, preset=preset, iters=iters, device=device, resume=resume,
+                        overrides=overrides, progress=progress)
+    msg = f"{metrics['step']} steps in {metrics['train_time_s']:.0f} s ({metrics['rays_per_s']:,.0f} rays/s)"
+    if "eval" in metrics:
+        e = metrics["eval"]
+        msg += f"; held-out PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f} on {e['views']} views"
+    typer.echo(f"{msg} -> {out}")
+
+
+@app.command("render")
+def render_cmd(
+    run: Path = typer.Argument(..., help="Run folder written by 'damagemap train'."),
+    cameras: Path = typer.Option(..., "--cameras", help="transforms.json with the cameras to render."),
+    out: Path = typer.Option(..., "--out", help="Folder for <stem>.png (and <stem>.npy z-depth)."),
+    depth: bool = typer.Option(False, "--depth", help="Also write z-depth .npy in scene units."),
+    device: str = typer.Option("cpu", help="cpu or cuda."),
+) -> None:
+    """Render RGB (and z-depth in scene units) of a trained field for any cameras."""
+    from rich.progress import Progress
+
+    from damagemap.field import render
+
+    with Progress() as bar:
+        task = bar.add_task("render", total=None)
+        written = render(run, cameras, out, depth=depth, device=device,
+                         progress=lambda k, n: bar.update(task, completed=k, total=n))
+    typer.echo(f"{len(written)} files -> {out}")
 
 
 # ---- end of verbs -----------------------------------------------------------------------------
