@@ -1,9 +1,10 @@
 """Toy-scene generator: time per scene and mask accuracy (integral width) per supersampling.
 
 Run:  nice -n 10 .venv/bin/python benchmarks/bench_synth.py [--quick]
-Prints two tables: (1) make_scene CPU and wall seconds for the default pier and wall and the test
-fixtures; (2) width recovered from the mask (coverage summed across a straight crack x pixel
-size) against the true width, for widths of 1-5 px and supersample 1/3/5.
+Prints three tables: (1) make_scene CPU and wall seconds for the default pier and wall and the
+test fixtures; (2) width recovered from the mask (coverage summed across a straight crack x pixel
+size) against the true width, for widths of 1.2-5.4 px and supersample 1/3/5; (3) SIFT keypoints
+and two-view inliers on the default pier (is the texture good enough for SfM).
 """
 
 from __future__ import annotations
@@ -62,9 +63,34 @@ def width_accuracy() -> None:
             print(f"{width_px:8.1f} {s:3d} {err:11.2f} {np.abs(est - width_px).max():13.2f} {len(est):5d}")
 
 
+def texture_features() -> None:
+    """SIFT keypoints per image and RANSAC fundamental-matrix inliers between view pairs of the
+    default pier rig (0-1: neighbours on the low ring, 0-12: low and mid ring, 12-24: mid and top)."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    from damagemap.synth import build, cameras_for, render_view
+
+    spec = build("pier", seed=0, gsd_m=0.002, markers=False, crack_width_mm=(3.0, 9.0), n_cracks=None)
+    cams = cameras_for("pier", 35, size=(480, 360), gsd_m=0.002, seed=0, test=False)
+    sift, bf = cv2.SIFT_create(), cv2.BFMatcher()
+    with threadpool_limits(1):
+        feats = {i: sift.detectAndCompute(cv2.cvtColor(render_view(spec.world, cams[i]).rgb, cv2.COLOR_RGB2GRAY), None)
+                 for i in (0, 1, 12, 24)}
+    print(f"\n{'pair':>6} {'kp a':>5} {'kp b':>5} {'ratio matches':>14} {'F inliers':>10}")
+    for a, b in ((0, 1), (0, 12), (12, 24)):
+        (ka, da), (kb, db) = feats[a], feats[b]
+        good = [m for m, n in bf.knnMatch(da, db, k=2) if m.distance < 0.75 * n.distance]
+        pa = np.float32([ka[m.queryIdx].pt for m in good])
+        pb = np.float32([kb[m.trainIdx].pt for m in good])
+        _, inl = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, 1.0) if len(good) >= 8 else (None, None)
+        print(f"{a:>2}-{b:<3} {len(ka):5d} {len(kb):5d} {len(good):14d} {0 if inl is None else int(inl.sum()):10d}")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="only the fixtures and the accuracy table")
     args = ap.parse_args()
     time_scenes(args.quick)
     width_accuracy()
+    texture_features()
