@@ -1,6 +1,7 @@
 """Segmentation benchmark: accuracy on CrackForest's test split and unseen toy scenes, CPU speed.
 
-    .venv/bin/python benchmarks/bench_segment.py [--weights W] [--threads 2] [--no-tta] [--skip-speed]
+    .venv/bin/python benchmarks/bench_segment.py [--weights W] [--threads 2] [--methods strnet,tta,classical]
+        [--toy-seeds 100-101] [--toy-cache DIR] [--tta-toy] [--skip-speed] [--skip-accuracy]
 
 Accuracy at threshold 0.5 (the shipped default; the best threshold is printed for reference,
 never used to pick the reported row). Toy scenes are rendered with seeds the training never used.
@@ -66,7 +67,9 @@ def toy_set(seeds: list[int], tmp: Path):
     images, trues = [], []
     for seed in seeds:
         for kind in ("pier", "wall"):
-            d = make_scene(tmp / f"{kind}{seed}", kind=kind, seed=seed, views=6, size=(480, 360), test_views=0)
+            d = tmp / f"{kind}{seed}"
+            if not (d / "gt.json").exists():
+                make_scene(d, kind=kind, seed=seed, views=6, size=(480, 360), test_views=0)
             for p in sorted((d / "images").glob("*.png")):
                 t = read_probability_png(d / "masks" / p.name) >= 0.5
                 if t.sum() >= 20:  # views that show a crack
@@ -105,13 +108,24 @@ def speed(weights, threads: int) -> None:
     print(f"| 1280x720 classical | 1 | {1 / dt:.2f} images/s | {mem.peak:.0f} MiB |")
 
 
+def rows(imgs, trues, a, *, tta: bool) -> None:
+    if "strnet" in a.methods:
+        accuracy("STRNet", imgs, trues, weights=a.weights)
+    if tta:
+        accuracy("STRNet + TTA (8)", imgs, trues, weights=a.weights, tta=True)
+    if "classical" in a.methods:
+        accuracy("classical (black-top-hat)", imgs, trues, method="classical")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights", default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--stems", default="081-118")
     ap.add_argument("--toy-seeds", default="100-101")
-    ap.add_argument("--no-tta", action="store_true")
+    ap.add_argument("--toy-cache", default=None, help="keep the rendered toy scenes here (reused when present)")
+    ap.add_argument("--methods", default="strnet,tta,classical", help="rows to run: strnet, tta, classical")
+    ap.add_argument("--tta-toy", action="store_true", help="also run TTA on the toy scenes (8x the time)")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     a = ap.parse_args()
@@ -129,18 +143,12 @@ def main() -> None:
             pairs = list_pairs(CF, stems=parse_stems(a.stems))
             imgs, trues = [p for p, _ in pairs], [read_probability_png(m) > 0.5 for _, m in pairs]
             print(f"\nCrackForest {a.stems} (never trained on)\n{head}")
-            accuracy("STRNet", imgs, trues, weights=a.weights)
-            if not a.no_tta:
-                accuracy("STRNet + TTA (8)", imgs, trues, weights=a.weights, tta=True)
-            accuracy("classical (black-top-hat)", imgs, trues, method="classical")
+            rows(imgs, trues, a, tta="tta" in a.methods)
         with tempfile.TemporaryDirectory() as tmp:
             seeds = sorted(int(s) for s in parse_stems(a.toy_seeds))
-            imgs, trues = toy_set(seeds, Path(tmp))
+            imgs, trues = toy_set(seeds, Path(a.toy_cache or tmp))
             print(f"\nToy scenes, seeds {a.toy_seeds} (pier + wall, 480x360, views showing a crack)\n{head}")
-            accuracy("STRNet", imgs, trues, weights=a.weights)
-            if not a.no_tta:
-                accuracy("STRNet + TTA (8)", imgs, trues, weights=a.weights, tta=True)
-            accuracy("classical (black-top-hat)", imgs, trues, method="classical")
+            rows(imgs, trues, a, tta="tta" in a.methods and a.tta_toy)
     if not a.skip_speed:
         print("\n| input | threads | speed | peak RSS |\n|---|---|---|---|")
         speed(a.weights, a.threads)

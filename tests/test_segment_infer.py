@@ -46,7 +46,7 @@ def test_shipped_weights_exist_and_are_small():
 
 
 def test_tta_is_the_mean_of_the_eight_transformed_passes(model):
-    rgb = as_rgb(crack_image(64, 64)[0])
+    rgb = as_rgb(crack_image(48, 64)[0])  # not square: rotated passes are 64 x 48
     got = predict_strnet(model, rgb, tta=True)
     x = torch.from_numpy(rgb.transpose(2, 0, 1)[None].copy())
     passes = []

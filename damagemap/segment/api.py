@@ -29,7 +29,9 @@ def _model(weights, device: str):
     key = (str(path.resolve()), path.stat().st_mtime_ns if path.exists() else 0, device)
     if key not in _MODELS:
         _MODELS.clear()
-        _MODELS[key] = fuse_batchnorm(load_model(path, device=device))
+        import torch
+
+        _MODELS[key] = fuse_batchnorm(load_model(path, device=device)).to(memory_format=torch.channels_last)
     return _MODELS[key]
 
 
