@@ -343,3 +343,33 @@ def test_a_failed_run_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
         make_scene(out, views=3, seed=2, **kw)
     after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     assert after == before
+
+
+def test_ground_has_no_cracks_and_sky_is_plain(tiny_pier):
+    from damagemap.scene import read_image
+    from damagemap.synth.render import SKY_RGB
+
+    def inner(m):  # pixels whose 8 neighbours share the property (away from silhouettes, where a
+        out = m.copy()  # pixel's sub-rays may reach the pier and a crack on it)
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                out &= np.roll(np.roll(m, dr, 0), dc, 1)
+        return out
+
+    scene = load_scene(tiny_pier)
+    ground_px = sky_px = 0
+    for f in scene.frames:
+        cam = f.camera
+        depth = read_depth(scene.depth_path(f))
+        mask = read_probability_png(scene.mask_path(f))
+        rgb = read_image(f.image_path)
+        pts, rc = cam.depth_to_points(depth)
+        ground = np.zeros((cam.height, cam.width), dtype=bool)
+        ground[rc[:, 0], rc[:, 1]] = np.abs(pts[:, 2]) < 1e-4
+        ground = inner(ground)
+        sky = inner(~np.isfinite(depth))
+        ground_px += ground.sum()
+        sky_px += sky.sum()
+        assert mask[ground].max() == 0.0 and mask[sky].max() == 0.0
+        assert np.all(np.abs(rgb[sky].astype(int) - np.round(SKY_RGB * 255)) <= 1)
+    assert ground_px > 10_000 and sky_px > 1_000

@@ -10,7 +10,8 @@ crack's half width plus the pixel's footprint on the surface and the dark halo),
 next to a change of surface or face (silhouettes, box edges, horizon) are re-cast with S x S
 sub-rays at offsets ``(i + 0.5) / S``; their colour is the sub-ray mean and their mask value the
 fraction of sub-rays whose exact hit point is inside a crack (area coverage). Elsewhere the mask
-is exactly 0. Depth is always the pixel-centre value.
+is exactly 0. Depth is always the pixel-centre value, so a pixel on a silhouette may have a mask
+value > 0 (sub-rays on a crack of the pier) while its depth is the ground's, or NaN.
 
 Shading (display values, no gamma): albedo x (ambient + diffuse x max(0, n . sun)); a crack darkens the albedo to
 ``CRACK_DARKEN`` with a soft halo of ``HALO_M`` outside its edge. Sky is a plain colour.
