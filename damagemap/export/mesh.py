@@ -12,12 +12,12 @@ Contract:
             triangles. CloudCompare, MeshLab, Open3D and :func:`load_polydata` read it.
 
 Pipeline: estimate normals if missing (open3d) -> screened Poisson (new layer) -> drop faces
-farther than ``support_factor x local spacing`` from the nearest cloud point (Poisson closes holes with surface
-nobody saw) -> drop components below ``min_component_fraction`` of the faces -> repair
-non-manifold edges and vertices -> optional Taubin smoothing -> optional quadric decimation to
-``face_budget`` -> subdivision of the faces around crack points to ~ one spacing (then, with a
-budget, a crack-sparing decimation back to it) -> transfer scalars from the cloud (pymeshlab
-moves only quality/colour/normal).
+farther than ``support_factor x local spacing`` from the nearest cloud point (Poisson closes
+holes with surface nobody saw) -> drop components below ``min_component_fraction`` of the faces
+-> repair non-manifold edges and vertices -> close pin-holes (< 30 boundary edges) -> optional
+Taubin smoothing -> optional quadric decimation to ``face_budget`` -> subdivision of the faces
+around crack points to ~ one spacing (then, with a budget, a crack-sparing decimation back to
+it) -> transfer scalars from the cloud (pymeshlab moves only quality/colour/normal).
 Every length parameter defaults to a multiple of the cloud spacing (points per area, see
 :func:`cloud_spacing`); the Poisson octree depth defaults to the one whose finest cell is about
 one spacing.
@@ -40,8 +40,9 @@ MIN_POINTS = 200  # screened Poisson needs a few points per octree cell over the
 MIN_EXTENT_IN_SPACINGS = 12.0  # below this the octree is too coarse to hold any surface detail
 CRACK_THRESHOLD = 0.5
 MIN_DEPTH = 5
+MAX_HOLE_EDGES = 30  # holes with fewer boundary edges are closed after the support trimming
 SPARSE_FACTOR = 2.0  # local spacing above this x the median: a sparsely seen region, not a hole
-MAX_DEFAULT_DEPTH = 10  # ~1 M faces and under a minute on 2 cores; pass depth= for finer octrees
+MAX_DEFAULT_DEPTH = 9  # a pier on 8 m of ground: ~100 s of Poisson on 2 busy cores (docs/benchmarks/mesh.md)
 
 
 @dataclass
@@ -102,8 +103,9 @@ def cloud_spacing(points: np.ndarray, *, k: int = 6) -> float:
 def poisson_depth(points: np.ndarray, spacing: float, *, cell_in_spacings: float = 1.0) -> int:
     """Octree depth whose finest cell (Poisson's box is 1.1 x the largest extent) ~ the spacing.
 
-    Clamped to [MIN_DEPTH, MAX_DEFAULT_DEPTH]: a large scene (a pier on a wide ground) at mm
-    spacing would otherwise ask for depth 12+, hours of CPU time.
+    Clamped to [MIN_DEPTH, MAX_DEFAULT_DEPTH]: a pier on 8 m of ground at 2 mm spacing would ask
+    for depth 12, and Poisson's time grows 2-4x per level (measured: depth 9 -> 10, 2.2x). Cracks
+    keep their outline anyway: faces around crack points are refined to the cloud spacing.
     """
     extent = float(np.ptp(points, axis=0).max()) * 1.1
     depth = math.ceil(math.log2(extent / (cell_in_spacings * spacing)))
@@ -247,6 +249,12 @@ def _clean_up(ms, cloud_points: np.ndarray, *, support: np.ndarray, min_componen
     ms.meshing_repair_non_manifold_edges()
     ms.meshing_repair_non_manifold_vertices()
     ms.meshing_remove_unreferenced_vertices()
+    # pin-holes where the sampling thinned locally (a few faces, < max_hole_edges boundary edges);
+    # real borders of the surface are far longer loops and stay open
+    try:
+        ms.meshing_close_holes(maxholesize=MAX_HOLE_EDGES, newfaceselected=False, selfintersection=False)
+    except pymeshlab.PyMeshLabException:  # refuses non-manifold input; leave the holes then
+        pass
     return {"faces_low_support": int((~keep).sum()), "faces_small_components": int(n_small)}
 
 
@@ -308,7 +316,7 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     """Reconstruct a clean mesh from ``cloud_ply`` and write it to ``out_ply``.
 
     Args:
-        depth: screened Poisson octree depth (default: finest cell ~ one cloud spacing, 5..10).
+        depth: screened Poisson octree depth (default: finest cell ~ one cloud spacing, 5..9).
         face_budget: decimate (quadric edge collapse) to at most this many faces.
         smooth: apply Taubin smoothing (``smooth_steps`` iterations, lambda 0.5, mu -0.53).
         support_factor: faces with a vertex farther than this many spacings from the nearest cloud
@@ -342,7 +350,9 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     data = _load_cloud(cloud_ply)
     pts = data["points"]
     units = _units(data["comments"])
-    h = float(spacing) if spacing else cloud_spacing(pts)
+    local = local_spacing(pts)
+    finite = local[np.isfinite(local) & (local > 0)]
+    h = float(spacing) if spacing else float(np.median(finite)) if len(finite) else float("inf")
     extent = float(np.ptp(pts, axis=0).max()) if len(pts) > 1 else 0.0
     if len(pts) < MIN_POINTS or not np.isfinite(h) or extent < MIN_EXTENT_IN_SPACINGS * h:
         raise InputError(f"cloud too sparse for Poisson: {len(pts)} points, spacing {h:.4g} {units} "
@@ -367,7 +377,7 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     step("clean")
     # Regions sampled > 2x coarser than the median (far ground) keep a radius of their own spacing;
     # elsewhere the median is used, since the points along a cloud's border read ~sqrt(2) coarser.
-    local = np.nan_to_num(local_spacing(pts), posinf=h)
+    local = np.nan_to_num(local, posinf=h)
     local = np.where(local > SPARSE_FACTOR * h, local, h)
     removed = _clean_up(ms, pts, support=support_factor * local, min_component_fraction=min_component_fraction)
     if ms.current_mesh().face_number() == 0:

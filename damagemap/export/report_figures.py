@@ -41,8 +41,8 @@ def overview_png(poly, cracks: list[dict], *, direction=(1.0, 1.0, 1.0), window_
 
     ``direction`` points from the structure's centre to the camera, in the scene frame (view-up +z).
     """
-    pts = np.asarray(poly.points)
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    lo, hi = focus_box(np.asarray(poly.points), cracks)
+    poly = crop(poly, lo, hi)
     diag = float(np.linalg.norm(hi - lo))
     lift = 0.003 * diag  # skeletons a little above the surface they lie on
     lines = [np.asarray(c["polyline"], dtype=np.float64) + lift * _basis(np.asarray(c.get("normal") or (0, 0, 1.0)))[0]
@@ -54,6 +54,33 @@ def overview_png(poly, cracks: list[dict], *, direction=(1.0, 1.0, 1.0), window_
     camera = (tuple(centre + 2.2 * diag * d), tuple(centre), tuple(up))
     scalar = "crack_prob" if "crack_prob" in poly.point_data else "auto"
     return _render_bytes(poly, scalar=scalar, lines=lines, camera=camera, window_size=window_size, line_width=3.0)
+
+
+def focus_box(points: np.ndarray, cracks: list[dict], *, pad: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """The box an overview frames: the 25-75 % percentile box of the points joined with every crack
+    polyline, grown by ``pad`` x its diagonal on each side. Far, sparsely seen surroundings (the
+    ground around a pier, reaching out along each camera's footprint) stay out of the frame."""
+    lo, hi = np.percentile(points, 25, axis=0), np.percentile(points, 75, axis=0)
+    for c in cracks:
+        line = np.asarray(c.get("polyline") or [c["centroid"]], dtype=np.float64).reshape(-1, 3)
+        lo, hi = np.minimum(lo, line.min(axis=0)), np.maximum(hi, line.max(axis=0))
+    grow = pad * float(np.linalg.norm(hi - lo))
+    return lo - grow, hi + grow
+
+
+def view_direction(poly, line: np.ndarray, fallback: np.ndarray, *, radius: float) -> np.ndarray:
+    """Mean of the surface normals within ``radius`` of the polyline (the bisector for a crack that
+    turns round an edge onto the next face), else ``fallback``."""
+    from scipy.spatial import cKDTree
+
+    if "Normals" not in poly.point_data or poly.n_points == 0:
+        return fallback
+    near = cKDTree(np.asarray(poly.points)).query_ball_point(line, r=radius)
+    ids = np.unique(np.concatenate([np.asarray(i, dtype=np.int64) for i in near] + [np.zeros(0, np.int64)]))
+    if len(ids) == 0:
+        return fallback
+    mean = np.asarray(poly.point_data["Normals"], dtype=np.float64)[ids].mean(axis=0)
+    return mean if np.linalg.norm(mean) > 0.3 else fallback
 
 
 def _basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -85,13 +112,14 @@ def crop(poly, lo: np.ndarray, hi: np.ndarray):
 def closeup_png(poly, crack: dict, *, spacing: float, window_size=(700, 520)) -> bytes | None:
     """Crack ``crack`` seen head-on along its normal, its skeleton in blue; None if nothing is near."""
     line = np.asarray(crack.get("polyline") or [crack["centroid"]], dtype=np.float64).reshape(-1, 3)
-    normal, up = _basis(np.asarray(crack.get("normal") or (0, 0, 1), dtype=np.float64))
     lo, hi = line.min(axis=0), line.max(axis=0)
     size = float(np.linalg.norm(hi - lo))
     margin = max(0.25 * size, 15.0 * spacing, 1e-6)
     part = crop(poly, lo - margin, hi + margin)
     if part.n_points == 0:
         return None
+    fallback = np.asarray(crack.get("normal") or (0, 0, 1), dtype=np.float64)
+    normal, up = _basis(view_direction(part, line, fallback, radius=max(3.0 * spacing, 1e-6)))
     centre = 0.5 * (lo + hi)
     dist = (size + 2 * margin) * 1.6
     camera = (tuple(centre + dist * normal), tuple(centre), tuple(up))
