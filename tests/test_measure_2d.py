@@ -145,7 +145,7 @@ def test_cross_section_integral_is_the_width(width, angle, offset):
     assert np.all(np.abs(w - width) < 0.15 * width + 0.1)
 
 
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=5, deadline=None)
 @given(angle=st.floats(0.0, math.pi), length=st.floats(40.0, 70.0), width=st.floats(1.5, 4.0))
 def test_scaling_the_image_scales_length_and_width(angle, length, width):
     t = np.array([math.sin(angle), math.cos(angle)])

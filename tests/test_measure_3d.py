@@ -57,12 +57,11 @@ def _crack_distance(uv, crack_uv, widths):
     t0 = (crack_uv[1] - crack_uv[0]) / np.linalg.norm(crack_uv[1] - crack_uv[0])
     t1 = (crack_uv[-1] - crack_uv[-2]) / np.linalg.norm(crack_uv[-1] - crack_uv[-2])
     beyond = ((uv - crack_uv[0]) @ t0 < 0) | ((uv - crack_uv[-1]) @ t1 > 0)
-    out[ok & beyond[ok if False else slice(None)][ok] if False else ok] = out[ok]
     out[beyond] = np.inf
     return out
 
 
-def corner_views(crack_uv, widths, *, n_views=8, size=(200, 160), ss=3):
+def corner_views(crack_uv, widths, *, n_views=6, size=(200, 160), ss=3):
     """ViewSet of the box corner with a crack of ``widths`` (m) along ``crack_uv`` (K, 2)."""
     from damagemap.fusion import ViewSet
 

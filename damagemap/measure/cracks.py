@@ -283,9 +283,25 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
             found.append((inst, *out))
         if progress is not None:
             progress(i + 1, len(instances))
-    found.sort(key=lambda f: -f[2].length)
-    cracks = []
-    for k, (inst, grid, tr, std_cells, n_views) in enumerate(found):
-        cracks.append(_to_crack(k, inst, cloud, grid, tr, std_cells, n_views, params))
-        point_id[inst] = k
+    found.sort(key=lambda f: -f[2].length * f[1].cell)
+    cracks: list[Crack] = []
+    for inst, grid, tr, std_cells, n_views in found:
+        crack = _to_crack(len(cracks), inst, cloud, grid, tr, std_cells, n_views, params)
+        twin = _duplicate_of(crack, cracks, tol=max(2.0 * spacing, 2.0 * grid.cell))
+        if twin is not None:  # two 3-D instances traced to the same crack on the surface grid
+            point_id[inst] = twin
+            continue
+        point_id[inst] = crack.id
+        cracks.append(crack)
     return CrackSet(cracks, point_id)
+
+
+def _duplicate_of(crack: Crack, kept: list[Crack], *, tol: float) -> int | None:
+    """Id of a longer kept crack whose polyline this one's lies along (median distance < tol)."""
+    from scipy.spatial import cKDTree
+
+    for other in kept:
+        d, _ = cKDTree(other.polyline).query(crack.polyline)
+        if float(np.median(d)) < tol:
+            return other.id
+    return None
