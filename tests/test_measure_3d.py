@@ -118,6 +118,10 @@ def test_l_crack_over_an_edge_is_one_crack_of_both_legs(l_crack):
     uv = _unfolded(poly)
     assert np.median(np.abs(_crack_distance(uv, crack, np.zeros(3)))) < 0.001
     assert c.width_profile_m.shape == (len(poly),)
+    # std error of the fused width over the views + integration quantisation: finite, sub-mm, and
+    # at least the quantisation term (0.25 cell / sqrt(12))
+    assert 0.25 * 0.001 / math.sqrt(12) * 0.9 < c.width_uncertainty_m < 0.001
+    assert c.width_class == ">0.4 mm" and c.n_views >= 3
     assert (res.point_crack_id == 0).sum() == c.n_points > 0
     d = c.to_dict()
     json.dumps(d)
@@ -151,6 +155,16 @@ def test_unfolding_is_an_isometry():
     assert np.allclose(nrm, normals, atol=1e-9)
     # distance from the edge is preserved on both faces (|v| = distance to the z axis)
     assert np.allclose(np.abs(uv[:, 1]), np.hypot(*np.concatenate([a, b])[:, :2].T), atol=1e-9)
+
+
+def test_width_classes():
+    from damagemap.measure import width_class
+
+    assert width_class(0.00005) == "<=0.1 mm"
+    assert width_class(0.00025) == "0.2-0.3 mm"
+    assert width_class(0.0004) == "0.3-0.4 mm"
+    assert width_class(0.005) == ">0.4 mm"
+    assert width_class(0.00015, (0.15, 0.3)) == "<=0.15 mm"
 
 
 def test_orientation_from_horizontal():

@@ -18,9 +18,11 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    skeleton graph, pruning, smoothed length with end correction, integrated and DT widths).
    Only traces that contain instance points are kept.
 4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
-   record of the vote); ``width_uncertainty_m = sqrt(std_views^2 + cell^2 / 12)`` where
-   ``std_views`` is the spread of the per-view mean widths (each rescaled over the vertices that
-   view saw) and ``cell / sqrt(12)`` the grid quantisation.
+   record of the vote); ``width_uncertainty_m = sqrt(std_views^2 / n + (step * cell)^2 / 12)``
+   where ``std_views`` is the spread of the mean widths of the ``n`` views that each saw >= 30 %
+   of the main path (each rescaled over the vertices it saw: the standard error of the fused
+   mean), and ``step * cell / sqrt(12)`` the quantisation of the cross-section integral (samples
+   ``step = 0.25`` cell apart).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 
 from damagemap.measure.params import MeasureParams, width_class
 from damagemap.measure.surface import Patch, fit_patch, orientation_deg
-from damagemap.measure.trace2d import Trace2D, cross_widths, tangents_of, trace_cracks
+from damagemap.measure.trace2d import _STEP, Trace2D, cross_widths, tangents_of, trace_cracks
 
 
 @dataclass
@@ -170,8 +172,9 @@ def _view_gsd(views, centre: np.ndarray) -> float:
     return float(np.median(gsd)) if gsd else float("nan")
 
 
-def _width_spread(grid: _Grid, tr: Trace2D, per_view, fused: np.ndarray) -> tuple[float, int]:
-    """Std (cells) of per-view mean widths over the main path, and the number of views seeing it."""
+def _width_spread(grid: _Grid, tr: Trace2D, per_view, fused: np.ndarray) -> tuple[float, int, int]:
+    """Std (cells) of per-view mean widths over the main path, the number of views it was taken
+    over (those seeing >= 30 % of the path) and the number of views seeing any of it."""
     path = tr.paths[0]
     tan = tangents_of(path)
     hw = float(np.max(tr.widths[0])) + 3.0
@@ -197,7 +200,7 @@ def _width_spread(grid: _Grid, tr: Trace2D, per_view, fused: np.ndarray) -> tupl
         ref = float(np.mean(tr.widths[0][vis]))
         if ref > 0:
             means.append(float(np.mean(w_view)) / ref * tr.mean_width)
-    return (float(np.std(means)) if len(means) >= 2 else 0.0), seen_by
+    return (float(np.std(means)) if len(means) >= 2 else 0.0), len(means), seen_by
 
 
 def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float):
@@ -225,8 +228,8 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
             best, best_hits = tr, hits
     if best is None or best_hits < 0.2 * len(rc):
         return None
-    std_cells, n_views = _width_spread(grid, best, res.per_view, res.prob)
-    return grid, best, std_cells, n_views
+    std_cells, n_used, n_views = _width_spread(grid, best, res.per_view, res.prob)
+    return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views
 
 
 def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n_views: int,
@@ -250,7 +253,7 @@ def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n
                              np.linalg.svd(poly[f0] - poly[f0].mean(axis=0), full_matrices=False)[2][0], normal)
     max_w = tr.max_width(window=params.max_width_window_m / c) * c
     return Crack(id=k, length_m=tr.length * c, mean_width_m=tr.mean_width * c, max_width_m=max_w,
-                 width_uncertainty_m=float(np.hypot(std_cells * c, c / np.sqrt(12.0))),
+                 width_uncertainty_m=float(np.hypot(std_cells * c, _STEP * c / np.sqrt(12.0))),
                  orientation_deg=orient, centroid=cloud.points[inst].mean(axis=0), normal=normal,
                  polyline=poly, n_points=int(len(inst)), n_views=int(n_views),
                  width_class=width_class(max_w, params.width_thresholds_mm),
