@@ -14,11 +14,13 @@ allocations made during the call) and the process's max RSS. ``--repeat k``: bes
 """
 
 import os
+import sys
 
 # One BLAS thread, as in the tests: a (N, 3) @ (3, 3) product gains nothing from threads, and on a
 # shared 2-core machine OpenBLAS's spinning threads made it 10x slower here.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+if "--blas" not in sys.argv:
+    for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
 import math  # noqa: E402
@@ -131,6 +133,34 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
           f"(fused + voted in {t_fuse:.1f} s)")
 
 
+def blas_threads() -> None:
+    """The projection's (n, 3) @ (3, 3) product with BLAS's default threads and with one thread.
+    Run without the single-thread environment this script sets for itself."""
+    from threadpoolctl import threadpool_info
+
+    from damagemap.fusion.voting import single_blas_thread
+
+    p, m = np.random.default_rng(0).random((250_000, 3)), np.random.default_rng(1).random((4, 4))
+
+    def times_ms() -> np.ndarray:
+        times = []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            p @ m[:3, :3].T
+            times.append(time.perf_counter() - t0)
+        return 1000 * np.array(times)
+
+    threads = [i.get("num_threads") for i in threadpool_info() if i.get("user_api") == "blas"]
+    for label, ctx in ((f"BLAS threads {threads}", None), ("one BLAS thread", single_blas_thread)):
+        if ctx is None:
+            t = times_ms()
+        else:
+            with ctx():
+                t = times_ms()
+        print(f"(250000, 3) @ (3, 3), {label}: mean {t.mean():.1f} ms, median {np.median(t):.1f} ms, "
+              f"min {t.min():.1f} ms, max {t.max():.1f} ms (20 runs)")
+
+
 def measure(fn):
     """(result, wall s, CPU s of this process, tracemalloc peak bytes) of fn()."""
     tracemalloc.start()
@@ -153,7 +183,12 @@ def main() -> None:
     ap.add_argument("--cloud", action="store_true", help="also time points_from_depth (stride 1)")
     ap.add_argument("--synth", action="store_true",
                     help="only the accuracy check on damagemap.synth's pier and wall (8 views, 240x180, 4 mm/px)")
+    ap.add_argument("--blas", action="store_true",
+                    help="only time a (250000, 3) @ (3, 3) product with the default BLAS threads and with one")
     args = ap.parse_args()
+    if args.blas:
+        blas_threads()
+        return
     if args.synth:
         for kind in ("pier", "wall"):
             synth_accuracy(kind, 8, (240, 180), 0.004)
