@@ -3,9 +3,13 @@
 Public API::
 
     views = load_views(scene, masks_dir=None, depth_dir=None, with_colors=True)   # ViewSet
-    cloud = points_from_depth(views, voxel_m=None, stride=1)                     # DenseCloud
-    res = vote(cloud.points, cloud.normals, views)                                # VoteResult
+    cloud = points_from_depth(views, voxel_m=None, stride=1, min_cos=0.1,        # DenseCloud
+                              progress=None)
+    res = vote(cloud.points, cloud.normals, views, depth_tol_rel=0.01,           # VoteResult
+               depth_tol_px=3.0, min_cos=0.2, prob_clamp=(0.0, 1.0), chunk=65536,
+               keep_per_view=False, cull=True, progress=None)
     probs, weights = vote_per_view(points, normals, views)                        # (V, N) each
+    res = aggregate(probs, weights)                                               # same as vote
 
 ``vote`` takes ANY points and normals (a fused cloud, or a fine grid on one crack's surface for
 measurement); ``vote_per_view`` returns the dense per-view probabilities of a small point set so
@@ -33,8 +37,14 @@ Design note.
   weighted spread is a direct measure of disagreement (``VoteResult.spread``, ``confidence``).
 - **Precision**: points and cameras are recentred on the mean camera centre before any
   arithmetic, so geo-referenced frames (ECEF, ~6.4e6 m) give the same answer as at the origin.
-- **Memory**: ``vote`` streams ``chunk`` points x one view at a time plus O(N) float64
-  accumulators.
+- **Memory and speed**: ``vote`` streams ``chunk`` points x one view at a time plus O(N)
+  float64 accumulators. Points are visited in Morton order so each chunk is spatially compact,
+  and a chunk x view pair whose bounding box projects outside the image is skipped (exact; 2x
+  on a long wall where each view sees a tenth, docs/benchmarks/fusion.md). BLAS is held to one
+  thread (threadpoolctl): the (n, 3) @ (3, 3) projections stalled with threads on a busy CPU.
+- **Dense points**: depth samples seen at a grazing angle (``cos < min_cos``, 0.1) are dropped
+  before merging; rendered "flying pixels" between a foreground and a background get such
+  normals. Voxels are merged in batches (memory O(voxels + one batch)).
 """
 
 from damagemap.fusion.points import DenseCloud, points_from_depth
