@@ -254,8 +254,8 @@ def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
 
 def single_blas_thread():
     """Context limiting BLAS to one thread: the (n, 3) @ (3, 3) products of projection gain
-    nothing from threads, and on a loaded 2-core machine OpenBLAS's threads made them ~10x slower
-    (benchmarks/bench_fusion.py)."""
+    little from threads, and on a loaded 2-core machine OpenBLAS's threads stalled them (mean
+    3.6x slower, worst call 435 ms; docs/benchmarks/fusion.md)."""
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=1, user_api="blas")
