@@ -365,3 +365,56 @@ def test_empty_inputs():
     assert res.prob.shape == (0,) and res.per_view.point.shape == (0,)
     with pytest.raises(ValueError, match="normals must be"):
         vote(np.zeros((2, 3)), np.zeros((3, 3)), plane_views(EYES3))
+
+
+def _vote_reference(points, normals, views, *, depth_tol_rel=0.01, depth_tol_px=3.0, min_cos=0.2):
+    """The voting rules written out point by point, view by view (slow, obvious)."""
+    out = []
+    for x, n in zip(points, normals):
+        ps, ws = [], []
+        for cam, prob, depth in zip(views.cameras, views.probs, views.depths):
+            (u, v), z = cam.project(x[None])[0][0], cam.project(x[None])[1][0]
+            if not (z > 0 and 0 <= u < cam.width and 0 <= v < cam.height):
+                continue
+            to_cam = cam.center - x
+            cos = float(n @ to_cam / np.linalg.norm(to_cam) / np.linalg.norm(n))
+            gsd = z / math.sqrt(cam.fx * cam.fy)
+            d = depth[int(v), int(u)]
+            if cos < min_cos or not abs(z - d) <= max(depth_tol_rel * z, depth_tol_px * gsd / cos):
+                continue
+            fx, fy = u - 0.5, v - 0.5
+            j0, i0 = math.floor(fx), math.floor(fy)
+            ax, ay = fx - j0, fy - i0
+            val = 0.0
+            for di, wy in ((0, 1 - ay), (1, ay)):
+                for dj, wx in ((0, 1 - ax), (1, ax)):
+                    i = min(max(i0 + di, 0), cam.height - 1)
+                    j = min(max(j0 + dj, 0), cam.width - 1)
+                    val += wy * wx * prob[i, j]
+            ps.append(val)
+            ws.append(cos / gsd)
+        out.append((np.average(ps, weights=ws) if ws else 0.0, len(ws), sum(ws)))
+    return np.array(out)
+
+
+def test_vote_matches_the_point_by_point_reference():
+    # a tilted plane, an occluder in one view, random smooth probabilities, random points near
+    # and off the surface, normals jittered
+    t = math.radians(25)
+    n = np.array([math.sin(t), 0.0, math.cos(t)])
+    views = plane_views(EYES3 + [(0.2, 0.5, 1.5)], normal=n, c=0.05)
+    rng = np.random.default_rng(7)
+    probs = [np.clip(p * 0.6 + rng.random(p.shape).astype(np.float32) * 0.4, 0, 1) for p in views.probs]
+    depths = [d.copy() for d in views.depths]
+    depths[1][10:20, 10:30] *= 0.8  # an occluder
+    views = ViewSet(views.cameras, probs, depths, None, views.names)
+    base = rng.uniform([-0.6, -0.5, 0], [0.6, 0.5, 0], (300, 3))
+    base -= np.outer(base @ n - 0.05, n)  # onto the plane
+    pts = base + np.outer(rng.uniform(-0.15, 0.15, 300), n)  # tolerance ~0.1 m: some in, some out
+    nrm = n + rng.normal(0, 0.6, (300, 3))  # wide: some views fall under min_cos
+    ref = _vote_reference(pts, nrm, views)
+    res = vote(pts, nrm, views, chunk=64)
+    assert 0 < (res.views == 4).sum() < 300 and (res.views < 4).sum() > 10
+    assert np.array_equal(res.views, ref[:, 1].astype(int))
+    assert np.allclose(res.prob, ref[:, 0], atol=1e-5)
+    assert np.allclose(res.weight, ref[:, 2], rtol=1e-5)
