@@ -273,6 +273,8 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
     n = len(cloud.points)
     point_id = np.full(n, -1, np.int32)
     prob = np.asarray(votes.prob, dtype=np.float64)
+    if prob.shape != (n,):
+        raise ValueError(f"votes.prob must be ({n},) like cloud.points, got {prob.shape}")
     if n == 0 or not np.any(prob >= params.seed_threshold):
         return CrackSet([], point_id)
     spacing = float(cloud.spacing_m)

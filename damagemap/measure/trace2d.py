@@ -97,7 +97,7 @@ def _arc(path: np.ndarray) -> np.ndarray:
 def _running_mean(values: np.ndarray, window: float) -> np.ndarray:
     n = max(1, int(round(window)))
     if n <= 1 or len(values) <= n:
-        return values if len(values) <= n or n <= 1 else values
+        return values
     return ndimage.uniform_filter1d(values.astype(np.float64), n, mode="nearest")
 
 
@@ -324,7 +324,7 @@ def trace_cracks(prob: np.ndarray, *, seed_threshold: float = 0.5, low_threshold
     (cells) drops shorter traces. Returns traces sorted by decreasing length.
     """
     from skimage.filters import apply_hysteresis_threshold
-    from skimage.morphology import remove_small_holes, skeletonize
+    from skimage.morphology import remove_small_holes
 
     prob = np.nan_to_num(np.asarray(prob, dtype=np.float64), nan=0.0)
     if prob.ndim != 2 or prob.size == 0 or float(prob.max(initial=0.0)) < seed_threshold:
