@@ -418,3 +418,22 @@ def test_vote_matches_the_point_by_point_reference():
     assert np.array_equal(res.views, ref[:, 1].astype(int))
     assert np.allclose(res.prob, ref[:, 0], atol=1e-5)
     assert np.allclose(res.weight, ref[:, 2], rtol=1e-5)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 7.0, 1e3])
+def test_scaling_the_scene_scales_points_spacing_and_weights(scale):
+    eyes = [tuple(scale * np.array(e)) for e in EYES3]
+    small = plane_views(EYES3, normal=(0.3, 0.0, 0.954), c=0.02)
+    big = plane_views(eyes, normal=(0.3, 0.0, 0.954), c=0.02 * scale)
+    big = ViewSet(big.cameras, small.probs, big.depths, None, big.names)  # same masks
+    a, b = points_from_depth(small), points_from_depth(big)
+    # voxel boundaries may round differently, so compare as sets, not row by row
+    assert b.spacing_m == pytest.approx(scale * a.spacing_m) and abs(len(a) - len(b)) <= 0.01 * len(a)
+    assert a.support.sum() == b.support.sum()
+    from scipy.spatial import cKDTree
+
+    assert np.max(cKDTree(a.points).query(b.points / scale)[0]) < a.spacing_m
+    assert np.allclose(b.normals, b.normals[0], atol=1e-5) and np.allclose(a.normals[0], b.normals[0], atol=1e-5)
+    va, vb = vote(a.points, a.normals, small), vote(scale * a.points, a.normals, big)
+    assert np.array_equal(va.views, vb.views) and np.allclose(va.prob, vb.prob, atol=1e-5)
+    assert np.allclose(vb.weight * scale, va.weight, rtol=1e-4)
