@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from damagemap.export.view import render
+from damagemap.export.view import focus_box, focus_camera, render
 
 
 def _unit_scale(units: str) -> tuple[float, str]:
@@ -37,35 +37,20 @@ OVERVIEW_DIRECTIONS = ((1.0, 1.0, 1.0), (-1.0, -1.0, 1.0))  # front-right-above,
 
 
 def overview_png(poly, cracks: list[dict], *, direction=(1.0, 1.0, 1.0), window_size=(1100, 800)) -> bytes:
-    """The whole structure coloured by crack probability, skeletons on top, seen from ``direction``.
+    """The structure (:func:`focus_box`) coloured by crack probability, skeletons on top.
 
     ``direction`` points from the structure's centre to the camera, in the scene frame (view-up +z).
     """
-    lo, hi = focus_box(np.asarray(poly.points), cracks)
+    lines = [np.asarray(c.get("polyline") or [c["centroid"]], dtype=np.float64).reshape(-1, 3) for c in cracks]
+    lo, hi = focus_box(np.asarray(poly.points), np.concatenate(lines + [np.zeros((0, 3))]))
     poly = crop(poly, lo, hi)
     diag = float(np.linalg.norm(hi - lo))
     lift = 0.003 * diag  # skeletons a little above the surface they lie on
     lines = [np.asarray(c["polyline"], dtype=np.float64) + lift * _basis(np.asarray(c.get("normal") or (0, 0, 1.0)))[0]
              for c in cracks if len(c.get("polyline") or []) >= 2]
-    d = np.asarray(direction, dtype=np.float64)
-    d /= np.linalg.norm(d)
-    centre = 0.5 * (lo + hi)
-    _, up = _basis(d)
-    camera = (tuple(centre + 2.2 * diag * d), tuple(centre), tuple(up))
     scalar = "crack_prob" if "crack_prob" in poly.point_data else "auto"
-    return _render_bytes(poly, scalar=scalar, lines=lines, camera=camera, window_size=window_size, line_width=3.0)
-
-
-def focus_box(points: np.ndarray, cracks: list[dict], *, pad: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
-    """The box an overview frames: the 25-75 % percentile box of the points joined with every crack
-    polyline, grown by ``pad`` x its diagonal on each side. Far, sparsely seen surroundings (the
-    ground around a pier, reaching out along each camera's footprint) stay out of the frame."""
-    lo, hi = np.percentile(points, 25, axis=0), np.percentile(points, 75, axis=0)
-    for c in cracks:
-        line = np.asarray(c.get("polyline") or [c["centroid"]], dtype=np.float64).reshape(-1, 3)
-        lo, hi = np.minimum(lo, line.min(axis=0)), np.maximum(hi, line.max(axis=0))
-    grow = pad * float(np.linalg.norm(hi - lo))
-    return lo - grow, hi + grow
+    return _render_bytes(poly, scalar=scalar, lines=lines, camera=focus_camera(lo, hi, direction),
+                         window_size=window_size, line_width=3.0)
 
 
 def view_direction(poly, line: np.ndarray, fallback: np.ndarray, *, radius: float) -> np.ndarray:

@@ -38,6 +38,30 @@ def _pyvista():
     return pv
 
 
+def focus_box(points: np.ndarray, extra: np.ndarray | None = None, *, pad: float = 0.25):
+    """(lo, hi) of the box a screenshot frames: the 25-75 % percentile box of ``points`` joined with
+    ``extra`` (N, 3) (crack points or skeletons), grown by ``pad`` x its diagonal on each side, so
+    far, sparsely seen surroundings (the ground around a pier, out along each camera's footprint)
+    stay out of the frame while the structure and every crack stay in."""
+    lo, hi = np.percentile(points, 25, axis=0), np.percentile(points, 75, axis=0)
+    if extra is not None and len(extra):
+        lo, hi = np.minimum(lo, extra.min(axis=0)), np.maximum(hi, extra.max(axis=0))
+    grow = pad * float(np.linalg.norm(hi - lo))
+    return lo - grow, hi + grow
+
+
+def focus_camera(lo: np.ndarray, hi: np.ndarray, direction=(1.0, 1.0, 1.0)) -> Camera:
+    """Camera looking at the centre of [lo, hi] from ``direction`` (scene frame), view-up +z
+    (+y when the direction is near-vertical), far enough for the whole box to fit."""
+    d = np.asarray(direction, dtype=np.float64)
+    d /= np.linalg.norm(d)
+    up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    up = up - (up @ d) * d
+    centre = 0.5 * (np.asarray(lo) + np.asarray(hi))
+    diag = float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
+    return tuple(centre + 2.2 * diag * d), tuple(centre), tuple(up / np.linalg.norm(up))
+
+
 def default_scalar(poly) -> str | None:
     """``crack_prob`` if present, else ``RGB``, else None (plain surface colour)."""
     for name in ("crack_prob", "RGB"):
@@ -102,7 +126,8 @@ def render(poly, path: str | Path, *, scalar: str | None = "auto", camera: Camer
         plotter.set_background("white")
         is_cloud = poly.n_cells == 0 or poly.n_faces == 0
         plotter.add_mesh(poly, point_size=point_size, render_points_as_spheres=False,
-                         style="points" if is_cloud else None, smooth_shading=not is_cloud, **style)
+                         style="points" if is_cloud else None, smooth_shading=not is_cloud, ambient=0.35,
+                         diffuse=0.75, **style)
         for line in lines or []:
             line = np.asarray(line, dtype=np.float64)
             if len(line) >= 2:
@@ -128,7 +153,8 @@ def view(ply: str | Path, *, scalar: str | None = None, screenshot: str | Path |
     """Show ``ply`` coloured by ``scalar`` (default: crack_prob, else RGB).
 
     With ``screenshot`` or without a display, writes a PNG (``screenshot``, or ``<ply>.png`` next to
-    the file) and returns its path; otherwise opens an interactive window and returns None.
+    the file), framed on the structure and its crack points (:func:`focus_box`), and returns its
+    path; otherwise opens an interactive window on the whole file and returns None.
     """
     from damagemap.export.ply import load_polydata
 
@@ -149,4 +175,7 @@ def view(ply: str | Path, *, scalar: str | None = None, screenshot: str | Path |
         plotter.show()
         return None
     out = Path(screenshot) if screenshot is not None else ply.with_suffix(".png")
-    return render(poly, out, scalar=name, title=ply.name)
+    pts = np.asarray(poly.points)
+    hot = pts[np.asarray(poly.point_data["crack_prob"]) >= 0.5] if "crack_prob" in poly.point_data else None
+    lo, hi = focus_box(pts, hot)
+    return render(poly, out, scalar=name, title=ply.name, camera=focus_camera(lo, hi))
