@@ -12,7 +12,8 @@ All arithmetic is done relative to the mean camera centre (geo-referenced ~6e6 m
 sub-millimetre precision) and the offset is added back: ``DenseCloud.points`` is float64 in the
 scene frame.
 
-The voxel merge is numpy (``np.unique`` on integer voxel keys + ``np.bincount``, in batches of views so memory stays O(voxels + one batch)), not Open3D's
+The voxel merge is numpy (``np.unique`` on integer voxel keys + ``np.bincount``, in batches of
+views so memory stays O(voxels + one batch)), not Open3D's
 ``t.geometry.PointCloud.voxel_down_sample``: Open3D only offers a mean reduction, so it cannot
 report how many samples each voxel merged (``support``). Both use the same grid
 (``floor(p / voxel_m)``); a test holds the merged positions equal to Open3D's.

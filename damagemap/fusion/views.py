@@ -50,7 +50,8 @@ class ViewSet:
             if self.probs[i].shape != shape:
                 raise ValueError(f"ViewSet.probs[{i}] ('{self.names[i]}') is {self.probs[i].shape}, camera is {shape}")
             if self.depths[i].shape != shape:
-                raise ValueError(f"ViewSet.depths[{i}] ('{self.names[i]}') is {self.depths[i].shape}, camera is {shape}")
+                raise ValueError(f"ViewSet.depths[{i}] ('{self.names[i]}') is {self.depths[i].shape}, "
+                                 f"camera is {shape}")
             if self.colors is not None and self.colors[i].shape != shape + (3,):
                 raise ValueError(f"ViewSet.colors[{i}] ('{self.names[i]}') is {self.colors[i].shape}, "
                                  f"expected {shape + (3,)}")

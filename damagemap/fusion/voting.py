@@ -309,11 +309,11 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
                 record.append((pos if order is None else order[pos], vi, p, w))
     per_view = None
     if keep_per_view:
-        per_view = PerViewSamples(
-            point=np.concatenate([r[0] for r in record]).astype(np.int64) if record else np.zeros(0, np.int64),
-            view=np.concatenate([np.full(r[0].size, r[1], np.int32) for r in record]) if record else np.zeros(0, np.int32),
-            prob=np.concatenate([r[2] for r in record]) if record else np.zeros(0, np.float32),
-            weight=np.concatenate([r[3] for r in record]) if record else np.zeros(0, np.float32))
+        record.append((np.zeros(0, np.int64), 0, np.zeros(0, np.float32), np.zeros(0, np.float32)))  # never empty
+        per_view = PerViewSamples(point=np.concatenate([r[0] for r in record]).astype(np.int64),
+                                  view=np.concatenate([np.full(r[0].size, r[1], np.int32) for r in record]),
+                                  prob=np.concatenate([r[2] for r in record]),
+                                  weight=np.concatenate([r[3] for r in record]))
     return acc.result(per_view, order=order)
 
 
