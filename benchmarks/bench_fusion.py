@@ -62,7 +62,8 @@ def wall_views(n_views: int, *, scene: str = "wall", width: int = 480, height: i
     return ViewSet(cams, probs, depths, None, [f"v{k}" for k in range(n_views)]), half
 
 
-def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -> None:
+def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float,
+                   widths_mm: tuple[float, float] = (6.0, 12.0)) -> None:
     """Vote the TRUE masks/depth of a damagemap.synth scene on its gt crack polylines (vertices
     whose width is >= half the crack's max) and 20 mm beside them on the same face; then fuse the
     cloud (stride 2) and score its crack points (prob > 0.5) against the polylines."""
@@ -79,7 +80,7 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         root = make_scene(Path(tmp) / kind, kind=kind, seed=0, views=views, size=size, test_views=2, gsd_m=gsd_m,
-                          crack_width_mm=(6.0, 12.0))
+                          crack_width_mm=widths_mm)
         t_make = time.perf_counter() - t0
         gt = json.loads((root / "gt.json").read_text())
         vs = load_views(load_scene(root), with_colors=False)
@@ -120,6 +121,7 @@ def synth_accuracy(kind: str, views: int, size: tuple[int, int], gsd_m: float) -
     crack = res.prob > 0.5
     half = max(c["max_width_m"] for c in gt["cracks"]) / 2
     print(f"{kind}: {views} views {size[0]}x{size[1]}, {gsd_m * 1000:.0f} mm/px, {len(gt['cracks'])} cracks "
+          f"{widths_mm[0]:g}-{widths_mm[1]:g} mm wide "
           f"(rendered in {t_make:.1f} s)")
     print(f"  on polylines: {sa.sum()} of {len(on)} seen, prob > 0.5 for {np.mean(a.prob[sa] > 0.5):.3f}, "
           f"median prob {np.median(a.prob[sa]):.3f}, median views {np.median(a.views[sa]):.0f}")
@@ -183,6 +185,8 @@ def main() -> None:
     ap.add_argument("--cloud", action="store_true", help="also time points_from_depth (stride 1)")
     ap.add_argument("--synth", action="store_true",
                     help="only the accuracy check on damagemap.synth's pier and wall (8 views, 240x180, 4 mm/px)")
+    ap.add_argument("--synth-full", action="store_true",
+                    help="the accuracy check on make_scene's default pier (35 views, 480x360, 2 mm/px, 3-9 mm)")
     ap.add_argument("--blas", action="store_true",
                     help="only time a (250000, 3) @ (3, 3) product with the default BLAS threads and with one")
     args = ap.parse_args()
@@ -192,6 +196,9 @@ def main() -> None:
     if args.synth:
         for kind in ("pier", "wall"):
             synth_accuracy(kind, 8, (240, 180), 0.004)
+        return
+    if args.synth_full:
+        synth_accuracy("pier", 35, (480, 360), 0.002, (3.0, 9.0))
         return
     views, half = wall_views(args.views, scene=args.scene)
     kw = {} if args.chunk is None else {"chunk": args.chunk}
