@@ -21,8 +21,8 @@ from test_mesh import BOX, box_cloud
 from damagemap.errors import InputError
 from damagemap.export.mesh import make_mesh
 from damagemap.export.ply import write_ply
-from damagemap.export.report import (chromium_args, classify, find_chromium, load_inputs, width_limit,
-                                     write_report)
+from damagemap.export.report import (chromium_args, classify, find_chromium, html_to_pdf, load_inputs,
+                                     width_limit, write_report)
 
 STRIPES = [{"start": (-0.2, -0.08), "end": (0.15, 0.02), "width": 0.02},
            {"start": (0.05, 0.12), "end": (0.25, 0.05), "width": 0.012}]
@@ -142,3 +142,7 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     assert red.mean() > 1e-4  # the crack-probability colours (and the red headings) are on screen
     keep = report.parent / "report_screenshot.png"
     keep.write_bytes(shot.read_bytes())
+    pdf = html_to_pdf(report, tmp_path / "report.pdf")  # printable CSS -> A4 pages
+    data = pdf.read_bytes()
+    assert data.startswith(b"%PDF") and len(data) > 50_000
+    assert len(re.findall(rb"/Type\s*/Page(?!s)", data)) >= 2  # page objects, not the /Pages tree

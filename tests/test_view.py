@@ -74,6 +74,24 @@ def test_cli_mesh_then_view_by_crack_id(cli_mesh, tmp_path):
     assert bad.returncode == 2 and "no scalar 'nope'" in bad.stderr and "mesh.ply" in bad.stderr
 
 
+def test_meshlab_and_open3d_read_the_mesh(cli_mesh):
+    """MeshLab (pymeshlab) loads the triangles and colours; Open3D's triangle-mesh reader keeps
+    geometry, colours and normals, and its tensor point-cloud reader the scalar_ fields too."""
+    import open3d as o3d
+    import pymeshlab
+
+    ours = read_ply(cli_mesh)
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(cli_mesh))
+    m = ms.current_mesh()
+    assert (m.vertex_number(), m.face_number()) == (len(ours["points"]), len(ours["faces"])) and m.has_vertex_color()
+    tri = o3d.io.read_triangle_mesh(str(cli_mesh))
+    assert len(tri.triangles) == len(ours["faces"]) and tri.has_vertex_colors() and tri.has_vertex_normals()
+    pts = o3d.t.io.read_point_cloud(str(cli_mesh)).point
+    assert np.allclose(pts["scalar_crack_prob"].numpy().ravel(), ours["scalars"]["crack_prob"])
+    assert np.array_equal(pts["scalar_crack_id"].numpy().ravel(), ours["scalars"]["crack_id"])
+
+
 def test_cli_errors_are_one_line(tmp_path):
     empty = tmp_path / "empty.ply"
     write_ply(empty, np.zeros((0, 3)))
