@@ -437,3 +437,18 @@ def test_scaling_the_scene_scales_points_spacing_and_weights(scale):
     va, vb = vote(a.points, a.normals, small), vote(scale * a.points, a.normals, big)
     assert np.array_equal(va.views, vb.views) and np.allclose(va.prob, vb.prob, atol=1e-5)
     assert np.allclose(vb.weight * scale, va.weight, rtol=1e-4)
+
+
+def test_one_confident_miss_does_not_erase_a_crack():
+    # five head-on-ish views see the stripe; one of them (the most frontal, largest weight)
+    # misses it completely (p = 0): the weighted mean stays above 0.5, where a product of
+    # likelihoods (log-odds) would be driven to ~0 by the single miss unless clamped.
+    eyes = [(x, 0.0, 2.0) for x in (-0.4, -0.2, 0.0, 0.2, 0.4)]
+    views = plane_views(eyes)
+    probs = [p * 0.9 for p in views.probs]
+    probs[2] = np.zeros_like(probs[2])
+    res = vote(np.zeros((1, 3)), up_normals(1), ViewSet(views.cameras, probs, views.depths, None, views.names))
+    w = np.array([2.0 / math.hypot(x, 2.0) for x, _, _ in eyes])
+    expected = 0.9 * (w.sum() - w[2]) / w.sum()
+    assert res.views[0] == 5 and res.prob[0] == pytest.approx(expected, rel=1e-5) and res.prob[0] > 0.5
+    assert res.spread[0] > 0.3 and res.confidence[0] < 0.5  # the disagreement is reported
