@@ -51,6 +51,9 @@ class SfmOptions:
             extraction, but faces seen 30-60 deg apart still match (a box pier's corners).
         num_threads: CPU threads for pycolmap.
         undistort: write undistorted PINHOLE images when the camera has distortion.
+        guided_matching: re-match each verified pair along its epipolar geometry (more inliers).
+        retriangulate: re-triangulate all verified matches on the mapped poses before the final
+            bundle adjustment.
         marker_size_m: side of the ArUco markers' black square in metres, or None (no scale).
         marker_dict: OpenCV ArUco dictionary name.
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
@@ -68,6 +71,8 @@ class SfmOptions:
     affine_sift: bool = True
     num_threads: int = 2
     undistort: bool = True
+    retriangulate: bool = False
+    guided_matching: bool = False
     marker_size_m: float | None = None
     marker_dict: str = "DICT_4X4_50"
     marker_up: bool = True
@@ -165,6 +170,7 @@ def _extract(pycolmap, db: Path, folder: Path, names: list[str], opts: SfmOption
 def _match(pycolmap, db: Path, n: int, opts: SfmOptions, progress: Progress) -> None:
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = opts.num_threads
+    matching.guided_matching = opts.guided_matching
     progress("matching", 0, 1)
     kind = opts.matcher if opts.matcher != "auto" else ("exhaustive" if n <= opts.exhaustive_max_images else "sequential")
     if kind == "exhaustive":
@@ -242,6 +248,17 @@ def _refine(pycolmap, rec, opts: SfmOptions) -> None:
     pycolmap.bundle_adjustment(rec, ba)
 
 
+def _retriangulate(pycolmap, rec, db: Path, folder: Path, work: Path, opts: SfmOptions):
+    """COLMAP's point triangulator on the mapped poses: tracks from every verified match (the
+    global mapper keeps fewer), which the final bundle adjustment then uses."""
+    o = pycolmap.IncrementalPipelineOptions()
+    o.num_threads = opts.num_threads
+    o.random_seed = opts.seed
+    (work / "tri").mkdir(exist_ok=True)
+    return pycolmap.triangulate_points(rec, db, folder, work / "tri", clear_points=True, options=o,
+                                       refine_intrinsics=False)
+
+
 def _best(recs: dict):
     return max(recs.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if recs else None
 
@@ -279,6 +296,8 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
                              "features: too little overlap or texture)", folder)
         progress("mapping", len(names), len(names))
         progress("bundle adjustment", 0, 1)
+        if options.retriangulate:
+            rec = _retriangulate(pycolmap, rec, db, folder, work, options)
         _refine(pycolmap, rec, options)
         progress("bundle adjustment", 1, 1)
         mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
