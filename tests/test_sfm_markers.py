@@ -50,7 +50,7 @@ def test_detect_markers_sub_pixel_corners(corners: np.ndarray) -> None:
     found = detect_markers(img, dictionary="DICT_4X4_50")
     assert list(found) == [7]
     err = np.linalg.norm(found[7] - corners, axis=1)
-    assert err.max() < 0.08, err  # OpenCV's own SUBPIX refinement is ~0.4 px off here
+    assert err.max() < 0.08, err  # OpenCV's own SUBPIX refinement is 0.09-0.26 px off here
 
 
 def test_detect_markers_none_and_bad_dictionary() -> None:

@@ -49,8 +49,9 @@ def detect_markers(image: np.ndarray, *, dictionary: str = "DICT_4X4_50") -> dic
 
     OpenCV finds and decodes the markers; each corner is then the intersection of straight
     lines fitted to the 50 % crossings of the black square's four edges (:func:`refine_corners`):
-    OpenCV's own sub-pixel refinement is biased inwards by ~0.4 px on these L-shaped corners,
-    which is ~1 % of a 40 px marker. Markers whose edges cannot be fitted are dropped.
+    OpenCV's own sub-pixel refinement (cornerSubPix, made for X-corners) is 0.1-0.25 px off on
+    these L-shaped corners in the area-sampled test markers, against 0.01-0.05 px for the edge
+    fit; 0.25 px is ~0.6 % of a 40 px marker. Markers whose edges cannot be fitted are dropped.
     """
     import cv2
 
