@@ -218,3 +218,16 @@ def test_auto_preset_sizes_from_the_scene(tmp_path):
     assert stats2.source == "cameras" and cfg2.contract and cfg2.nerf_samples == 20
     with pytest.raises(InputError, match="unknown field option"):
         resolve_config(scene, _load_images(scene), preset="auto", iters=None, overrides={"nope": 1})
+
+
+def test_depth_only_rendering_matches_full_rendering(trained):
+    from damagemap.field.inference import load_run, render_camera
+    from damagemap.scene import load_scene
+
+    _, run_dir, _, _ = trained
+    run = load_run(run_dir)
+    cam = load_scene(trained[0] / "test").cameras[0].scaled(0.5)
+    full, fast = render_camera(run, cam), render_camera(run, cam, depth_only=True)
+    assert "rgb" in full and "rgb" not in fast
+    for k in ("accumulation", "depth", "median_depth"):
+        assert np.allclose(full[k], fast[k], atol=1e-5)

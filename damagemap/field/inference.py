@@ -65,9 +65,10 @@ def load_run(run_dir: str | Path, *, device: str = "cpu") -> Run:
     return Run(model, cfg, frame, int(payload["step"]), device)
 
 
-def render_camera(run: Run, camera: Camera, *, chunk: int = 8192, progress=None) -> dict[str, np.ndarray]:
-    """Render ``camera`` (scene frame). Returns ``rgb`` (H,W,3), ``accumulation``, ``depth`` and
-    ``median_depth`` (H,W) z-depth in scene units; all float32."""
+def render_camera(run: Run, camera: Camera, *, chunk: int = 8192, progress=None,
+                  depth_only: bool = False) -> dict[str, np.ndarray]:
+    """Render ``camera`` (scene frame). Returns ``rgb`` (H,W,3) (not with ``depth_only``),
+    ``accumulation``, ``depth`` and ``median_depth`` (H,W) z-depth in scene units; all float32."""
     import torch
 
     h, w = camera.height, camera.width
@@ -75,19 +76,22 @@ def render_camera(run: Run, camera: Camera, *, chunk: int = 8192, progress=None)
     cos = dirs @ camera.optical_axis
     o_field = torch.from_numpy(run.frame.points_to_field(origins).astype(np.float32))
     d_field = torch.from_numpy(dirs.astype(np.float32))
-    out = {k: [] for k in ("rgb", "accumulation", "depth", "median_depth")}
+    out = {k: [] for k in ("accumulation", "depth", "median_depth") + (() if depth_only else ("rgb",))}
     with torch.no_grad():
         for start in range(0, len(origins), chunk):
             sl = slice(start, start + chunk)
-            res = run.model(o_field[sl].to(run.device), d_field[sl].to(run.device), None, training=False)
+            res = run.model(o_field[sl].to(run.device), d_field[sl].to(run.device), None, training=False,
+                            depth_only=depth_only)
             for k in out:
                 out[k].append(res[k].float().cpu().numpy())
             if progress is not None:
                 progress(min(start + chunk, len(origins)), len(origins))
-    rgb = np.concatenate(out["rgb"]).reshape(h, w, 3).clip(0.0, 1.0)
     to_z = lambda t: (np.concatenate(t) / run.frame.scale * cos).reshape(h, w).astype(np.float32)  # noqa: E731
-    return {"rgb": rgb.astype(np.float32), "accumulation": np.concatenate(out["accumulation"]).reshape(h, w),
-            "depth": to_z(out["depth"]), "median_depth": to_z(out["median_depth"])}
+    result = {"accumulation": np.concatenate(out["accumulation"]).reshape(h, w),
+              "depth": to_z(out["depth"]), "median_depth": to_z(out["median_depth"])}
+    if not depth_only:
+        result["rgb"] = np.concatenate(out["rgb"]).reshape(h, w, 3).clip(0.0, 1.0).astype(np.float32)
+    return result
 
 
 def consistent_depth(rendered: dict[str, np.ndarray], camera: Camera, *, min_accumulation: float) -> np.ndarray:
@@ -108,7 +112,7 @@ def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cp
     run = load_run(run_dir, device=device)
     depths, accs = [], []
     for i, cam in enumerate(cameras):
-        rendered = render_camera(run, cam, chunk=chunk)
+        rendered = render_camera(run, cam, chunk=chunk, depth_only=True)
         depths.append(consistent_depth(rendered, cam, min_accumulation=min_accumulation))
         accs.append(rendered["accumulation"].astype(np.float32))
         if progress is not None:

@@ -65,7 +65,9 @@ class FieldModel(nn.Module):
         return near, far
 
     def forward(self, origins: torch.Tensor, dirs: torch.Tensor, image_idx: torch.Tensor | None = None, *,
-                training: bool = False, anneal: float = 1.0) -> dict[str, torch.Tensor]:
+                training: bool = False, anneal: float = 1.0, depth_only: bool = False) -> dict[str, torch.Tensor]:
+        """``depth_only`` skips DANN-B (colour; it never feeds back into density, so depths are
+        identical): ``rgb`` is then absent from the result."""
         cfg = self.cfg
         near, far = self.ray_range(origins, dirs)
         spacing = Spacing(cfg.spacing, near, far)
@@ -85,9 +87,14 @@ class FieldModel(nn.Module):
         t = spacing.to_t(bins)
         mids = 0.5 * (t[:, 1:] + t[:, :-1])
         pts = origins[:, None, :] + dirs[:, None, :] * mids[..., None]
-        density, rgb = self.field(self.to_grid(pts), dirs, image_idx)
+        if depth_only:
+            density, rgb = self.field.density(self.to_grid(pts))[0], None
+        else:
+            density, rgb = self.field(self.to_grid(pts), dirs, image_idx)
         weights = render_weights(density, t)
         acc, depth, median = render_depth(weights, t)
-        return {"rgb": render_rgb(weights, rgb, self.background()), "accumulation": acc, "depth": depth,
-                "median_depth": median, "bins": bins, "weights": weights,
-                "proposal_bins": prop_bins, "proposal_weights": prop_weights}
+        out = {"accumulation": acc, "depth": depth, "median_depth": median, "bins": bins, "weights": weights,
+               "proposal_bins": prop_bins, "proposal_weights": prop_weights}
+        if rgb is not None:
+            out["rgb"] = render_rgb(weights, rgb, self.background())
+        return out
