@@ -158,3 +158,17 @@ def test_scaling_the_image_scales_length_and_width(angle, length, width):
     assert out[1][0] / out[0][0] == pytest.approx(2.0, rel=0.02)
     assert out[1][1] / out[0][1] == pytest.approx(2.0, rel=0.04)
     assert out[0][0] == pytest.approx(length, rel=0.02)
+
+
+def test_noisy_probabilities_still_one_crack():
+    """Background noise (std 0.06) and isolated false blobs below the min length: one crack, same
+    length and width within the noise."""
+    rng = np.random.default_rng(7)
+    img = render_band((80, 140), np.array([[40.0, 15.0], [44.0, 125.0]]), 4.0)
+    noisy = np.clip(img + rng.normal(0.0, 0.06, img.shape), 0.0, 1.0)
+    noisy[10:13, 20:23] = 0.9  # a 3x3 false blob, far from the crack
+    traces = trace_cracks(noisy, min_length=10.0)
+    assert len(traces) == 1
+    true_len = float(np.hypot(4.0, 110.0))
+    assert traces[0].length == pytest.approx(true_len, rel=0.02)
+    assert traces[0].mean_width == pytest.approx(4.0, abs=0.3)

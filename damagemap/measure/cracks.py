@@ -31,6 +31,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import warnings
+
 import numpy as np
 
 from damagemap.measure.params import MeasureParams, width_class
@@ -110,6 +112,10 @@ def find_instances(points: np.ndarray, prob: np.ndarray, *, radius: float, seed:
     return [g for g, s in zip(groups, seeded) if s and len(g) >= 3]
 
 
+#: largest surface grid (cells of the bounding box) built for one crack
+_MAX_CELLS = 4_000_000
+
+
 @dataclass
 class _Grid:
     """Surface grid of one instance: (H, W) cells, ``uv0`` the (u, v) of cell [0, 0] (metres)."""
@@ -143,8 +149,10 @@ def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing) -> _Gri
     lo = uv_inst.min(axis=0) - margin
     hi = uv_inst.max(axis=0) + margin
     nu, nv = (np.ceil((hi - lo) / cell).astype(int) + 1)
-    if nu * nv > 4_000_000:
-        return None
+    if nu * nv > _MAX_CELLS:  # a very long crack: coarsen its grid rather than drop it
+        cell *= float(np.sqrt(nu * nv / _MAX_CELLS))
+        warnings.warn(f"crack grid coarsened to {cell * 1e3:.2f} mm cells (crack extent {hi - lo} m)", stacklevel=3)
+        nu, nv = (np.ceil((hi - lo) / cell).astype(int) + 1)
     from scipy.spatial import cKDTree
 
     uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
@@ -210,6 +218,7 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing)
     if grid is None or len(grid.flat) == 0:
         return None
+    cell = grid.cell
     res = vote(grid.points, grid.normals, views, keep_per_view=True)
     img = grid.image(res.prob)
     gsd = _view_gsd(views, cloud.points[inst].mean(axis=0))
