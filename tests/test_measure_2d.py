@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from damagemap.measure.trace2d import cross_widths, smooth_path, trace_cracks
@@ -147,16 +147,20 @@ def test_cross_section_integral_is_the_width(width, angle, offset):
 
 @settings(max_examples=5, deadline=None)
 @given(angle=st.floats(0.0, math.pi), length=st.floats(40.0, 70.0), width=st.floats(1.5, 4.0))
+@example(angle=0.0, length=40.0, width=1.625)  # edge exactly on a subsample row
 def test_scaling_the_image_scales_length_and_width(angle, length, width):
+    """Twice the resolution: twice the length and width. The rendered width is taken as the
+    image's area / length (the supersampled renderer quantises a band's edge to 1 / ss)."""
     t = np.array([math.sin(angle), math.cos(angle)])
     out = []
     for k in (1, 2):
         c = np.array([40.0, 40.0]) * k
         img = render_band((80 * k, 80 * k), np.stack([c - k * length / 2 * t, c + k * length / 2 * t]), k * width)
         (tr,) = trace_cracks(img)
-        out.append((tr.length, tr.mean_width))
+        assert tr.mean_width == pytest.approx(img.sum() / (k * length), rel=0.03)
+        out.append((tr.length, tr.mean_width, img.sum() / (k * length)))
     assert out[1][0] / out[0][0] == pytest.approx(2.0, rel=0.02)
-    assert out[1][1] / out[0][1] == pytest.approx(2.0, rel=0.04)
+    assert out[1][1] / out[0][1] == pytest.approx(out[1][2] / out[0][2], rel=0.04)
     assert out[0][0] == pytest.approx(length, rel=0.02)
 
 
