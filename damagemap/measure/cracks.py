@@ -180,7 +180,7 @@ def _view_gsd(views, centre: np.ndarray) -> float:
     return float(np.median(gsd)) if gsd else float("nan")
 
 
-def _width_spread(grid: _Grid, tr: Trace2D, per_view, fused: np.ndarray) -> tuple[float, int, int]:
+def _width_spread(grid: _Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
     """Std (cells) of per-view mean widths over the main path, the number of views it was taken
     over (those seeing >= 30 % of the path) and the number of views seeing any of it."""
     path = tr.paths[0]
@@ -237,7 +237,7 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
             best, best_hits = tr, hits
     if best is None or best_hits < 0.2 * len(rc):
         return None
-    std_cells, n_used, n_views = _width_spread(grid, best, res.per_view, res.prob)
+    std_cells, n_used, n_views = _width_spread(grid, best, res.per_view)
     return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views
 
 
