@@ -57,11 +57,15 @@ def demo_cmd(
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Output folder."),
     scene: str = typer.Option("pier", help="Toy scene kind: pier or wall."),
     seed: int = typer.Option(0, help="Random seed of the toy scene."),
+    inputs: str = typer.Option("pipeline", help="pipeline: STRNet masks + field depth; truth: the scene's exact masks and depth."),
+    train_seconds: float = typer.Option(240.0, help="Wall-clock budget for training the field (pipeline inputs)."),
 ) -> None:
     """Make a toy scene and run every stage on it, printing measured vs true crack geometry."""
     from damagemap.demo import demo
 
-    demo(out, kind=scene, seed=seed, log=typer.echo)
+    if inputs not in ("pipeline", "truth"):
+        raise InputError(f"--inputs must be 'pipeline' or 'truth', got {inputs!r}")
+    demo(out, kind=scene, seed=seed, inputs=inputs, train_seconds=train_seconds, log=typer.echo)
 
 
 @app.command("import-cameras")

@@ -1,8 +1,11 @@
-"""``demo``: a toy scene through every stage that exists, measured against its exact ground truth.
+"""``demo``: a toy scene through every stage, measured against its exact ground truth.
 
-Stages now: synth (box pier or wall) -> extract (with the toy scene's TRUE depth maps and masks)
--> a table of measured vs true length and width per crack. The output says which inputs were
-ground truth, so no figure is mistaken for the full pipeline's accuracy.
+Full pipeline (default): synth (box pier, 35 views at 480x360, ~2 mm/px) -> segment (shipped STRNet
+weights) -> train (ABM-Nerfacto field, ``auto`` preset, a wall-clock budget) -> extract (the field's
+rendered depth + STRNet masks) -> mesh -> report, then a table of measured vs true length and width
+per crack. ``inputs="truth"`` replaces the field's depth and STRNet's masks by the toy scene's exact
+depth maps and masks (the accuracy ceiling of fusion + measurement). The output always says which
+inputs were used, so no figure is mistaken for another.
 """
 
 from __future__ import annotations
@@ -10,36 +13,87 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Literal
 
 Log = Callable[[str], None]
+Inputs = Literal["pipeline", "truth"]
 
 
 def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35, size: tuple[int, int] = (480, 360),
-         log: Log = print) -> dict:
+         inputs: Inputs = "pipeline", train_seconds: float = 240.0, log: Log = print) -> dict:
     """Run the demo into ``out`` and return the evaluation (also written to ``out/evaluation.json``)."""
     from damagemap.atomic import write_json
     from damagemap.evaluate import evaluate_files, format_table
+    from damagemap.export.mesh import make_mesh
+    from damagemap.export.report import write_report
     from damagemap.extract import extract
     from damagemap.synth import make_scene
 
+    if inputs not in ("pipeline", "truth"):
+        raise ValueError(f"inputs must be 'pipeline' or 'truth', got {inputs!r}")
     out = Path(out)
     t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    n = 6 if inputs == "pipeline" else 4
+    step = iter(range(1, n + 1))
+
+    def stage(name: str, text: str):
+        log(f"[{next(step)}/{n}] {name}: {text}")
+        timings[name] = time.perf_counter()
+
+    def done(name: str):
+        timings[name] = round(time.perf_counter() - timings[name], 1)
+        log(f"      {timings[name]:.1f} s")
+
     scene = out / "scene"
-    log(f"[1/2] synth: toy {kind} (seed {seed}, {views} views at {size[0]}x{size[1]}) -> {scene}")
+    stage("synth", f"toy {kind} (seed {seed}, {views} views at {size[0]}x{size[1]}) -> {scene}")
     make_scene(scene, kind=kind, seed=seed, views=views, size=size)
-    log("[2/2] extract: using the toy scene's TRUE depth maps and TRUE crack masks "
-        "(the field and STRNet stages are not wired into the demo yet)")
-    result = extract(scene, out / "extract", masks_dir=scene / "masks", depth_dir=scene / "depth",
-                     log=lambda stage: log(f"      - {stage}"))
-    ev = evaluate_files(out / "extract" / "cracks.json", scene / "gt.json")
+    done("synth")
+    run_dir, masks_dir, depth_dir = None, scene / "masks", scene / "depth"
+    if inputs == "pipeline":
+        from damagemap.field import train
+        from damagemap.segment import segment_folder
+
+        masks_dir = out / "masks_strnet"
+        stage("segment", f"STRNet crack probabilities for {views} images -> {masks_dir}")
+        segment_folder(scene / "images", masks_dir)
+        done("segment")
+        run_dir = out / "run"
+        stage("train", f"ABM-Nerfacto field, preset auto, {train_seconds:.0f} s budget -> {run_dir}")
+        if (run_dir / "checkpoint.pt").exists():
+            import shutil
+
+            shutil.rmtree(run_dir)
+        metrics = train(scene, run_dir, preset="auto", overrides={"max_time_s": float(train_seconds)})
+        ev_field = metrics.get("eval", {})
+        log(f"      {metrics['step']} steps, {metrics['rays_per_s']:.0f} rays/s"
+            + (f", held-out PSNR {ev_field['psnr']:.2f} dB" if "psnr" in ev_field else ""))
+        done("train")
+        source = "field depth + STRNet masks"
+    else:
+        source = "TRUE depth maps + TRUE masks of the toy scene (accuracy ceiling of fusion + measurement)"
+    ext = out / "extract"
+    stage("extract", source)
+    result = extract(scene, ext, masks_dir=masks_dir, depth_dir=None if run_dir else depth_dir, run_dir=run_dir,
+                     log=lambda s: log(f"      - {s}"))
+    done("extract")
+    stage("mesh", f"screened Poisson -> {ext / 'mesh.ply'}")
+    make_mesh(ext / "cloud.ply", ext / "mesh.ply")
+    done("mesh")
+    stage("report", f"-> {ext / 'report.html'}")
+    report_path = write_report(ext)
+    done("report")
+
+    ev = evaluate_files(ext / "cracks.json", scene / "gt.json")
     log("")
+    log(f"inputs: {source}")
     log(f"{result.n_points:,} points, {result.n_crack_points:,} crack points, {len(result.cracks)} cracks"
-        f" (units: {result.units})")
+        f" (units: {result.units}); measured vs true (mm):")
     log(format_table(ev))
-    report = {"kind": kind, "seed": seed, "inputs": "true depth and true masks", "wall_s": time.perf_counter() - t0,
-              "timings_s": result.timings_s, **ev.to_dict()}
+    wall = time.perf_counter() - t0
+    report = {"kind": kind, "seed": seed, "inputs": source, "wall_s": round(wall, 1), "stage_s": timings,
+              "extract_timings_s": result.timings_s, **ev.to_dict()}
     write_json(out / "evaluation.json", json.loads(json.dumps(report, default=float)))
-    log(f"outputs in {out / 'extract'} (cloud.ply, cracks.ply, cracks.json, cracks.csv); "
-        f"{report['wall_s']:.0f} s in all")
+    log(f"report: {report_path}")
+    log(f"outputs in {ext}; {wall:.0f} s in all")
     return report
