@@ -87,12 +87,12 @@ def corner_views(crack_uv, widths, *, n_views=6, size=(200, 160), ss=3):
     return ViewSet(cams, probs, depths, None, [f"v{k}" for k in range(n_views)])
 
 
-def _measure(views):
+def _measure(views, **params):
     from damagemap.fusion import points_from_depth, vote
 
     cloud = points_from_depth(views)
     votes = vote(cloud.points, cloud.normals, views)
-    return cloud, measure_cracks(cloud, votes, views)
+    return cloud, measure_cracks(cloud, votes, views, params=MeasureParams(**params))
 
 
 @pytest.fixture(scope="module")
@@ -100,11 +100,12 @@ def l_crack():
     """L-shaped crack: 0.15 m horizontal on face A to the edge, then 0.1414 m at 45 deg down
     face B; 6 mm wide."""
     crack = np.array([[0.2, 0.15], [0.2, 0.0], [0.1, -0.1]])
-    return crack, _measure(corner_views(crack, np.full(3, 0.006)))
+    views = corner_views(crack, np.full(3, 0.006))
+    return crack, _measure(views), views
 
 
 def test_l_crack_over_an_edge_is_one_crack_of_both_legs(l_crack):
-    crack, (cloud, res) = l_crack
+    crack, (cloud, res), _ = l_crack
     true_len = 0.15 + math.hypot(0.1, 0.1)
     assert len(res.cracks) == 1
     c = res.cracks[0]
@@ -127,6 +128,16 @@ def test_l_crack_over_an_edge_is_one_crack_of_both_legs(l_crack):
     json.dumps(d)
     assert {"id", "length_m", "mean_width_m", "max_width_m", "width_uncertainty_m", "orientation_deg",
             "centroid", "normal", "polyline", "n_points", "n_views", "width_class"} <= set(d)
+
+
+def test_grid_cell_twice_as_coarse_same_length_and_width(l_crack):
+    """The grid is a sampling of the surface, not a unit: cells twice as large (~2 mm instead of
+    ~1 mm) measure the same crack, in metres."""
+    _, (cloud, fine), views = l_crack
+    _, coarse = _measure(views, grid_cell_m=cloud.spacing_m)  # the default is spacing / 2
+    (a,), (b,) = fine.cracks, coarse.cracks
+    assert b.length_m == pytest.approx(a.length_m, rel=0.015)
+    assert b.mean_width_m == pytest.approx(a.mean_width_m, abs=0.0002)
 
 
 def test_crack_on_one_face_is_one_facet():
