@@ -137,7 +137,8 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
     """Size ``cfg`` from what the scene requires (all lengths in the normalised frame).
 
     - ``bounded`` (every ray ends on a surface inside the unit cube): no contraction, uniform
-      spacing from ``near`` to ``far`` of the depth range; otherwise contraction and piecewise spacing.
+      spacing from ``near`` to ``far`` of the depth range; otherwise contraction and piecewise
+      spacing up to 1.5x the farthest surface distance (beyond it: the learned background).
     - finest grid resolution: two cells per ground-sampling distance ``gsd_field`` at the
       surfaces, over the grid's span (4 units contracted, 2 bounded), capped at 2048 (the table,
       not the resolution, limits detail beyond that on a CPU-sized table).
@@ -155,6 +156,8 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
         appearance_dim=16 if exposure_varies else 0,
         contract=not bounded, spacing="uniform" if bounded else "piecewise",
         near=float(near) if bounded else max(0.02, float(near) * 0.5),
-        far=float(far) if bounded else 1000.0,
+        # unbounded: no sample beyond 1.5x the farthest surface seen; the sky is the background
+        # colour. A far shell (far = 1000) explains the views early in training and leaves no depth.
+        far=float(far) if bounded else 1.5 * float(far),
     )
     return dataclasses.replace(cfg, **changes)
