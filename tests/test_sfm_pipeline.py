@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 import warnings
@@ -88,12 +87,8 @@ def test_sfm_with_fixed_intrinsics(tiny_pier: Path, tmp_path: Path) -> None:
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
 
     assert parse_intrinsics(str(tiny_pier / "transforms.json")) == (333.0, 333.0, 160.0, 120.0)
-    images = tmp_path / "images"
-    images.mkdir()
-    for p in sorted((tiny_pier / "images").glob("*.png"))[:8]:
-        shutil.copy(p, images / p.name)
-    res = sfm(images, tmp_path / "s", options=SfmOptions(intrinsics=(333.0, 333.0, 160.0, 120.0), affine_sift=False))
-    assert res.registered == 8 and res.poses.units == "scene units"
+    res = sfm(tiny_pier / "images", tmp_path / "s", options=SfmOptions(intrinsics=(333.0, 333.0, 160.0, 120.0)))
+    assert res.registered == 12 and res.poses.units == "scene units"
     cam = res.poses.cameras[0]
     assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.model) == (333.0, 333.0, 160.0, 120.0, "PINHOLE")
     assert "scene units (scale unknown" in res.summary()

@@ -3,7 +3,7 @@
 Steps: list and check the images -> SIFT features (one shared camera per image size; the model
 ``SIMPLE_RADIAL`` with COLMAP's focal guess 1.2 x max(w, h), or ``PINHOLE`` fixed by
 ``intrinsics``) -> matching (exhaustive up to ``exhaustive_max_images``, else sequential) ->
-global mapping (pycolmap's GLOMAP; incremental as a fallback) -> a final bundle adjustment ->
+global and incremental mapping, each bundle-adjusted to convergence, the better model kept ->
 undistortion when the camera has distortion (:mod:`damagemap.sfm.undistort`: same size and
 intrinsics, so masks of the original images stay aligned) -> optional ArUco marker scale and up
 (:mod:`damagemap.sfm.markers`) -> the scene folder: ``transforms.json`` (OpenGL camera-to-world,
@@ -41,8 +41,8 @@ class SfmOptions:
             "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE").
         matcher: "auto" (exhaustive up to ``exhaustive_max_images``, else sequential),
             "exhaustive" or "sequential".
-        mapper: "global" (pycolmap's GLOMAP), "incremental", or "auto": global, then incremental
-            when global leaves images out (the better model is kept). The incremental mapper
+        mapper: "global" (pycolmap's GLOMAP), "incremental", or "auto": both, keeping the model
+            with more registered images, then the lower reprojection error. The incremental mapper
             splits a toy pier into one model per face; global mapping keeps it whole.
         max_features: SIFT features per image.
         sift_peak_threshold: SIFT's contrast threshold (COLMAP's default 0.0067 finds ~800
@@ -222,16 +222,23 @@ def _global(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptio
 
 
 def _map(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress):
-    """The best model (most registered images, then most points) and the mapper that made it."""
+    """The best bundle-adjusted model and the mapper that made it.
+
+    "auto" runs both mappers (incremental mapping costs seconds next to feature extraction) and
+    keeps the model with the most registered images, then the lowest mean reprojection error:
+    either mapper alone occasionally returns a poorer model on a tiny scene.
+    """
     order = {"auto": ["global", "incremental"], "global": ["global"], "incremental": ["incremental"]}[opts.mapper]
-    best, used = None, opts.mapper
+    best, used, best_key = None, opts.mapper, None
     for kind in order:
         run = _global if kind == "global" else _incremental
         rec = _best(run(pycolmap, db, folder, work, n, opts, progress))
-        if rec is not None and (best is None or rec.num_reg_images() > best.num_reg_images()):
-            best, used = rec, kind
-        if best is not None and best.num_reg_images() == n:
-            break
+        if rec is None or rec.num_reg_images() < 2:
+            continue
+        _refine(pycolmap, rec, opts)
+        key = (rec.num_reg_images(), -rec.compute_mean_reprojection_error())
+        if best_key is None or key > best_key:
+            best, used, best_key = rec, kind, key
     return best, used
 
 
@@ -285,6 +292,7 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
         raise InputError(f"--intrinsics needs images of one size, found {len(sizes)} sizes "
                          f"({', '.join(f'{w}x{h}' for w, h in sizes)})", folder)
     pycolmap.logging.minloglevel = 2  # warnings and errors only
+    pycolmap.set_random_seed(options.seed)  # RANSAC in matching/verification, not only the mapper
     with tempfile.TemporaryDirectory(prefix="damagemap-sfm-") as tmp:
         work = Path(tmp)
         db = work / "database.db"
@@ -295,11 +303,11 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
             raise InputError("no two images could be matched into a model (the images share too few "
                              "features: too little overlap or texture)", folder)
         progress("mapping", len(names), len(names))
-        progress("bundle adjustment", 0, 1)
         if options.retriangulate:
+            progress("bundle adjustment", 0, 1)
             rec = _retriangulate(pycolmap, rec, db, folder, work, options)
-        _refine(pycolmap, rec, options)
-        progress("bundle adjustment", 1, 1)
+            _refine(pycolmap, rec, options)
+            progress("bundle adjustment", 1, 1)
         mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
         image_dir = folder
         poses = _poses_from_reconstruction(rec)
