@@ -94,7 +94,7 @@ def sfm_cmd(
     marker_up: bool = typer.Option(True, "--marker-up/--no-marker-up", help="Rotate the frame to z-up (markers / cameras)."),
     camera_model: str = typer.Option("SIMPLE_RADIAL", help="COLMAP camera model estimated when --intrinsics is not given."),
     matcher: str = typer.Option("auto", help="auto | exhaustive | sequential."),
-    mapper: str = typer.Option("auto", help="auto (global, then incremental if images are left out) | global | incremental."),
+    mapper: str = typer.Option("auto", help="auto (both, the better model kept) | global | incremental."),
     threads: int = typer.Option(2, help="CPU threads."),
     seed: int = typer.Option(0, help="Random seed of the mapper."),
 ) -> None:
