@@ -47,6 +47,7 @@ def box_rows(sizes: list[int], tmp: Path) -> list[dict]:
                          "area_rel_err": s.crack_area / stripe_area() - 1,
                          "thr_rel_err": s.crack_area_thresholded / stripe_area() - 1,
                          "manifold": s.two_manifold})
+            print(rows[-1], flush=True)
     return rows
 
 
@@ -76,7 +77,6 @@ def fused_cloud(scene: Path, ply: Path) -> tuple[float, float, float]:
 
 VARIANTS = [("default (depth <= 9, refine, nearest)", {}),
             ("no refinement, 4-point IDW", {"refine_cracks": False, "transfer_k": 4}),
-            ("depth 10", {"depth": 10}),
             ("face budget 200k", {"face_budget": 200000})]
 
 
@@ -90,8 +90,13 @@ def scene_rows(kind: str, tmp: Path, scene: Path | None, cache: Path | None) -> 
     gt = json.loads((scene / "gt.json").read_text())
     truth = _true_area(gt)
     ply = (cache or tmp) / f"{kind}_cloud.ply"
+    meta = ply.with_suffix(".json")
     t = time.perf_counter()
-    spacing, area_p, area_thr = fused_cloud(scene, ply)
+    if cache is not None and meta.is_file() and ply.is_file():  # the fused cloud of an earlier run
+        spacing, area_p, area_thr = json.loads(meta.read_text())
+    else:
+        spacing, area_p, area_thr = fused_cloud(scene, ply)
+        meta.write_text(json.dumps([spacing, area_p, area_thr]))
     fuse_s = time.perf_counter() - t
     rows = [{"cloud": f"{kind}: fused cloud itself ({fuse_s:.0f} s)", "variant": "-", "depth": "-", "faces": 0,
              "poisson_s": 0.0, "total_s": 0.0, "area_rel_err": area_p / truth - 1,

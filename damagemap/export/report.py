@@ -233,13 +233,14 @@ def write_report(out_dir: str | Path, *, scene_summary: dict | None = None, code
                                     ", and no code limit applies.</p>")
     none = '<p class="nocracks">No cracks were found.</p>' if not cracks else ""
     src = ", ".join(sorted({p.name for p in sources if p is not None})) or "no geometry file"
+    overview_imgs = "".join(_img(o, "overview render", "overview") for o in overviews)
     body = f"""<h1>Crack inspection report</h1>
 <p class="meta">Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M UTC} by damagemap from
 {html.escape(str(out_dir.resolve()))}. Width limit: {html.escape(limit_label)}.</p>{note}
 <h2>Scene</h2>{_scene_section(summary, cracks_doc, units)}
 <h2>Cracks ({len(cracks)})</h2>{none}{_crack_rows(cracks, units=units, limit=limit, mesh_area=mesh_area)}
 <h2>Structure</h2><p class="caption">Coloured by crack probability (grey 0 → red 1), skeletons in blue;
-from {html.escape(src)}; two opposite views.</p><div class="pair">{"".join(_img(o, "overview render", "overview") for o in overviews)}</div>
+from {html.escape(src)}; two opposite views.</p><div class="pair">{overview_imgs}</div>
 <h2>Width distribution</h2>{_img(hist, "width histogram", "hist")}
 <h2>Each crack</h2>{"".join(blocks) if blocks else "<p>None.</p>"}"""
     page = f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>damagemap report</title>" \
