@@ -263,11 +263,18 @@ def segment_train_cmd(
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
     device: str = typer.Option("cpu"),
+    calibrate: bool = typer.Option(True, "--calibrate/--no-calibrate",
+                                   help="Afterwards fit the decision threshold on the training images (stored in OUT)."),
+    calibrate_only: bool = typer.Option(False, "--calibrate-only", help="Only calibrate the existing OUT."),
 ) -> None:
     """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
     from rich.progress import Progress
 
-    from damagemap.segment.train import TrainConfig, train_strnet
+    from damagemap.segment.train import TrainConfig, calibrate_threshold, train_strnet
+
+    if calibrate_only:
+        calibrate_threshold(out, data, stems=stems, log=typer.echo)
+        return
 
     cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
                       steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
@@ -277,6 +284,8 @@ def segment_train_cmd(
         history = train_strnet(data, out, config=cfg, log=bar.console.print,
                                progress=lambda k: bar.update(task, advance=k))
     typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
+    if calibrate:
+        calibrate_threshold(out, data, stems=stems, log=typer.echo)
 
 
 @app.command("segment-eval")

@@ -53,7 +53,8 @@ def test_tta_is_the_mean_of_the_eight_transformed_passes(model):
     with torch.no_grad():
         for k, flip in DIHEDRAL:
             xt = torch.flip(x, dims=(3,)) if flip else x
-            y = torch.rot90(torch.sigmoid(model(torch.rot90(xt, k, dims=(2, 3)))), -k, dims=(2, 3))
+            logits = model(torch.rot90(xt, k, dims=(2, 3))) - getattr(model, "logit_bias", 0.0)
+            y = torch.rot90(torch.sigmoid(logits), -k, dims=(2, 3))
             passes.append((torch.flip(y, dims=(3,)) if flip else y)[0, 0].numpy())
     assert len(passes) == 8
     np.testing.assert_allclose(got, np.mean(passes, axis=0), atol=1e-5)

@@ -140,6 +140,12 @@ def test_train_strnet_writes_loadable_fp16_weights(tmp_path):
     hist2 = train_strnet(tmp_path / "d", out, log=None, config=TrainConfig(
         epochs=3, steps_per_epoch=2, batch=2, crop=32, threads=1, resume=True))
     assert len(hist2) == 3 and hist2[:2] == hist
+    # calibration stores a plain-float threshold that weights_only loading accepts
+    from damagemap.segment.train import calibrate_threshold
+
+    t = calibrate_threshold(out, tmp_path / "d", thresholds=[0.3, 0.5, 0.7], log=None)
+    assert t in (0.3, 0.5, 0.7)
+    assert load_model(out).logit_bias == pytest.approx(np.log(t / (1 - t)))
 
 
 def test_weights_round_trip_is_fp16_exact(tmp_path):

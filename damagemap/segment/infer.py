@@ -80,14 +80,15 @@ def _forward(model, windows: list[np.ndarray], *, tta: bool, device: str) -> lis
 
     x = torch.from_numpy(np.stack(windows).transpose(0, 3, 1, 2).copy()).to(device)
     x = x.contiguous(memory_format=torch.channels_last)  # ~25 % faster convs on CPU (oneDNN)
+    bias = float(getattr(model, "logit_bias", 0.0))  # calibrated decision threshold, as a logit
     with torch.inference_mode():
         if not tta:
-            p = torch.sigmoid(model(x))
+            p = torch.sigmoid(model(x) - bias)
         else:
             p = torch.zeros_like(x[:, :1])
             for k, f in DIHEDRAL:
                 xt = torch.flip(x, dims=(3,)) if f else x
-                yt = torch.sigmoid(model(torch.rot90(xt, k, dims=(2, 3))))
+                yt = torch.sigmoid(model(torch.rot90(xt, k, dims=(2, 3))) - bias)
                 yt = torch.rot90(yt, -k, dims=(2, 3))
                 p += torch.flip(yt, dims=(3,)) if f else yt
             p /= len(DIHEDRAL)

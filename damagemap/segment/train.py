@@ -153,6 +153,49 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     return history
 
 
+def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | None = None,
+                        thresholds=None, log: Callable[[str], None] | None = print) -> float:
+    """Fit the decision threshold on *training* images and store it in the weights file.
+
+    Focal-Tversky with alpha > beta biases probabilities upwards (misses cost more), so 0.5 is not
+    the best cut. The threshold t maximising (strict F1 + 2-px F1) over ``data``/``stems`` is found
+    and ``meta["logit_bias"] = logit(t)`` is written; inference subtracts it from the logits, so
+    the shipped probabilities are 0.5 at t. Returns t.
+    """
+    import numpy as np
+    import torch
+
+    from damagemap.scene import read_probability_png
+    from damagemap.segment import data as D
+    from damagemap.segment.infer import as_rgb, predict_strnet
+    from damagemap.segment.metrics import add, counts, scores
+    from damagemap.segment.weights import load_model, save_weights, weights_meta
+
+    from damagemap.segment.infer import fuse_batchnorm
+
+    model = load_model(weights)
+    fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
+    fast.logit_bias = 0.0
+    thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.3, 0.981, 0.02)]
+    totals: dict[float, dict] = {t: {} for t in thresholds}
+    for img, mask in D.list_pairs(data, stems=D.parse_stems(stems)):
+        prob = predict_strnet(fast, as_rgb(img))
+        true = read_probability_png(mask) > 0.5
+        for t in thresholds:
+            totals[t] = add(totals[t], counts(prob >= t, true))
+    score = {t: scores(c).f1 + scores(c).f1_tol for t, c in totals.items()}
+    best = max(score, key=score.get)
+    meta = weights_meta(weights)
+    best = float(best)
+    meta.update(logit_bias=float(np.log(best / (1 - best))), calibrated_threshold=best,
+                calibrated_on=f"{data} {stems or 'all'}")
+    save_weights(model, weights, meta=meta)
+    if log:
+        s = scores(totals[best])
+        log(f"threshold {best:.2f} (F1 {s.f1:.3f}, F1@2px {s.f1_tol:.3f} on the training images) -> {weights}")
+    return float(best)
+
+
 def _save_state(path: Path, model, ema, opt, epoch: int, history: list[float]) -> None:
     import torch
 

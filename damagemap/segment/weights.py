@@ -1,6 +1,7 @@
 """STRNet weight files: ``{"format": "damagemap-strnet/1", "state_dict": {name: fp16 tensor},
 "meta": {...}}`` written with ``torch.save`` and read with ``torch.load(weights_only=True)`` (no
-pickled code runs). ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
+pickled code runs). ``meta["logit_bias"]`` (set by calibration on training images) is attached
+to the loaded model as ``model.logit_bias`` and subtracted from its logits at inference. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
 command in docs/segment.md); nothing is downloaded.
 """
 
@@ -51,6 +52,7 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
     except RuntimeError as err:
         first = str(err).splitlines()[0]
         raise InputError(f"weights do not fit this STRNet ({first})", path) from None
+    model.logit_bias = float(blob.get("meta", {}).get("logit_bias", 0.0))  # see train.calibrate_threshold
     return model.eval().to(device)
 
 
