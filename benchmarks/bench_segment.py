@@ -112,7 +112,11 @@ def rows(imgs, trues, a, *, tta: bool) -> None:
     if "strnet" in a.methods:
         accuracy("STRNet", imgs, trues, weights=a.weights)
     if tta:
-        accuracy("STRNet + TTA (8)", imgs, trues, weights=a.weights, tta=True)
+        sub, subt = imgs[::a.tta_every], trues[::a.tta_every]
+        if a.tta_every > 1:
+            accuracy(f"STRNet, every {a.tta_every}th image", sub, subt, weights=a.weights)
+        accuracy("STRNet + TTA (8)" + (f", every {a.tta_every}th" if a.tta_every > 1 else ""), sub, subt,
+                 weights=a.weights, tta=True)
     if "classical" in a.methods:
         accuracy("classical (black-top-hat)", imgs, trues, method="classical")
 
@@ -126,6 +130,9 @@ def main() -> None:
     ap.add_argument("--toy-cache", default=None, help="keep the rendered toy scenes here (reused when present)")
     ap.add_argument("--methods", default="strnet,tta,classical", help="rows to run: strnet, tta, classical")
     ap.add_argument("--tta-toy", action="store_true", help="also run TTA on the toy scenes (8x the time)")
+    ap.add_argument("--tta-every", type=int, default=1,
+                    help="TTA rows on every N-th image only (with a plain STRNet row on the same subset)")
+    ap.add_argument("--sets", default="crackforest,toy", help="accuracy sets: crackforest, toy")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     a = ap.parse_args()
@@ -139,12 +146,14 @@ def main() -> None:
     if not a.skip_accuracy:
         head = ("| method | n | P | R | F1 | mIoU | P@2px | R@2px | F1@2px | best th (F1 / F1@2px) | s |\n"
                 "|---|---|---|---|---|---|---|---|---|---|---|")
-        if CF.is_dir():
+        if CF.is_dir() and "crackforest" in a.sets:
             pairs = list_pairs(CF, stems=parse_stems(a.stems))
             imgs, trues = [p for p, _ in pairs], [read_probability_png(m) > 0.5 for _, m in pairs]
             print(f"\nCrackForest {a.stems} (never trained on)\n{head}")
             rows(imgs, trues, a, tta="tta" in a.methods)
         with tempfile.TemporaryDirectory() as tmp:
+            if "toy" not in a.sets:
+                return
             seeds = sorted(int(s) for s in parse_stems(a.toy_seeds))
             imgs, trues = toy_set(seeds, Path(a.toy_cache or tmp))
             print(f"\nToy scenes, seeds {a.toy_seeds} (pier + wall, 480x360, views showing a crack)\n{head}")
