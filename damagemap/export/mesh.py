@@ -259,13 +259,15 @@ def _clean_up(ms, cloud_points: np.ndarray, *, support: np.ndarray, min_componen
 
 
 def _refine_cracks(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, spacing: float,
-                   prob_floor: float = 0.02, max_iterations: int = 6) -> int:
+                   prob_floor: float = 0.02, max_iterations: int = 6, max_faces: int | None = None) -> int:
     """Subdivide the faces around crack points until their edges are ~ one cloud spacing.
 
     A mesh coarser than the crack width cannot hold the crack's outline: the interpolated
     probability is spread over whole coarse faces. Faces touching a vertex that is the nearest
     vertex of some cloud point with ``crack_prob > prob_floor`` are refined (midpoint subdivision of
-    edges longer than ``spacing``; pymeshlab keeps the mesh conforming). Returns faces added.
+    edges longer than ``spacing``; pymeshlab keeps the mesh conforming). Each iteration can make
+    a band face four, so with ``max_faces`` the iterations stop before the band could pass it
+    (a mesh decimated to a small budget has large faces). Returns faces added.
     """
     import pymeshlab
     from scipy.spatial import cKDTree
@@ -280,6 +282,11 @@ def _refine_cracks(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, spac
     edges = np.linalg.norm(verts[faces[:, [1, 2, 0]]] - verts[faces], axis=2)
     longest = float(np.median(edges.max(axis=1)[mark[faces].max(axis=1) > 0]))
     iterations = int(np.clip(math.ceil(math.log2(max(longest / spacing, 1.0))) + 1, 1, max_iterations))
+    if max_faces is not None:
+        n_band = max(int((mark[faces].max(axis=1) > 0).sum()), 1)
+        iterations = min(iterations, int(math.log(max(max_faces / n_band, 1.0), 4)))
+        if iterations < 1:
+            return 0
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=mark), "crack band")
     ms.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
     ms.compute_selection_transfer_vertex_to_face(inclusive=False)  # any selected corner
@@ -394,7 +401,7 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     refined = 0
     if refine_cracks and "crack_prob" in data["scalars"]:
         prob = np.asarray(data["scalars"]["crack_prob"], np.float64)
-        refined = _refine_cracks(ms, pts, prob, spacing=h)
+        refined = _refine_cracks(ms, pts, prob, spacing=h, max_faces=None if not face_budget else int(face_budget))
         if face_budget and ms.current_mesh().face_number() > face_budget:
             _decimate_sparing_cracks(ms, pts[prob > 0.02], int(face_budget))
     ms.compute_normal_per_vertex()
