@@ -310,9 +310,18 @@ def _decimate_sparing_cracks(ms, crack_points: np.ndarray, face_budget: int) -> 
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=weight), "weighted")
     ms.meshing_decimation_quadric_edge_collapse(targetfacenum=face_budget, preservenormal=True, preserveboundary=True,
                                                 planarquadric=True, qualityweight=True, autoclean=True)
-    ms.meshing_repair_non_manifold_edges()
-    ms.meshing_repair_non_manifold_vertices()
-    ms.meshing_remove_unreferenced_vertices()
+    _repair(ms)
+
+
+def _repair(ms, *, rounds: int = 3) -> None:
+    """Repair non-manifold edges and vertices until the mesh is two-manifold (one fix can expose
+    another), at most ``rounds`` times."""
+    for _ in range(rounds):
+        ms.meshing_repair_non_manifold_edges()
+        ms.meshing_repair_non_manifold_vertices()
+        ms.meshing_remove_unreferenced_vertices()
+        if ms.get_topological_measures()["is_mesh_two_manifold"]:
+            return
 
 
 def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None = None,
