@@ -23,7 +23,9 @@ import numpy as np
 from damagemap.errors import InputError
 from damagemap.field.config import FieldConfig, preset_config, resolve_auto
 
-AUTO_BASE = dict(iters=4000, max_time_s=540.0, rays_per_batch=2048)
+# lr_final: with a wall-clock budget of a few hundred steps, decaying 100x (nerfacto's 1e-2 -> 1e-4)
+# froze the pier field as a far shell; 5x keeps it learning (measured, docs/benchmarks/field.md).
+AUTO_BASE = dict(iters=4000, max_time_s=540.0, rays_per_batch=2048, lr_final=2e-3)
 
 
 class RayBatcher:
