@@ -57,15 +57,18 @@ def demo_cmd(
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Output folder."),
     scene: str = typer.Option("pier", help="Toy scene kind: pier or wall."),
     seed: int = typer.Option(0, help="Random seed of the toy scene."),
-    inputs: str = typer.Option("pipeline", help="pipeline: STRNet masks + field depth; truth: the scene's exact masks and depth."),
-    train_seconds: float = typer.Option(240.0, help="Wall-clock budget for training the field (pipeline inputs)."),
+    masks: str = typer.Option("strnet", help="Crack masks to fuse: strnet (shipped weights) or truth (the scene's exact masks)."),
+    depth: str = typer.Option("truth", help="Depth to fuse: truth (the scene's exact depth maps) or field (train ABM-Nerfacto, render depth)."),
+    train_seconds: float = typer.Option(240.0, help="Wall-clock budget for training the field (--depth field)."),
 ) -> None:
     """Make a toy scene and run every stage on it, printing measured vs true crack geometry."""
     from damagemap.demo import demo
 
-    if inputs not in ("pipeline", "truth"):
-        raise InputError(f"--inputs must be 'pipeline' or 'truth', got {inputs!r}")
-    demo(out, kind=scene, seed=seed, inputs=inputs, train_seconds=train_seconds, log=typer.echo)
+    if masks not in ("strnet", "truth"):
+        raise InputError(f"--masks must be 'strnet' or 'truth', got {masks!r}")
+    if depth not in ("truth", "field"):
+        raise InputError(f"--depth must be 'truth' or 'field', got {depth!r}")
+    demo(out, kind=scene, seed=seed, masks=masks, depth=depth, train_seconds=train_seconds, log=typer.echo)
 
 
 @app.command("import-cameras")

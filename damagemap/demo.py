@@ -1,11 +1,15 @@
 """``demo``: a toy scene through every stage, measured against its exact ground truth.
 
-Full pipeline (default): synth (box pier, 35 views at 480x360, ~2 mm/px) -> segment (shipped STRNet
-weights) -> train (ABM-Nerfacto field, ``auto`` preset, a wall-clock budget) -> extract (the field's
-rendered depth + STRNet masks) -> mesh -> report, then a table of measured vs true length and width
-per crack. ``inputs="truth"`` replaces the field's depth and STRNet's masks by the toy scene's exact
-depth maps and masks (the accuracy ceiling of fusion + measurement). The output always says which
-inputs were used, so no figure is mistaken for another.
+Stages: synth (box pier, 35 views at 480x360, ~2 mm/px) -> segment (shipped STRNet weights) ->
+[train: ABM-Nerfacto field, only with ``depth="field"``] -> extract -> mesh -> report, then a table
+of measured vs true length and width per crack. Which inputs ``extract`` fuses is explicit:
+
+- ``masks``: "strnet" (default) or "truth" (the scene's exact crack-coverage masks);
+- ``depth``: "truth" (default: the scene's exact depth maps) or "field" (train the field within
+  ``train_seconds`` and fuse its rendered depth). The field's depth is not yet accurate enough on
+  the toy pier (see docs/benchmarks.md), so it is not the default.
+
+The printed table and ``evaluation.json`` name the inputs, so no figure is mistaken for another.
 """
 
 from __future__ import annotations
@@ -16,11 +20,13 @@ from pathlib import Path
 from typing import Callable, Literal
 
 Log = Callable[[str], None]
-Inputs = Literal["pipeline", "truth"]
+MaskSource = Literal["strnet", "truth"]
+DepthSource = Literal["truth", "field"]
 
 
 def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35, size: tuple[int, int] = (480, 360),
-         inputs: Inputs = "pipeline", train_seconds: float = 240.0, log: Log = print) -> dict:
+         masks: MaskSource = "strnet", depth: DepthSource = "truth", train_seconds: float = 240.0,
+         log: Log = print) -> dict:
     """Run the demo into ``out`` and return the evaluation (also written to ``out/evaluation.json``)."""
     from damagemap.atomic import write_json
     from damagemap.evaluate import evaluate_files, format_table
@@ -29,12 +35,14 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     from damagemap.extract import extract
     from damagemap.synth import make_scene
 
-    if inputs not in ("pipeline", "truth"):
-        raise ValueError(f"inputs must be 'pipeline' or 'truth', got {inputs!r}")
+    if masks not in ("strnet", "truth"):
+        raise ValueError(f"masks must be 'strnet' or 'truth', got {masks!r}")
+    if depth not in ("truth", "field"):
+        raise ValueError(f"depth must be 'truth' or 'field', got {depth!r}")
     out = Path(out)
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    n = 6 if inputs == "pipeline" else 4
+    n = 4 + (masks == "strnet") + (depth == "field")
     step = iter(range(1, n + 1))
 
     def stage(name: str, text: str):
@@ -50,28 +58,30 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     make_scene(scene, kind=kind, seed=seed, views=views, size=size)
     done("synth")
     run_dir, masks_dir, depth_dir = None, scene / "masks", scene / "depth"
-    if inputs == "pipeline":
-        from damagemap.field import train
+    if masks == "strnet":
         from damagemap.segment import segment_folder
 
         masks_dir = out / "masks_strnet"
         stage("segment", f"STRNet crack probabilities for {views} images -> {masks_dir}")
         segment_folder(scene / "images", masks_dir)
         done("segment")
+    field_note = ""
+    if depth == "field":
+        import shutil
+
+        from damagemap.field import train
+
         run_dir = out / "run"
         stage("train", f"ABM-Nerfacto field, preset auto, {train_seconds:.0f} s budget -> {run_dir}")
         if (run_dir / "checkpoint.pt").exists():
-            import shutil
-
             shutil.rmtree(run_dir)
-        metrics = train(scene, run_dir, preset="auto", overrides={"max_time_s": float(train_seconds)})
-        ev_field = metrics.get("eval", {})
-        log(f"      {metrics['step']} steps, {metrics['rays_per_s']:.0f} rays/s"
-            + (f", held-out PSNR {ev_field['psnr']:.2f} dB" if "psnr" in ev_field else ""))
+        metrics = train(scene, run_dir, preset="auto", overrides={"max_time_s": float(train_seconds)}, eval_views=1)
+        psnr = metrics.get("eval", {}).get("psnr")
+        field_note = f", field held-out PSNR {psnr:.2f} dB" if psnr is not None else ""
+        log(f"      {metrics['step']} steps, {metrics['rays_per_s']:.0f} rays/s{field_note}")
         done("train")
-        source = "field depth + STRNet masks"
-    else:
-        source = "TRUE depth maps + TRUE masks of the toy scene (accuracy ceiling of fusion + measurement)"
+    source = (("STRNet masks" if masks == "strnet" else "TRUE masks") + " + "
+              + ("field depth" if depth == "field" else "TRUE depth maps") + field_note)
     ext = out / "extract"
     stage("extract", source)
     result = extract(scene, ext, masks_dir=masks_dir, depth_dir=None if run_dir else depth_dir, run_dir=run_dir,
@@ -91,7 +101,7 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
         f" (units: {result.units}); measured vs true (mm):")
     log(format_table(ev))
     wall = time.perf_counter() - t0
-    report = {"kind": kind, "seed": seed, "inputs": source, "wall_s": round(wall, 1), "stage_s": timings,
+    report = {"kind": kind, "seed": seed, "inputs": source, "masks": masks, "depth": depth, "wall_s": round(wall, 1), "stage_s": timings,
               "extract_timings_s": result.timings_s, **ev.to_dict()}
     write_json(out / "evaluation.json", json.loads(json.dumps(report, default=float)))
     log(f"report: {report_path}")
