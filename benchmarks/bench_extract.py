@@ -102,7 +102,7 @@ def main() -> None:
     print(text)
     if args.md:
         args.md.parent.mkdir(parents=True, exist_ok=True)
-        args.md.write_text("## extract accuracy against ground truth\n\nCommand: `.venv/bin/python "
+        args.md.write_text("# extract accuracy against ground truth\n\nCommand: `.venv/bin/python "
                            "benchmarks/bench_extract.py " + " ".join(
                                ["--kinds", *args.kinds, "--seeds", *map(str, args.seeds)]) +
                            f" --md {args.md}`\n\n" + text + "\n")
