@@ -7,6 +7,7 @@ Heavy imports happen inside the verbs so ``damagemap --help`` stays fast.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import Optional
@@ -22,6 +23,23 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 @app.callback()
 def _root() -> None:
     """damagemap: synth, extract, demo and the other stages (see each verb's --help)."""
+
+
+@contextlib.contextmanager
+def _stage_bars():
+    """Yield ``progress(stage, fraction)`` that draws one rich progress bar per stage (on stderr)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    tasks: dict[str, int] = {}
+    with Progress(TextColumn("{task.description:<14}"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
+                  TimeElapsedColumn(), console=Console(stderr=True), transient=False) as bars:
+        def progress(stage: str, fraction: float) -> None:
+            if stage not in tasks:
+                tasks[stage] = bars.add_task(stage, total=1.0)
+            bars.update(tasks[stage], completed=min(1.0, fraction))
+
+        yield progress
 
 
 # ---- verbs ------------------------------------------------------------------------------------
@@ -42,8 +60,9 @@ def extract_cmd(
     from damagemap.extract import ExtractParams, extract
 
     params = ExtractParams(voxel_m=None if voxel_mm is None else voxel_mm / 1000.0)
-    res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
-                  log=lambda stage: typer.echo(f"- {stage}"))
+    with _stage_bars() as progress:
+        res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
+                      progress=progress)
     k = 1000.0 if res.units == "m" else 1.0
     unit = "mm" if res.units == "m" else "scene units"
     typer.echo(f"{res.n_points:,} points, {res.n_crack_points:,} crack points, {len(res.cracks)} cracks -> {out}")

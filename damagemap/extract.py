@@ -23,7 +23,9 @@ import numpy as np
 
 from damagemap.errors import InputError
 
-Progress = Callable[[str], None]
+Log = Callable[[str], None]
+#: ``progress(stage, fraction_done)``, called during the long stages (for a progress bar).
+Progress = Callable[[str, float], None]
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,7 @@ class ExtractResult:
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
-def _timed(timings: dict, name: str, log: Progress | None):
+def _timed(timings: dict, name: str, log: Log | None):
     class _T:
         def __enter__(self):
             if log:
@@ -64,7 +66,7 @@ def _timed(timings: dict, name: str, log: Progress | None):
 def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path | None = None,
             depth_dir: str | Path | None = None, run_dir: str | Path | None = None,
             params: ExtractParams = ExtractParams(), measure_params: Any = None, device: str = "cpu",
-            log: Progress | None = None) -> ExtractResult:
+            log: Log | None = None, progress: Progress | None = None) -> ExtractResult:
     """Fuse masks onto a dense cloud, find and measure the cracks, write the outputs to ``out_dir``."""
     from damagemap.atomic import staged_dir, write_json
     from damagemap.export.ply import write_ply
@@ -74,6 +76,12 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
     from damagemap.scene import load_scene
 
     measure_params = measure_params or MeasureParams()
+
+    def report(stage: str):
+        return None if progress is None else (lambda fraction: progress(stage, float(fraction)))
+
+    def report_count(stage: str):
+        return None if progress is None else (lambda done, total: progress(stage, done / max(total, 1)))
     timings: dict[str, float] = {}
     scene_dir = Path(scene_dir)
     with _timed(timings, "load", log):
@@ -93,15 +101,16 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
 
         with _timed(timings, "render depth", log):
             depths, _acc = render_depth_maps(Path(run_dir), views.cameras, device=device,
-                                             min_accumulation=params.min_accumulation)
+                                             min_accumulation=params.min_accumulation,
+                                             progress=report_count("render depth"))
             views.depths = depths
     with _timed(timings, "dense points", log):
-        cloud = points_from_depth(views, voxel_m=params.voxel_m, stride=params.stride)
+        cloud = points_from_depth(views, voxel_m=params.voxel_m, stride=params.stride, progress=report("dense points"))
     with _timed(timings, "voting", log):
         votes = vote(cloud.points, cloud.normals, views, depth_tol_rel=params.depth_tol_rel,
-                     depth_tol_px=params.depth_tol_px, min_cos=params.min_cos)
+                     depth_tol_px=params.depth_tol_px, min_cos=params.min_cos, progress=report("voting"))
     with _timed(timings, "measure", log):
-        result = measure_cracks(cloud, votes, views, params=measure_params)
+        result = measure_cracks(cloud, votes, views, params=measure_params, progress=report_count("measure"))
     cracks = [c.to_dict() for c in result.cracks]
     crack_id = np.asarray(result.point_crack_id, dtype=np.int32)
 
