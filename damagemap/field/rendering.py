@@ -10,6 +10,8 @@ For bins with edges ``t_0 < ... < t_S`` (``(R, S + 1)``) and densities ``σ_i`` 
 - median depth: the midpoint of the first bin where the cumulative weight reaches 0.5.
 
 ``TAU_MAX`` keeps ``σδ ≫ 80`` from producing ``inf - inf``: beyond it ``exp(-τ)`` is 0 in float32.
+``T_MAX`` caps distances: the normalised, contracted frame never needs more, and a depth of ~1e30
+would make d(depth)/dσ ~ t·δ overflow float32 (found by the hypothesis test of these kernels).
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ from __future__ import annotations
 import torch
 
 TAU_MAX = 1e4
+T_MAX = 1e6
 
 
 def render_weights(density: torch.Tensor, bins_t: torch.Tensor) -> torch.Tensor:
     """``(R, S)`` weights ``T_i α_i`` from densities ``(R, S)`` on edges ``(R, S + 1)``."""
+    bins_t = bins_t.clamp_max(T_MAX)
     delta = torch.nan_to_num(bins_t[:, 1:] - bins_t[:, :-1], nan=0.0).clamp_min(0.0)
     tau = torch.nan_to_num(density * delta, nan=0.0, posinf=TAU_MAX).clamp(0.0, TAU_MAX)
     alpha = 1.0 - torch.exp(-tau)
@@ -36,6 +40,7 @@ def render_rgb(weights: torch.Tensor, rgb: torch.Tensor, background: torch.Tenso
 
 def render_depth(weights: torch.Tensor, bins_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Accumulation, expected depth and median depth, each ``(R,)``; depths lie in ``[t_0, t_S]``."""
+    bins_t = bins_t.clamp_max(T_MAX)
     mids = 0.5 * (bins_t[:, 1:] + bins_t[:, :-1])
     acc = weights.sum(dim=-1)
     far = bins_t[:, -1]
