@@ -9,6 +9,14 @@ import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+# Property tests explore new random examples on every developer run; CI (CI=true) replays a fixed
+# sequence so that a submission's result does not depend on the draw.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True, deadline=None)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
+
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
 
