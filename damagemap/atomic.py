@@ -1,4 +1,4 @@
-"""Atomic writes: an output file either appears whole or not at all.
+"""Atomic writes: an output file either appears whole or not at all (and ``read_json``, their reader).
 
 ``atomic_path(dest)`` yields a temporary path in the same folder; on success it is renamed over
 ``dest`` (``os.replace`` is atomic on POSIX within a filesystem); on any exception it is removed.
@@ -36,6 +36,21 @@ def atomic_path(dest: str | Path, suffix: str | None = None) -> Iterator[Path]:
 def write_text(dest: str | Path, text: str) -> None:
     with atomic_path(dest) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def read_json(path: str | Path) -> Any:
+    """Parse a JSON file; a missing, undecodable or malformed file raises a one-line InputError."""
+    from damagemap.errors import InputError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("file not found", path) from None
+    except json.JSONDecodeError as err:
+        raise InputError(f"not valid JSON ({err})", path) from None
+    except UnicodeDecodeError:
+        raise InputError("not valid JSON (not UTF-8 text)", path) from None
 
 
 def write_json(dest: str | Path, obj: Any) -> None:

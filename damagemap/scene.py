@@ -12,7 +12,6 @@ Every problem with a file raises :class:`~damagemap.errors.InputError` naming it
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from damagemap.atomic import write_json
+from damagemap.atomic import read_json, write_json
 from damagemap.cameras import CAMERA_MODELS, Camera, check_pose
 from damagemap.errors import InputError
 
@@ -112,10 +111,7 @@ def load_scene(root: str | Path, *, require_images: bool = True) -> Scene:
     path = root if root.suffix == ".json" else root / "transforms.json"
     if not path.exists():
         raise InputError("transforms.json not found", path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"not valid JSON ({err})", path) from None
+    data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
         raise InputError("expected an object with a 'frames' list", path)
     base = path.parent

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from damagemap.atomic import atomic_path, write_text
+from damagemap.atomic import atomic_path, read_json, write_text
 from damagemap.errors import InputError
 
 # Tolerable / limiting crack widths (metres). ACI 224R-01 Table 4.1; EN 1992-1-1 Table 7.1N (w_max).
@@ -69,10 +69,7 @@ def load_inputs(out_dir: Path) -> dict:
     path = out_dir / "cracks.json"
     if not path.is_file():
         raise InputError("no cracks.json here (run `damagemap extract` first)", out_dir)
-    try:
-        cracks_doc = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"not valid JSON ({err.msg if hasattr(err, 'msg') else err})", path) from None
+    cracks_doc = read_json(path)
     if not isinstance(cracks_doc, dict) or not isinstance(cracks_doc.get("cracks"), list):
         raise InputError('expected an object with a "cracks" list', path)
     for i, c in enumerate(cracks_doc["cracks"]):
@@ -82,10 +79,7 @@ def load_inputs(out_dir: Path) -> dict:
     summary = {}
     spath = out_dir / "summary.json"
     if spath.is_file():
-        try:
-            summary = json.loads(spath.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as err:
-            raise InputError(f"not valid JSON ({err.msg})", spath) from None
+        summary = read_json(spath)
     return {"cracks": cracks_doc, "summary": summary}
 
 

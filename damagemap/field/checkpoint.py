@@ -8,11 +8,10 @@ with ``weights_only=True``: ``{"format", "config" (dict), "step", "elapsed_s", "
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-from damagemap.atomic import atomic_path, write_json
+from damagemap.atomic import atomic_path, read_json, write_json
 from damagemap.errors import InputError
 from damagemap.field.config import CONFIG_VERSION, FieldConfig
 from damagemap.field.frame import FieldFrame
@@ -74,9 +73,6 @@ def write_frame(run_dir: Path, frame: FieldFrame) -> None:
 
 def read_frame(run_dir: Path) -> FieldFrame:
     path = Path(run_dir) / "frame.json"
-    try:
-        return FieldFrame.from_json(json.loads(path.read_text(encoding="utf-8")), source=str(path))
-    except FileNotFoundError:
-        raise InputError("frame.json missing (not a training run folder)", path) from None
-    except json.JSONDecodeError as err:
-        raise InputError(f"not valid JSON ({err})", path) from None
+    if not path.exists():
+        raise InputError("frame.json missing (not a training run folder)", path)
+    return FieldFrame.from_json(read_json(path), source=str(path))
