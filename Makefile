@@ -8,8 +8,9 @@ DEMO_OUT ?= demo_out
 
 # System packages: libusb-1.0-0 (open3d), EGL/GL (off-screen rendering), cloudcompare (the
 # second PLY reader the tests use, run headless), chromium (renders the HTML report headless in
-# its test). Installed only when one is missing.
-SYSPKGS := libusb-1.0-0 libgl1 libegl1 libgomp1 cloudcompare chromium
+# its test), xvfb + x11-utils (a virtual display for the interactive `view` test). Installed only
+# when one is missing.
+SYSPKGS := libusb-1.0-0 libgl1 libegl1 libgomp1 cloudcompare chromium xvfb x11-utils
 
 sysdeps:
 	@missing=""; for p in $(SYSPKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \

@@ -116,3 +116,52 @@ def test_cloudcompare_reads_the_mesh_with_its_scalars(cli_mesh, tmp_path):
     assert np.allclose(back["scalars"]["crack_prob"], ours["scalars"]["crack_prob"], atol=1e-5)
     assert np.array_equal(back["scalars"]["crack_id"].astype(int), ours["scalars"]["crack_id"])
     assert back["colors"] is not None and back["normals"] is not None
+
+
+def _free_display() -> int:
+    import os
+
+    for n in range(90, 200):
+        if not os.path.exists(f"/tmp/.X11-unix/X{n}") and not os.path.exists(f"/tmp/.X{n}-lock"):
+            return n
+    raise RuntimeError("no free X display number")
+
+
+def test_view_opens_an_interactive_window_on_a_display(cloud, tmp_path):
+    """With a display (a virtual X server here), `damagemap view` opens a VTK window titled after
+    the file and draws the crack stripe in red; the window is grabbed from the X server."""
+    import time
+
+    from PIL import ImageGrab
+
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None or shutil.which("xwininfo") is None:
+        pytest.skip("Xvfb / xwininfo not installed (make sysdeps installs xvfb and x11-utils)")
+    display = f":{_free_display()}"
+    server = subprocess.Popen([xvfb, display, "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "DISPLAY": display, "OMP_NUM_THREADS": "1"}
+    window = None
+    try:
+        viewer = subprocess.Popen([sys.executable, "-m", "damagemap", "view", str(cloud)], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and viewer.poll() is None:
+                tree = subprocess.run(["xwininfo", "-root", "-tree"], env=env, capture_output=True, text=True).stdout
+                if '"damagemap: cloud.ply"' in tree:
+                    window = tree
+                    break
+                time.sleep(0.5)
+            assert window is not None, f"no window appeared; viewer said: {viewer.communicate(timeout=5)}"
+            time.sleep(3)  # first frame drawn
+            img = np.asarray(ImageGrab.grab(xdisplay=display).convert("RGB"), dtype=np.int32)
+        finally:
+            viewer.kill()
+            viewer.wait(timeout=30)
+    finally:
+        server.kill()
+        server.wait(timeout=30)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    assert ((r > 150) & (g < 100) & (b < 100)).mean() > 5e-4  # the crack stripe, in red
+    assert ((abs(r - g) < 12) & (abs(g - b) < 12) & (r > 100) & (r < 235)).mean() > 0.01  # the grey box
