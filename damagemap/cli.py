@@ -13,10 +13,24 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+import typer.core
 
 from damagemap.errors import InputError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+# `damagemap --help` lists the verbs in pipeline order (photos -> poses -> field -> masks -> cracks ->
+# mesh -> report); verbs not named here follow in the order they are defined.
+VERB_ORDER = ("demo", "synth", "sfm", "import-cameras", "train", "render", "segment", "segment-train",
+              "segment-eval", "extract", "mesh", "report", "view")
+
+
+class _PipelineOrder(typer.core.TyperGroup):
+    def list_commands(self, ctx):
+        names = list(self.commands)
+        rank = {name: i for i, name in enumerate(VERB_ORDER)}
+        return sorted(names, key=lambda n: (rank.get(n, len(VERB_ORDER)), names.index(n)))
+
+
+app = typer.Typer(cls=_PipelineOrder, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Photos of a concrete structure -> a 3D map of its cracks, measured in millimetres.")
 
 
