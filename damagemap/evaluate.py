@@ -137,3 +137,48 @@ def format_table(ev: Evaluation, *, units_mm: bool = True) -> str:
                 f"{ev.median_abs_length_error_rel() * 100:.2f} %, median |mean-width error| "
                 f"{ev.median_abs_mean_width_error_m() * k:.3f} {'mm' if units_mm else 'm'}")
     return "\n".join(rows)
+
+
+def crack_iou(points: np.ndarray, predicted: np.ndarray, truth: list[dict], *, tol_m: float) -> dict:
+    """3D crack IoU of a labelled cloud against the true crack surfaces, with a tolerance.
+
+    ``points`` (N, 3) scene frame; ``predicted`` (N,) bool, the points labelled crack (e.g.
+    ``scalar_crack_id >= 0``); ``truth`` the gt.json cracks (``polyline`` (M, 3), ``widths_m``
+    (M,)). With ``d`` a point's distance to the nearest true centreline and ``h`` the true
+    half-width there: the true set T = {d <= h} (the crack band, exactly), the tolerant band
+    T+ = {d <= h + tol_m}. ``hits`` = predicted points in T+, ``false`` = predicted points outside
+    T+, ``missed`` = points of T with no predicted point within ``tol_m``;
+    ``iou = hits / (hits + false + missed)`` (1 when nothing is true and nothing predicted).
+    ``tol_m`` is meant to be the cloud's point spacing: a label one voxel off is not an error.
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=np.float64)
+    predicted = np.asarray(predicted, dtype=bool)
+    if predicted.shape != (len(points),):
+        raise ValueError(f"predicted must be ({len(points)},), got {predicted.shape}")
+    dense, half = [], []
+    step = max(min(tol_m / 2, 5e-4), 1e-5)
+    for c in truth:
+        poly, widths = np.asarray(c["polyline"], float), np.asarray(c["widths_m"], float)
+        seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]
+        s = np.linspace(0.0, seg[-1], max(2, int(np.ceil(seg[-1] / step)) + 1))
+        dense.append(np.stack([np.interp(s, seg, poly[:, k]) for k in range(3)], axis=1))
+        half.append(np.interp(s, seg, widths) / 2)
+    if dense:
+        dense_pts, half_w = np.vstack(dense), np.concatenate(half)
+        d, j = cKDTree(dense_pts).query(points, distance_upper_bound=float(half_w.max()) + tol_m + step)
+        h = np.where(np.isfinite(d), half_w[np.minimum(j, len(half_w) - 1)], 0.0)
+        in_true, in_plus = d <= h, d <= h + tol_m
+    else:
+        in_true = in_plus = np.zeros(len(points), bool)
+    hits = int((predicted & in_plus).sum())
+    false = int((predicted & ~in_plus).sum())
+    if predicted.any() and in_true.any():
+        near, _ = cKDTree(points[predicted]).query(points[in_true], distance_upper_bound=tol_m * (1 + 1e-9))
+        missed = int((~np.isfinite(near)).sum())
+    else:
+        missed = int(in_true.sum())
+    total = hits + false + missed
+    return {"iou": 1.0 if total == 0 else hits / total, "hits": hits, "false": false, "missed": missed,
+            "n_true": int(in_true.sum()), "n_predicted": int(predicted.sum()), "tol_m": float(tol_m)}

@@ -38,6 +38,8 @@ class ExtractParams:
     depth_tol_px: float = 3.0  # visibility: depth tolerance in ground-sampling distances
     min_cos: float = 0.2  # views at a grazing angle (cos below this) do not vote
     min_accumulation: float = 0.5  # field depth only: rays less opaque than this give no point
+    max_views: int | None = None  # use this many of the scene's views, evenly spaced (None = all; masks needed only for those)
+    max_memory_mb: float | None = None  # cap on the images held in memory: above it, views stream from disk
 
 
 @dataclass
@@ -63,6 +65,29 @@ def _timed(timings: dict, name: str, log: Log | None):
     return _T()
 
 
+def select_frames(scene, max_views: int | None):
+    """The scene with only ``max_views`` of its frames, evenly spaced (all when None)."""
+    import dataclasses
+
+    from damagemap.fusion.stream import evenly_spaced
+
+    keep = evenly_spaced(len(scene.frames), max_views)
+    return dataclasses.replace(scene, frames=[scene.frames[i] for i in keep])
+
+
+def _load_views(scene, masks: Path, depth: Path, params: ExtractParams):
+    """All views in memory, or -- when they would take more than ``params.max_memory_mb`` --
+    :class:`~damagemap.fusion.stream.StreamedViews` read from disk in chunks that fit."""
+    from damagemap.fusion import load_views
+    from damagemap.fusion.stream import stream_views, view_chunk_for
+
+    if params.max_memory_mb is not None:
+        chunk = view_chunk_for([f.camera for f in scene.frames], params.max_memory_mb)
+        if chunk < len(scene.frames):
+            return stream_views(scene, masks_dir=masks, depth_dir=depth, view_chunk=chunk)
+    return load_views(scene, masks_dir=masks, depth_dir=depth)
+
+
 def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path | None = None,
             depth_dir: str | Path | None = None, run_dir: str | Path | None = None,
             params: ExtractParams = ExtractParams(), measure_params: Any = None, device: str = "cpu",
@@ -86,6 +111,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
     scene_dir = Path(scene_dir)
     with _timed(timings, "load", log):
         scene = load_scene(scene_dir)
+        scene = select_frames(scene, params.max_views)
         masks = Path(masks_dir) if masks_dir else scene.root / "masks"
         if not masks.is_dir():
             raise InputError("masks folder not found (give --masks or run `damagemap segment`)", masks)
@@ -93,7 +119,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
             depth = Path(depth_dir) if depth_dir else scene.root / "depth"
             if not depth.is_dir():
                 raise InputError("depth folder not found (give --depth, or --run with a trained field)", depth)
-            views = load_views(scene, masks_dir=masks, depth_dir=depth)
+            views = _load_views(scene, masks, depth, params)
         else:
             views = load_views(scene, masks_dir=masks, depth_dir=None)
     if run_dir is not None:

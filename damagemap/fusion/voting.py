@@ -220,10 +220,15 @@ def _check_points(points: np.ndarray) -> np.ndarray:
 
 
 def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, order: np.ndarray | None, *,
-                  chunk: int, cull: bool, progress: Callable[[float], None] | None = None, **options):
-    """Yield (view index, positions, probs, weights) over point chunks x views; positions index
-    ``points[order]`` (or ``points`` when ``order`` is None)."""
+                  chunk: int, cull: bool, progress: Callable[[float], None] | None = None,
+                  view_ids: range | None = None, **options):
+    """Yield (view index, positions, probs, weights) over point chunks x views (only the views
+    ``view_ids`` when given); positions index ``points[order]`` (or ``points`` when ``order`` is None)."""
     offset, cams = _local_frame(points, views)
+    if view_ids is not None:
+        cams = {vi: cams[vi] for vi in view_ids}
+    else:
+        cams = dict(enumerate(cams))
     n = len(points)
     for start in range(0, n, chunk):
         sel = slice(start, min(start + chunk, n)) if order is None else order[start:start + chunk]
@@ -240,7 +245,7 @@ def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
             lo, hi = local[finite].min(axis=0), local[finite].max(axis=0)
             local = np.where(finite[:, None], local, 0.0)
             nrm = None if nrm is None else np.where(finite[:, None], nrm, 0.0)
-        for vi, cam in enumerate(cams):
+        for vi, cam in cams.items():
             if cull and not box_may_be_visible(cam, lo, hi):
                 continue
             idx, p, w = _view_samples(local, nrm, cam, views.probs[vi], views.depths[vi], **options)
@@ -286,7 +291,7 @@ def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp) -> dict:
 def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
          depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
          chunk: int = DEFAULT_CHUNK, keep_per_view: bool = False, cull: bool = True,
-         progress: Callable[[float], None] | None = None) -> VoteResult:
+         progress: Callable[[float], None] | None = None, view_chunk: int | None = None) -> VoteResult:
     """Crack probability of each of ``points`` (N, 3) by weighted multi-view voting.
 
     Works on any points (a fused cloud, or a fine grid on one crack's surface). Points are
@@ -295,18 +300,28 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
     views seen)). ``cull`` skips chunk x view pairs whose bounding box projects outside the view
     (exact: the result is the same with ``cull=False``, which exists for tests and benchmarks).
     ``progress(fraction_done)`` is called after each chunk (for a progress bar).
+    ``view_chunk`` (default: ``views.view_chunk`` when the views are streamed from disk, see
+    :mod:`damagemap.fusion.stream`, else all views at once) visits the views in groups of that
+    many, each group over all point chunks: every view is read once, and the result is bitwise
+    the same (each point still adds its views in increasing order).
     See the module docstring for the rules.
     """
     opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
     points, normals, order = _prepare(points, normals, chunk, cull)
     acc = _Accumulator(len(points))  # indexed like points[order]
     record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
+    view_chunk = view_chunk or getattr(views, "view_chunk", None) or max(len(views), 1)
+    if len(points) <= chunk:  # one point chunk visits each view once anyway (and keeps the record's order)
+        view_chunk = max(len(views), 1)
+    groups = [range(g, min(g + view_chunk, len(views))) for g in range(0, len(views), view_chunk)]
     with single_blas_thread():
-        for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=cull,
-                                           progress=progress, **opts):
-            acc.add(pos, p, w)
-            if keep_per_view:
-                record.append((pos if order is None else order[pos], vi, p, w))
+        for gi, group in enumerate(groups):
+            part = None if progress is None else (lambda f, gi=gi: progress((gi + f) / len(groups)))
+            for vi, pos, p, w in _iter_samples(points, normals, views, order, chunk=chunk, cull=cull,
+                                               progress=part, view_ids=group, **opts):
+                acc.add(pos, p, w)
+                if keep_per_view:
+                    record.append((pos if order is None else order[pos], vi, p, w))
     per_view = None
     if keep_per_view:
         record.append((np.zeros(0, np.int64), 0, np.zeros(0, np.float32), np.zeros(0, np.float32)))  # never empty

@@ -16,9 +16,10 @@ polyline, widths, length, mean and max width and faces, and the markers' corners
 images, masks and depth for any other camera.
 """
 
+from damagemap.synth.frames import enu_to_ecef, move_scene
 from damagemap.synth.make import KINDS, ground_truth, load_world, make_scene, write_views
 from damagemap.synth.render import View, World, render_view
 from damagemap.synth.scenes import SceneSpec, build, cameras_for
 
-__all__ = ["KINDS", "SceneSpec", "View", "World", "build", "cameras_for", "ground_truth", "load_world", "make_scene",
-           "render_view", "write_views"]
+__all__ = ["KINDS", "SceneSpec", "View", "World", "build", "cameras_for", "enu_to_ecef", "ground_truth", "load_world",
+           "make_scene", "move_scene", "render_view", "write_views"]

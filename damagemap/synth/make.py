@@ -99,6 +99,8 @@ def load_world(path: str | Path) -> World:
     path = path / "gt.json" if path.is_dir() else path
     try:
         gt = json.loads(path.read_text(encoding="utf-8"))
+        if "world_from_local" in gt:  # moved by synth.frames.move_scene: bounds are no longer the box
+            raise InputError("scene was moved to another frame (move_scene); load_world needs its local frame", path)
         lo, hi = gt["bounds"]
         cracks = [Crack(int(c["id"]), np.asarray(c["polyline"], dtype=np.float64),
                         np.asarray(c["widths_m"], dtype=np.float64), tuple(c["faces"]), c.get("orientation", "custom"))

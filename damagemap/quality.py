@@ -1,0 +1,83 @@
+"""Quality presets: named points on the measured speed/accuracy front (``--quality``).
+
+A *setting* is a small flat dict; every key is optional and missing keys take the defaults:
+
+- ``stride`` (int, 1): back-project every stride-th depth pixel (``ExtractParams.stride``);
+- ``voxel_mm`` (float | None): voxel of the cloud in mm (None = median GSD x stride);
+- ``max_views`` (int | None): views used, evenly spaced over the scene (None = all);
+- ``masks``: "truth" | "strnet" | "strnet_tta" | "classical" -- which crack probabilities are
+  fused (``demo`` and the benchmark make them; ``extract`` fuses the masks it is given);
+- ``depth``: "truth" | "field" (``demo`` and the benchmark).
+
+Field settings (preset, iterations) become keys of the same dict when the field's depth is usable
+(see docs/benchmarks/trade.md). :data:`PRESETS` holds the three named settings; their measured
+time and errors, and the run that chose them, are in docs/benchmarks/trade.md
+(``benchmarks/trade.py``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+Quality = Literal["draft", "standard", "survey"]
+MASK_SOURCES = ("truth", "strnet", "strnet_tta", "classical")
+DEPTH_SOURCES = ("truth", "field")
+KEYS = ("stride", "voxel_mm", "max_views", "masks", "depth")
+
+#: The named presets (chosen on the measured front, docs/benchmarks/trade.md).
+PRESETS: dict[str, dict[str, Any]] = {
+    "draft": {"stride": 2, "max_views": 12, "masks": "strnet"},
+    "standard": {"stride": 1, "max_views": None, "masks": "strnet"},
+    "survey": {"stride": 1, "max_views": None, "masks": "strnet_tta"},
+}
+
+
+def check_setting(setting: dict[str, Any]) -> dict[str, Any]:
+    """The setting with its defaults filled in; ValueError naming an unknown key or bad value."""
+    unknown = set(setting) - set(KEYS) - {"name"}
+    if unknown:
+        raise ValueError(f"unknown setting key(s) {sorted(unknown)}; expected some of {list(KEYS)}")
+    out = {"stride": 1, "voxel_mm": None, "max_views": None, "masks": "strnet", "depth": "truth", **setting}
+    if not (isinstance(out["stride"], int) and out["stride"] >= 1):
+        raise ValueError(f"stride must be an integer >= 1, got {out['stride']!r}")
+    if out["voxel_mm"] is not None and not float(out["voxel_mm"]) > 0:
+        raise ValueError(f"voxel_mm must be > 0 or None, got {out['voxel_mm']!r}")
+    if out["max_views"] is not None and not (isinstance(out["max_views"], int) and out["max_views"] >= 1):
+        raise ValueError(f"max_views must be an integer >= 1 or None, got {out['max_views']!r}")
+    if out["masks"] not in MASK_SOURCES:
+        raise ValueError(f"masks must be one of {MASK_SOURCES}, got {out['masks']!r}")
+    if out["depth"] not in DEPTH_SOURCES:
+        raise ValueError(f"depth must be one of {DEPTH_SOURCES}, got {out['depth']!r}")
+    return out
+
+
+def preset(name: str) -> dict[str, Any]:
+    """The setting of a named preset (a copy, defaults filled in)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown quality {name!r}; expected one of {', '.join(PRESETS)}")
+    return check_setting(dict(PRESETS[name]))
+
+
+def extract_params(setting: dict[str, Any] | str, **overrides):
+    """:class:`~damagemap.extract.ExtractParams` of a setting (or preset name); ``overrides``
+    (ExtractParams fields, e.g. ``voxel_m`` or ``max_memory_mb``) win over the setting."""
+    from damagemap.extract import ExtractParams
+
+    s = preset(setting) if isinstance(setting, str) else check_setting(setting)
+    fields = {"stride": s["stride"], "max_views": s["max_views"],
+              "voxel_m": None if s["voxel_mm"] is None else float(s["voxel_mm"]) / 1000.0}
+    fields.update({k: v for k, v in overrides.items() if v is not None})
+    return ExtractParams(**fields)
+
+
+def label(setting: dict[str, Any]) -> str:
+    """A short name of a setting, e.g. ``s2 v12 strnet``."""
+    s = check_setting(setting)
+    parts = [f"s{s['stride']}"]
+    if s["voxel_mm"] is not None:
+        parts.append(f"vox{s['voxel_mm']:g}mm")
+    parts.append(f"v{s['max_views'] or 'all'}")
+    parts.append(s["masks"])
+    if s["depth"] != "truth":
+        parts.append(f"depth {s['depth']}")
+    return " ".join(parts)
