@@ -292,8 +292,11 @@ def segment_train_cmd(
     stems: Optional[str] = typer.Option(None, help="Image stems to train on, e.g. 001-080 [default: all]."),
     textures: list[Path] = typer.Option([], "--textures", help="Scene/pair folders whose images become crack-free backgrounds."),
     toy_seeds: Optional[str] = typer.Option(None, "--toy-seeds", help="Render toy scenes of these seeds as backgrounds, e.g. 1-4."),
+    toy_pairs: Optional[str] = typer.Option(None, "--toy-pairs", help="Render toy scenes of these seeds as labelled pairs (true masks, structure edges as hard negatives)."),
+    toy_fraction: float = typer.Option(0.3, "--toy-fraction", help="Share of toy-pair samples."),
+    max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Wall-clock budget; the lr schedule anneals within it."),
     epochs: int = typer.Option(16), steps: int = typer.Option(60, "--steps-per-epoch"),
-    batch: int = typer.Option(8), crop: int = typer.Option(128, help="Training window in px (multiple of 8)."),
+    batch: int = typer.Option(8), crop: int = typer.Option(128, help="Training window in px (multiple of 16)."),
     lr: float = typer.Option(2e-3), threads: int = typer.Option(2), seed: int = typer.Option(0),
     synth_fraction: float = typer.Option(0.5, "--synth-fraction", help="Share of synthesised samples."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
@@ -314,7 +317,8 @@ def segment_train_cmd(
 
     cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
                       steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
-                      synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device)
+                      synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
+                      toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes)
     with Progress() as bar:
         task = bar.add_task("segment-train", total=epochs * steps)
         history = train_strnet(data, out, config=cfg, log=bar.console.print,

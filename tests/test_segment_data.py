@@ -49,3 +49,38 @@ def test_sampler_batches_have_labels_and_valid_ranges():
     assert x.shape == (12, 3, 64, 64) and y.shape == (12, 1, 64, 64)
     assert 0 <= x.min() and x.max() <= 1 and set(np.unique(y)) <= {0.0, 1.0}
     assert y.sum() > 0
+
+
+def _edge_scene(size=(120, 160)):
+    """A bright box on a dark ground (one long straight edge at row 70) plus a thin crack."""
+    h, w = size
+    rng = np.random.default_rng(4)
+    img = np.full((h, w, 3), 70, np.float32)
+    img[:70] = 170
+    img = (img + rng.normal(0, 3, img.shape)).clip(0, 255).astype(np.uint8)
+    lab = np.zeros((h, w), bool)
+    lab[10:60, 100:102] = True
+    img[lab] = 90
+    return img, lab
+
+
+def test_edge_points_find_the_structure_edge_not_the_crack():
+    img, lab = _edge_scene()
+    e = D.edge_points(img, lab)
+    assert len(e) > 100                                   # the 160-px box edge
+    assert np.all(np.abs(e[:, 0] - 69.5) <= 2.5), np.unique(e[:, 0])  # all of them on it
+    assert not np.any((np.abs(e[:, 1] - 100.5) < 8) & (e[:, 0] < 64))  # none beside the crack
+
+
+def test_sampler_toy_windows_centre_on_edges_with_their_true_labels():
+    img, lab = _edge_scene()
+    toy = [(img, lab, D.edge_points(img, lab))]
+    s = D.Sampler([_pair()], [], [], size=48, toy=toy, toy_fraction=1.0, toy_edge=1.0, seed=2)
+    for _ in range(10):
+        win, wl = s._toy_sample(s.rng)
+        assert win.shape == (48, 48, 3)
+        rows = np.abs(win.astype(int).mean(axis=(1, 2))[1:] - win.astype(int).mean(axis=(1, 2))[:-1])
+        assert rows.max() > 50                            # the window holds the box edge
+    s.toy_edge = 0.0                    # then 85 % crack-centred windows (with their labels), 15 % random
+    hits = [s._toy_sample(s.rng)[1].sum() for _ in range(20)]
+    assert sum(h > 0 for h in hits) >= 13 and max(hits) <= lab.sum()

@@ -26,9 +26,9 @@ def test_output_shape_and_stride_check():
     with torch.no_grad():
         y = m(torch.rand(2, 3, 48, 64))
     assert y.shape == (2, 1, 48, 64)
-    with pytest.raises(ValueError, match="multiples of 8"):
-        m(torch.rand(1, 3, 50, 64))
-    assert STRIDE == 8
+    with pytest.raises(ValueError, match="multiples of 16"):
+        m(torch.rand(1, 3, 40, 64))
+    assert STRIDE == 16
 
 
 def test_swish_beta_is_a_trained_parameter():
@@ -39,7 +39,7 @@ def test_swish_beta_is_a_trained_parameter():
     assert s.beta.grad is not None and abs(float(s.beta.grad)) > 0
     assert torch.allclose(Swish(1.0)(x), x * torch.sigmoid(x))
     swish_params = [p for n, p in STRNet().named_parameters() if n.endswith(".beta")]
-    assert len(swish_params) >= 16  # two per swish module: expand and depthwise activations
+    assert len(swish_params) == 4  # modules 10-11 at 1/16: expand and depthwise activations
 
 
 def test_hard_activations_by_hand():
@@ -173,9 +173,27 @@ def test_foreign_or_mismatched_weights_raise_input_error(tmp_path):
     torch.save({"something": torch.zeros(3)}, tmp_path / "foreign.pt")
     with pytest.raises(InputError, match="not a damagemap STRNet"):
         load_model(tmp_path / "foreign.pt")
-    torch.save({"format": "damagemap-strnet/1", "state_dict": {"head.weight": torch.zeros(1)}, "meta": {}},
+    torch.save({"format": "damagemap-strnet/2", "state_dict": {"head.0.weight": torch.zeros(1)}, "meta": {}},
                tmp_path / "partial.pt")
     with pytest.raises(InputError, match="do not fit"):
         load_model(tmp_path / "partial.pt")
     with pytest.raises(InputError, match="not found"):
         load_model(tmp_path / "missing.pt")
+
+
+def test_warm_start_copies_only_tensors_of_the_same_name_and_shape(tmp_path):
+    from damagemap.segment.train import init_matching
+
+    src = STRNet()
+    sd = {k: v.clone() for k, v in src.state_dict().items()}
+    sd["stem.0.0.weight"] = torch.zeros(24, 3, 3, 3)    # the old full-resolution stem: other shape
+    sd["old.only"] = torch.zeros(2)
+    torch.save({"format": "damagemap-strnet/1", "state_dict": sd, "meta": {}}, tmp_path / "old.pt")
+    dst = STRNet()
+    n = init_matching(dst, tmp_path / "old.pt")
+    assert n == len(src.state_dict()) - 1
+    assert torch.equal(dst.encoder[9].body[0][0].weight, src.encoder[9].body[0][0].weight)
+    assert not torch.equal(dst.stem[0][0].weight, src.stem[0][0].weight)
+    with pytest.raises(InputError, match="x.pt"):
+        (tmp_path / "x.pt").write_bytes(b"junk")
+        init_matching(dst, tmp_path / "x.pt")

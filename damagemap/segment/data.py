@@ -16,7 +16,7 @@ cracks on, and learns texture (pores, stains) as background.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -186,9 +186,34 @@ def random_window(img: np.ndarray, lab: np.ndarray | None, rng: np.random.Genera
     return win, (lab[y0:y0 + size, x0:x0 + size] if lab is not None else np.zeros((size, size), bool))
 
 
+def edge_points(image: np.ndarray, label: np.ndarray, *, grow_px: int = 6, min_len: int = 40) -> np.ndarray:
+    """(N, 2) int (y, x) of long grey-level edges (Canny after a sigma-2 blur, connected pieces of
+    >= ``min_len`` px) at least ``grow_px`` from any crack: structure edges, box corners, the
+    ground contact line, not texture specks; centres of hard-negative windows."""
+    import cv2
+
+    g = cv2.GaussianBlur(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY), (0, 0), 2.0)
+    edges = (cv2.Canny(g, 20, 50) > 0).astype(np.uint8)
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(edges, connectivity=8)
+    keep = np.zeros(n, bool)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_len
+    near = cv2.dilate(label.astype(np.uint8), np.ones((2 * grow_px + 1,) * 2, np.uint8)) > 0
+    return np.argwhere(keep[comp] & ~near).astype(np.int32)
+
+
+def centred_window(img: np.ndarray, lab: np.ndarray, centre, rng: np.random.Generator, *, size: int):
+    """A size x size window of ``img``/``lab`` (no rescale) holding ``centre`` (y, x) at a random place."""
+    h, w = lab.shape
+    y0 = int(np.clip(centre[0] - rng.integers(size), 0, h - size))
+    x0 = int(np.clip(centre[1] - rng.integers(size), 0, w - size))
+    return img[y0:y0 + size, x0:x0 + size], lab[y0:y0 + size, x0:x0 + size]
+
+
 @dataclass
 class Sampler:
-    """Draws training samples: real labelled windows and synthesised ones (the trick above)."""
+    """Draws training samples: real labelled windows, synthesised ones (the trick above) and
+    toy-scene windows with their true masks (``toy``: [(image, label, edge_points)]), a share
+    ``toy_edge`` of them centred on a structure edge (hard negatives: edges are not cracks)."""
 
     pairs: list                 # [(image uint8, label bool)] labelled training images
     backgrounds: list           # [image uint8] crack-free backgrounds
@@ -196,13 +221,33 @@ class Sampler:
     size: int = 160             # output window, px
     synth_fraction: float = 0.5  # share of synthesised samples
     seed: int = 0
+    toy: list = field(default_factory=list)  # [(image uint8, label bool, (N, 2) edge points)]
+    toy_fraction: float = 0.0   # share of toy-scene windows (taken before the other two kinds)
+    toy_edge: float = 0.4       # share of toy windows centred on an edge, not on a crack
 
     def __post_init__(self):
         self.rng = np.random.default_rng(self.seed)
 
+    def _toy_sample(self, rng):
+        img, lab, edges = self.toy[rng.integers(len(self.toy))]
+        h, w = lab.shape
+        if h < self.size or w < self.size:
+            img, lab = random_window(img, lab, rng, size=self.size, scale=(1.0, 1.0))
+            return img, lab
+        r = rng.random()
+        if r < self.toy_edge and len(edges):
+            return centred_window(img, lab, edges[rng.integers(len(edges))], rng, size=self.size)
+        if r < 0.85 and lab.any():
+            ys, xs = np.nonzero(lab)
+            k = rng.integers(len(ys))
+            return centred_window(img, lab, (ys[k], xs[k]), rng, size=self.size)
+        return centred_window(img, lab, (rng.integers(h), rng.integers(w)), rng, size=self.size)
+
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
         rng = self.rng
-        if not self.backgrounds or not self.crops or rng.random() >= self.synth_fraction:
+        if self.toy and rng.random() < self.toy_fraction:
+            img, lab = self._toy_sample(rng)
+        elif not self.backgrounds or not self.crops or rng.random() >= self.synth_fraction:
             img, lab = self.pairs[rng.integers(len(self.pairs))]
             img, lab = random_window(img, lab, rng, size=self.size)
         else:

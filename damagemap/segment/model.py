@@ -4,19 +4,24 @@ Contract: ``STRNet()(x)`` takes ``x`` of shape (B, 3, H, W), float32 RGB in 0..1
 the network), H and W multiples of :data:`STRIDE` (callers pad: see :mod:`damagemap.segment.infer`),
 and returns logits of shape (B, 1, H, W); ``sigmoid`` gives the crack probability per pixel.
 
-Layout (the paper's layer table was not found; this follows DESIGN.md "Stage notes: Segmentation"):
+Layout (the paper's layer table was not found; this follows DESIGN.md "Stage notes: Segmentation",
+shifted down one octave so that no layer runs at full resolution; docs/segment.md lists each
+departure and its measured gain):
 
-* stem: conv 3x3 to 24 channels at full resolution, kept as a skip;
+* stem: pixel-unshuffle x2 (space-to-depth: lossless, each 2x2 block becomes 12 channels), then
+  conv 3x3 to 24 channels at 1/2 resolution, kept as the high-resolution skip;
 * encoder: 11 STR modules over a 24-channel trunk (expanded width = 24 x ratio) in three
   configurations: ``1`` inverted residual without attention, ``2`` with squeeze-and-excitation
-  (optionally strided), ``3`` "down-up": the depthwise conv runs at half the resolution and the
+  (optionally strided), ``3`` "down-up": the module runs at half the resolution and the
   result is upsampled back before the residual sum. SE gates use H-sigmoid; activations are ReLU
-  (early, high resolution) or learnable Swish ``x * sigmoid(beta x)`` with ``beta`` a parameter;
+  (modules 1-3, 1/4 resolution), H-swish (modules 4-9, 1/8) and learnable Swish
+  ``x * sigmoid(beta x)`` with ``beta`` a parameter (modules 10-11, 1/16);
 * decoder: two attention blocks (Q, K, V by pointwise conv, softmax attention over positions with
-  K/V pooled 4x to bound memory, concatenation with the input, transposed conv x2) from 1/8 to 1/2
+  K/V pooled to bound memory, concatenation with the input, transposed conv x2) from 1/16 to 1/4
   resolution, each concatenated with the encoder skip of that resolution; coarse upsampling
-  (depthwise-separable conv 3x3 to 72 channels, then bilinear x2); final concatenation
-  [stem 24, coarse 72, 1/2-resolution skip 24] -> conv 3x3 -> 1 logit.
+  (depthwise-separable conv 3x3 to 72 channels at 1/4, then pixel-shuffle x2 to 18 channels at
+  1/2); head: concatenation [stem 24, coarse 18] -> conv 3x3 -> 4 channels -> pixel-shuffle x2
+  -> 1 logit at full resolution (sub-pixel output).
 
 About 2 M parameters: :func:`count_parameters` reports the exact count.
 """
@@ -27,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-STRIDE = 8  # H and W must be multiples of this (three stride-2 stages)
+STRIDE = 16  # H and W must be multiples of this (unshuffle x2 and three stride-2 stages)
 TRUNK = 24
 MEAN = (0.5, 0.5, 0.5)
 STD = (0.25, 0.25, 0.25)
@@ -45,17 +50,17 @@ class Swish(nn.Module):
 
 
 class HSigmoid(nn.Module):
-    """Hard sigmoid ``relu6(x + 3) / 6``."""
+    """Hard sigmoid ``relu6(x + 3) / 6`` (one fused kernel: ``F.hardsigmoid``)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu6(x + 3.0) / 6.0
+        return F.hardsigmoid(x)
 
 
 class HSwish(nn.Module):
-    """Hard swish ``x * relu6(x + 3) / 6``."""
+    """Hard swish ``x * relu6(x + 3) / 6`` (one fused kernel, in place at inference)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * F.relu6(x + 3.0) / 6.0
+        return F.hardswish(x, inplace=not torch.is_grad_enabled())
 
 
 def _act(name: str) -> nn.Module:
@@ -121,21 +126,24 @@ class STRModule(nn.Module):
         return x + y if self.residual else y
 
 
-# (config, expanded width, kernel, stride, activation) per module: DESIGN.md's table.
+# (config, expanded width, kernel, stride, activation) per module: DESIGN.md's table. Resolutions
+# are one octave lower than the table's (the stem unshuffles x2): modules 1-3 at 1/4, 4-8 at 1/8,
+# 9-11 at 1/16; H-swish replaces learnable Swish at 1/8 and in module 9 (docs/segment.md: its measured cost).
 ENCODER_TABLE = (
-    (2, 24, 3, 2, "relu"),
-    (1, 48, 3, 1, "relu"),    # 1/2-resolution widths cut from 108/132 for CPU speed (docs/segment.md)
-    (1, 72, 3, 1, "relu"),    # output: the 1/2-resolution skip
-    (2, 144, 5, 2, "swish"),  # -> 1/4
-    (3, 360, 5, 1, "swish"),
-    (3, 360, 5, 1, "swish"),
-    (2, 180, 5, 1, "swish"),
-    (3, 216, 5, 1, "swish"),  # output: the 1/4-resolution skip
-    (2, 432, 5, 2, "swish"),  # -> 1/8
+    (2, 24, 3, 2, "relu"),      # -> 1/4
+    (1, 48, 3, 1, "relu"),      # 1/4-resolution widths cut from 108/132 (docs/segment.md)
+    (1, 72, 3, 1, "relu"),      # output: the 1/4-resolution skip
+    (2, 144, 5, 2, "hswish"),   # -> 1/8
+    (3, 360, 5, 1, "hswish"),
+    (3, 360, 5, 1, "hswish"),
+    (2, 180, 5, 1, "hswish"),
+    (3, 216, 5, 1, "hswish"),   # output: the 1/8-resolution skip
+    (2, 432, 5, 2, "hswish"),   # -> 1/16 (its expansion runs at 1/8)
     (3, 864, 5, 1, "swish"),
     (3, 864, 5, 1, "swish"),
 )
-SKIP_AFTER = {2: "half", 7: "quarter"}
+SKIP_AFTER = {2: "quarter", 7: "eighth"}
+COARSE = 72   # coarse-upsampling width at 1/4 resolution (pixel-shuffled to COARSE // 4 at 1/2)
 
 
 class AttentionBlock(nn.Module):
@@ -165,22 +173,22 @@ class STRNet(nn.Module):
 
     def __init__(self):
         super().__init__()
-        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
-        self.stem = nn.Sequential(_conv_bn(3, TRUNK, 3), HSwish())
+        self.register_buffer("mean", torch.tensor(MEAN).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(STD).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
+        self.stem = nn.Sequential(_conv_bn(12, TRUNK, 3), HSwish())     # 1/2 resolution
         self.encoder = nn.ModuleList(
             STRModule(cfg, TRUNK, exp, TRUNK, k, s, act) for cfg, exp, k, s, act in ENCODER_TABLE)
-        self.att1 = AttentionBlock(TRUNK, 48, pool=8)            # 1/8 -> 1/4
-        self.att2 = AttentionBlock(48 + TRUNK, 48, pool=16)       # 1/4 (+ skip) -> 1/2
-        self.coarse = nn.Sequential(                     # 1/2 (+ skip) -> full, 72 channels
+        self.att1 = AttentionBlock(TRUNK, 48, pool=4)                 # 1/16 -> 1/8
+        self.att2 = AttentionBlock(48 + TRUNK, 48, pool=16)           # 1/8 (+ skip) -> 1/4
+        self.coarse = nn.Sequential(                                  # 1/4 (+ skip) -> 1/2
             _conv_bn(48 + TRUNK, 48 + TRUNK, 3, groups=48 + TRUNK), HSwish(),
-            _conv_bn(48 + TRUNK, 72, 1), HSwish())
-        self.head = nn.Conv2d(TRUNK + 72 + TRUNK, 1, 3, padding=1)
+            _conv_bn(48 + TRUNK, COARSE, 1), HSwish(), nn.PixelShuffle(2))
+        self.head = nn.Sequential(nn.Conv2d(TRUNK + COARSE // 4, 4, 3, padding=1), nn.PixelShuffle(2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] % STRIDE or x.shape[3] % STRIDE:
             raise ValueError(f"STRNet expects (B, 3, H, W) with H, W multiples of {STRIDE}; got {tuple(x.shape)}")
-        x = (x - self.mean) / self.std
+        x = (F.pixel_unshuffle(x, 2) - self.mean) / self.std
         stem = self.stem(x)
         y, skips = stem, {}
         for i, module in enumerate(self.encoder):
@@ -188,11 +196,9 @@ class STRNet(nn.Module):
             if i in SKIP_AFTER:
                 skips[SKIP_AFTER[i]] = y
         y = self.att1(y)
-        y = self.att2(torch.cat([y, skips["quarter"]], dim=1))
-        half = torch.cat([y, skips["half"]], dim=1)
-        coarse = F.interpolate(self.coarse(half), scale_factor=2, mode="bilinear", align_corners=False)
-        half_up = F.interpolate(skips["half"], scale_factor=2, mode="bilinear", align_corners=False)
-        return self.head(torch.cat([stem, coarse, half_up], dim=1))
+        y = self.att2(torch.cat([y, skips["eighth"]], dim=1))
+        coarse = self.coarse(torch.cat([y, skips["quarter"]], dim=1))
+        return self.head(torch.cat([stem, coarse], dim=1))
 
 
 def count_parameters(model: nn.Module) -> int:

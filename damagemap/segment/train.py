@@ -27,10 +27,12 @@ class TrainConfig:
     stems: str | None = None          # stem ranges of ``data`` to train on, e.g. "001-080"; None = all
     textures: list[str] = field(default_factory=list)  # pair/scene folders for crack-free backgrounds
     toy_seeds: str | None = None      # also render toy scenes (pier + wall) of these seeds as textures
+    toy_pairs: str | None = None      # render toy scenes of these seeds as labelled pairs (true masks)
+    toy_fraction: float = 0.3         # share of toy-pair windows (40 % of them centred on structure edges)
     epochs: int = 18                  # epochs; weights are written after each
     steps_per_epoch: int = 25         # optimiser steps per epoch
     batch: int = 8                    # samples per step
-    crop: int = 128                   # training window, px (multiple of 8)
+    crop: int = 128                   # training window, px (multiple of model.STRIDE = 16)
     lr: float = 2e-3                  # peak AdamW learning rate (cosine decay to 2 % after warm-up)
     weight_decay: float = 1e-4
     synth_fraction: float = 0.5       # share of synthesised samples
@@ -40,7 +42,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     resume: bool = False              # continue from ``out``.state when it exists
-    init: str | None = None           # start from these weights (fine-tuning)
+    init: str | None = None           # warm start from these weights (tensors of the same name and shape)
+    max_minutes: float | None = None  # wall-clock budget: the lr follows max(step, time) progress, and the
+                                      # run ends after the epoch that crosses it (annealed either way)
 
 
 def _build_sampler(data: Path, cfg: TrainConfig):
@@ -55,8 +59,46 @@ def _build_sampler(data: Path, cfg: TrainConfig):
     if cfg.toy_seeds:
         backgrounds += toy_backgrounds(sorted(int(v) for v in D.parse_stems(cfg.toy_seeds)), rng=rng)
     crops = D.crack_crops(pairs, size=96, per_image=6, rng=rng)
+    toy = []
+    if cfg.toy_pairs:
+        toy = [(i, l, D.edge_points(i, l)) for i, l in toy_pairs(sorted(int(v) for v in D.parse_stems(cfg.toy_pairs)))]
     return D.Sampler(pairs, backgrounds, crops, size=cfg.crop, synth_fraction=cfg.synth_fraction,
-                     seed=cfg.seed + 1), len(pairs), len(backgrounds), len(crops)
+                     seed=cfg.seed + 1, toy=toy, toy_fraction=cfg.toy_fraction if toy else 0.0), \
+        len(pairs) + len(toy), len(backgrounds), len(crops)
+
+
+TOY_PAIR_VIEWS = ((("pier", (320, 240), 0.002), 8), (("pier", (480, 360), 0.002), 6),
+                  (("wall", (320, 240), 0.002), 6), (("wall", (480, 360), 0.0015), 6))
+
+
+def toy_pairs(seeds: list[int]) -> list:
+    """Labelled toy-scene views [(image uint8, label bool)] of ``seeds``: piers and walls at
+    320x240 and 480x360 (:data:`TOY_PAIR_VIEWS`), label = true crack coverage >= 0.5, so the net
+    learns the toy scenes' thin widths and sees their structure edges and ground contact lines
+    next to true negatives. Cached per seed list in the temp folder (rendering is deterministic)."""
+    import tempfile
+
+    import numpy as np
+
+    from damagemap.scene import read_image, read_probability_png
+    from damagemap.synth import make_scene
+
+    cache = Path(tempfile.gettempdir()) / f"damagemap-strnet-toy-pairs-{'-'.join(map(str, seeds))}.npz"
+    if cache.exists():
+        with np.load(cache) as z:
+            n = len(z.files) // 2
+            return [(z[f"i{k:04d}"], z[f"l{k:04d}"]) for k in range(n)]
+    out = []
+    with tempfile.TemporaryDirectory(prefix="strnet-toy-pairs-") as tmp:
+        for seed in seeds:
+            for (kind, size, gsd), views in TOY_PAIR_VIEWS:
+                folder = make_scene(Path(tmp) / f"{kind}{seed}-{size[0]}", kind=kind, seed=seed, views=views,
+                                    size=size, test_views=0, gsd_m=gsd)
+                for img in sorted((folder / "images").glob("*.png")):
+                    out.append((read_image(img), read_probability_png(folder / "masks" / img.name) >= 0.5))
+    arrays = {f"i{k:04d}": i for k, (i, _) in enumerate(out)} | {f"l{k:04d}": l for k, (_, l) in enumerate(out)}
+    np.savez(cache, **arrays)
+    return out
 
 
 def toy_backgrounds(seeds: list[int], *, rng) -> list:
@@ -99,16 +141,23 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
 
     from damagemap.segment.losses import segmentation_loss
     from damagemap.segment.model import STRNet, count_parameters
-    from damagemap.segment.weights import load_model, save_weights
+    from damagemap.segment.weights import save_weights
+
+    from damagemap.segment.model import STRIDE
 
     cfg = config or TrainConfig()
-    if cfg.crop % 8:
-        raise ValueError(f"crop must be a multiple of 8, got {cfg.crop}")
+    if cfg.crop % STRIDE:
+        raise ValueError(f"crop must be a multiple of {STRIDE}, got {cfg.crop}")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     out, state_path = Path(out), Path(str(out) + ".state")
     sampler, n_pairs, n_bg, n_crops = _build_sampler(Path(data), cfg)
-    model = (load_model(cfg.init).train() if cfg.init else STRNet()).to(cfg.device)
+    model = STRNet()
+    if cfg.init:
+        n_init = init_matching(model, cfg.init)
+        if log:
+            log(f"initialised {n_init} of {len(model.state_dict())} tensors from {cfg.init} (same name and shape)")
+    model = model.to(cfg.device).train()
     ema = copy.deepcopy(model).eval()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     total, start_epoch, history = cfg.epochs * cfg.steps_per_epoch, 0, []
@@ -120,11 +169,15 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     if log:
         log(f"STRNet {count_parameters(model):,} parameters; {n_pairs} labelled images, {n_bg} backgrounds, "
             f"{n_crops} crack crops; {total} steps of {cfg.batch} x {cfg.crop}^2")
+    budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes else None
+    t_start = time.time() - (st.get("elapsed_s", 0.0) if cfg.resume and state_path.exists() else 0.0)
     for epoch in range(start_epoch, cfg.epochs):
         t0, losses = time.time(), []
         model.train()
         for s in range(cfg.steps_per_epoch):
             step = epoch * cfg.steps_per_epoch + s
+            if budget_s:  # progress by wall time when that is further on than by steps
+                step = max(step, int(total * min(1.0, (time.time() - t_start) / budget_s)))
             for g in opt.param_groups:
                 g["lr"] = _lr_at(step, total, cfg.lr)
             x, y = sampler.batch(cfg.batch)
@@ -146,10 +199,15 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
         history.append(sum(losses) / len(losses))
         meta = {"epoch": epoch + 1, "steps": (epoch + 1) * cfg.steps_per_epoch, "loss": history[-1],
                 "data": str(data), "config": asdict(cfg), "parameters": count_parameters(model)}
+        meta["elapsed_s"] = round(time.time() - t_start, 1)
+        meta["lr_last"] = float(opt.param_groups[0]["lr"])
         save_weights(ema if cfg.ema else model, out, meta=meta)
-        _save_state(state_path, model, ema, opt, epoch + 1, history)
+        _save_state(state_path, model, ema, opt, epoch + 1, history, elapsed_s=time.time() - t_start)
         if log:
-            log(f"epoch {epoch + 1}/{cfg.epochs} loss {history[-1]:.4f} ({time.time() - t0:.0f} s) -> {out}")
+            log(f"epoch {epoch + 1}/{cfg.epochs} loss {history[-1]:.4f} ({time.time() - t0:.0f} s, "
+                f"lr {meta['lr_last']:.2e}, {meta['elapsed_s'] / 60:.1f} min) -> {out}")
+        if budget_s and time.time() - t_start >= budget_s:
+            break
     return history
 
 
@@ -196,14 +254,32 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     return float(best)
 
 
-def _save_state(path: Path, model, ema, opt, epoch: int, history: list[float]) -> None:
+def init_matching(model, path: str | Path) -> int:
+    """Copy every tensor of the weights file ``path`` whose name and shape match ``model``'s (a
+    warm start across architecture changes); returns how many were copied."""
+    import torch
+
+    from damagemap.errors import InputError
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        src = blob["state_dict"]
+    except Exception as err:
+        raise InputError(f"not a readable weights file ({err.__class__.__name__})", path) from None
+    own = model.state_dict()
+    hits = {k: v.to(own[k].dtype) for k, v in src.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(hits, strict=False)
+    return len(hits)
+
+
+def _save_state(path: Path, model, ema, opt, epoch: int, history: list[float], *, elapsed_s: float = 0.0) -> None:
     import torch
 
     from damagemap.atomic import atomic_path
 
     with atomic_path(path) as tmp:
         torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
-                    "epoch": epoch, "history": history}, tmp)
+                    "epoch": epoch, "history": history, "elapsed_s": float(elapsed_s)}, tmp)
 
 
 def config_json(cfg: TrainConfig) -> str:

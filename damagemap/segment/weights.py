@@ -11,7 +11,8 @@ from pathlib import Path
 
 from damagemap.errors import InputError
 
-FORMAT = "damagemap-strnet/1"
+FORMAT = "damagemap-strnet/2"          # the octave-shifted STRNet (damagemap.segment.model)
+LEGACY_FORMAT = "damagemap-strnet/1"   # TEMPORARY: the first STRNet (damagemap.segment.legacy)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "strnet.pt"
 
 
@@ -34,8 +35,6 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
     """
     import torch
 
-    from damagemap.segment.model import STRNet
-
     path = Path(path) if path is not None else DEFAULT_WEIGHTS
     if not path.is_file():
         raise InputError("weights file not found", path)
@@ -43,8 +42,13 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # truncated zip, random bytes, pickled code: all unusable
         raise InputError(f"not a readable weights file ({err.__class__.__name__})", path) from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT or not isinstance(blob.get("state_dict"), dict):
+    if not isinstance(blob, dict) or blob.get("format") not in (FORMAT, LEGACY_FORMAT) \
+            or not isinstance(blob.get("state_dict"), dict):
         raise InputError(f"not a damagemap STRNet weights file (expected format {FORMAT})", path)
+    if blob["format"] == LEGACY_FORMAT:
+        from damagemap.segment.legacy import STRNetV1 as STRNet  # noqa: N813
+    else:
+        from damagemap.segment.model import STRNet
     model = STRNet()
     sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     try:
