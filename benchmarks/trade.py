@@ -82,8 +82,9 @@ def child_extract(scene: str, masks: str, out: str, setting: dict) -> dict:
     from damagemap.extract import extract  # no torch here: with depth maps extract never imports it
     from damagemap.quality import extract_params
 
+    overrides = setting.pop("_params", {})  # ExtractParams fields beyond the setting (e.g. max_memory_mb)
     setting = {k: v for k, v in setting.items() if k != "name"}
-    params = extract_params(setting)
+    params = extract_params(setting, **overrides)
     t0, c0 = time.perf_counter(), time.process_time()
     res = extract(scene, out, masks_dir=masks, depth_dir=Path(scene) / "depth", params=params)
     summary = json.loads((Path(out) / "summary.json").read_text())

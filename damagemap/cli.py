@@ -69,11 +69,18 @@ def extract_cmd(
     run: Optional[Path] = typer.Option(None, help="Trained field run folder: its rendered depth replaces --depth."),
     voxel_mm: Optional[float] = typer.Option(None, help="Voxel size of the cloud in mm [default: ground sampling distance]."),
     device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
+    quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
+                                "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
+    max_memory_mb: Optional[float] = typer.Option(None, help="Cap on images held in memory; above it views stream from disk."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
-    from damagemap.extract import ExtractParams, extract
+    from damagemap.extract import extract
+    from damagemap.quality import PRESETS, extract_params
 
-    params = ExtractParams(voxel_m=None if voxel_mm is None else voxel_mm / 1000.0)
+    if quality not in PRESETS:
+        raise InputError(f"--quality must be one of {', '.join(PRESETS)}, got {quality!r}")
+    params = extract_params(quality, voxel_m=None if voxel_mm is None else voxel_mm / 1000.0,
+                            max_memory_mb=max_memory_mb)
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
                       progress=progress)
@@ -93,15 +100,21 @@ def demo_cmd(
     masks: str = typer.Option("strnet", help="Crack masks to fuse: strnet (shipped weights) or truth (the scene's exact masks)."),
     depth: str = typer.Option("truth", help="Depth to fuse: truth (the scene's exact depth maps) or field (train ABM-Nerfacto, render depth)."),
     train_seconds: float = typer.Option(240.0, help="Wall-clock budget for training the field (--depth field)."),
+    quality: str = typer.Option("standard", help="draft | standard | survey: density, views used and STRNet TTA "
+                                "(docs/benchmarks/trade.md)."),
 ) -> None:
     """Make a toy scene and run every stage on it, printing measured vs true crack geometry."""
     from damagemap.demo import demo
+    from damagemap.quality import PRESETS
 
+    if quality not in PRESETS:
+        raise InputError(f"--quality must be one of {', '.join(PRESETS)}, got {quality!r}")
     if masks not in ("strnet", "truth"):
         raise InputError(f"--masks must be 'strnet' or 'truth', got {masks!r}")
     if depth not in ("truth", "field"):
         raise InputError(f"--depth must be 'truth' or 'field', got {depth!r}")
-    demo(out, kind=scene, seed=seed, masks=masks, depth=depth, train_seconds=train_seconds, log=typer.echo)
+    demo(out, kind=scene, seed=seed, masks=masks, depth=depth, train_seconds=train_seconds, quality=quality,
+         log=typer.echo)
 
 
 @app.command("import-cameras")

@@ -9,6 +9,10 @@ of measured vs true length and width per crack. Which inputs ``extract`` fuses i
   ``train_seconds`` and fuse its rendered depth). The field's depth is not yet accurate enough on
   the toy pier (see docs/benchmarks.md), so it is not the default.
 
+``quality`` ("draft" | "standard" | "survey", :mod:`damagemap.quality`) sets extract's point
+density and the views used (only those are segmented) and whether STRNet runs with test-time
+augmentation; "standard" is what the demo did before presets existed.
+
 The printed table and ``evaluation.json`` name the inputs, so no figure is mistaken for another.
 """
 
@@ -26,14 +30,18 @@ DepthSource = Literal["truth", "field"]
 
 def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35, size: tuple[int, int] = (480, 360),
          masks: MaskSource = "strnet", depth: DepthSource = "truth", train_seconds: float = 240.0,
-         log: Log = print) -> dict:
+         quality: str = "standard", log: Log = print) -> dict:
     """Run the demo into ``out`` and return the evaluation (also written to ``out/evaluation.json``)."""
     from damagemap.atomic import write_json
     from damagemap.evaluate import evaluate_files, format_table
     from damagemap.export.mesh import make_mesh
     from damagemap.export.report import write_report
     from damagemap.extract import extract
+    from damagemap.quality import extract_params, preset
     from damagemap.synth import make_scene
+
+    setting = preset(quality)  # ValueError for an unknown name
+    params = extract_params(setting)
 
     if masks not in ("strnet", "truth"):
         raise ValueError(f"masks must be 'strnet' or 'truth', got {masks!r}")
@@ -59,11 +67,12 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     done("synth")
     run_dir, masks_dir, depth_dir = None, scene / "masks", scene / "depth"
     if masks == "strnet":
-        from damagemap.segment import segment_folder
-
         masks_dir = out / "masks_strnet"
-        stage("segment", f"STRNet crack probabilities for {views} images -> {masks_dir}")
-        segment_folder(scene / "images", masks_dir)
+        tta = setting["masks"] == "strnet_tta"
+        n_used = len(_used_frames(scene, params.max_views))
+        stage("segment", f"STRNet crack probabilities{' (8-fold TTA)' if tta else ''} for {n_used} of {views} images"
+                         f" -> {masks_dir}")
+        _segment_used(scene, masks_dir, max_views=params.max_views, tta=tta)
         done("segment")
     field_note = ""
     if depth == "field":
@@ -85,7 +94,7 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     ext = out / "extract"
     stage("extract", source)
     result = extract(scene, ext, masks_dir=masks_dir, depth_dir=None if run_dir else depth_dir, run_dir=run_dir,
-                     log=lambda s: log(f"      - {s}"))
+                     params=params, log=lambda s: log(f"      - {s}"))
     done("extract")
     stage("mesh", f"screened Poisson -> {ext / 'mesh.ply'}")
     make_mesh(ext / "cloud.ply", ext / "mesh.ply")
@@ -101,9 +110,27 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
         f" (units: {result.units}); measured vs true (mm):")
     log(format_table(ev))
     wall = time.perf_counter() - t0
-    report = {"kind": kind, "seed": seed, "inputs": source, "masks": masks, "depth": depth, "wall_s": round(wall, 1), "stage_s": timings,
+    report = {"kind": kind, "seed": seed, "quality": quality, "inputs": source, "masks": masks, "depth": depth, "wall_s": round(wall, 1), "stage_s": timings,
               "extract_timings_s": result.timings_s, **ev.to_dict()}
     write_json(out / "evaluation.json", json.loads(json.dumps(report, default=float)))
     log(f"report: {report_path}")
     log(f"outputs in {ext}; {wall:.0f} s in all")
     return report
+
+
+def _used_frames(scene: Path, max_views: int | None) -> list:
+    from damagemap.extract import select_frames
+    from damagemap.scene import load_scene
+
+    return select_frames(load_scene(scene), max_views).frames
+
+
+def _segment_used(scene: Path, out: Path, *, max_views: int | None, tta: bool) -> None:
+    """STRNet masks (shipped weights) of the frames extract will use, written together (staged)."""
+    from damagemap.atomic import staged_dir
+    from damagemap.scene import write_probability_png
+    from damagemap.segment import segment_images
+
+    with staged_dir(out) as stage:
+        for frame in _used_frames(scene, max_views):
+            write_probability_png(stage / f"{frame.name}.png", segment_images([frame.image_path], tta=tta)[0])
