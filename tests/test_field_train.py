@@ -73,7 +73,8 @@ def trained(tmp_path_factory):
     root = make_plane_scene(tmp_path_factory.mktemp("plane"))
     run = root.parent / "run"
     seen = []
-    metrics = train(root, run, preset="fast", iters=150, overrides=TINY, progress=lambda s, t, i: seen.append(i))
+    metrics = train(root, run, preset="fast", iters=150, overrides={**TINY, "eval_every": 75, "eval_scale": 0.5},
+                    progress=lambda s, t, i: seen.append(i))
     return root, run, metrics, seen
 
 
@@ -88,6 +89,19 @@ def test_training_raises_psnr_on_held_out_views(trained):
     assert cfg["nerf_samples"] == 8 and cfg["preset"] == "fast"
     frame = json.loads((run / "frame.json").read_text())
     assert np.asarray(frame["field_from_scene"]).shape == (4, 4)
+
+
+def test_periodic_and_final_evaluation_report_depth_errors(trained):
+    _, _, metrics, _ = trained
+    periodic = metrics["periodic_eval"]
+    # the first held-out view at half size, every 75 steps; the plane scene has true depth maps
+    assert [p["step"] for p in periodic] == [75, 150] and all(p["views"] == 1 and p["scale"] == 0.5 for p in periodic)
+    assert periodic[-1]["psnr"] > 18.0 and periodic[-1]["depth_rel_err"] < 0.15
+    assert periodic[-1]["accumulation"] > 0.5
+    final = metrics["eval"]
+    assert final["scale"] == 1.0 and final["time_s"] > 0 and final["depth_rel_err"] < 0.15
+    # evaluation time is not training time: the periodic entries' clock never runs ahead of the total
+    assert periodic[-1]["elapsed_s"] <= metrics["train_time_s"] + 1e-6
 
 
 def test_render_writes_images_and_scene_unit_depth(trained, tmp_path):

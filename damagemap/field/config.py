@@ -38,7 +38,8 @@ class FieldConfig:
     interlevel_weight: float = 1.0
     distortion_weight: float = 0.002
     proposal_anneal_iters: int = 1000  # proposal-weight annealing (exponent 0 -> 1), slope 10
-    eval_every: int = 0  # held-out evaluation every N steps (0: only at the end)
+    eval_every: int = 0  # held-out evaluation every N steps (0: only at the end); not counted in max_time_s
+    eval_scale: float = 0.5  # periodic evaluation: first held-out view at this fraction of its size
     checkpoint_every: int = 500  # steps
     # hash grid of DANN-A
     levels: int = 8

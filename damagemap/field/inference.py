@@ -65,7 +65,7 @@ def load_run(run_dir: str | Path, *, device: str = "cpu") -> Run:
     return Run(model, cfg, frame, int(payload["step"]), device)
 
 
-def render_camera(run: Run, camera: Camera, *, chunk: int = 8192, progress=None,
+def render_camera(run: Run, camera: Camera, *, chunk: int = 4096, progress=None,
                   depth_only: bool = False) -> dict[str, np.ndarray]:
     """Render ``camera`` (scene frame). Returns ``rgb`` (H,W,3) (not with ``depth_only``),
     ``accumulation``, ``depth`` and ``median_depth`` (H,W) z-depth in scene units; all float32."""
@@ -77,7 +77,7 @@ def render_camera(run: Run, camera: Camera, *, chunk: int = 8192, progress=None,
     o_field = torch.from_numpy(run.frame.points_to_field(origins).astype(np.float32))
     d_field = torch.from_numpy(dirs.astype(np.float32))
     out = {k: [] for k in ("accumulation", "depth", "median_depth") + (() if depth_only else ("rgb",))}
-    with torch.no_grad():
+    with torch.inference_mode():
         for start in range(0, len(origins), chunk):
             sl = slice(start, start + chunk)
             res = run.model(o_field[sl].to(run.device), d_field[sl].to(run.device), None, training=False,
@@ -102,7 +102,7 @@ def consistent_depth(rendered: dict[str, np.ndarray], camera: Camera, *, min_acc
     return np.where(ok, z, np.nan).astype(np.float32)
 
 
-def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 8192,
+def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 4096,
                       min_accumulation: float = 0.5, progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(H, W) float32 z-depth in scene units and frame (NaN where accumulation < ``min_accumulation``
     or the depth is inconsistent) and (H, W) float32 accumulation, per camera.

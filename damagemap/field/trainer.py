@@ -121,21 +121,57 @@ def _step_loss(model, batch, cfg: FieldConfig, step: int):
     return loss, mse
 
 
-def evaluate(run, scene_dir: Path, *, max_views: int | None = None) -> dict[str, Any]:
-    """PSNR / SSIM / MSE (seed eqs. 17, 19, 20) of the run's renders at the frames of ``scene_dir``."""
+def _depth_errors(rendered: dict, true_z: np.ndarray) -> dict[str, float]:
+    """Median relative error of expected / median z-depth against the true z-depth, on pixels with a surface."""
+    ok = np.isfinite(true_z) & (true_z > 0)
+    if not ok.any():
+        return {}
+    rel = lambda z: float(np.median(np.abs(z[ok] - true_z[ok]) / true_z[ok]))  # noqa: E731
+    return {"depth_rel_err": rel(rendered["depth"]), "median_depth_rel_err": rel(rendered["median_depth"]),
+            "accumulation": float(np.median(rendered["accumulation"][ok]))}
+
+
+def evaluate(run, scene_dir: Path, *, max_views: int | None = None, scale: float = 1.0) -> dict[str, Any]:
+    """PSNR / SSIM / MSE (seed eqs. 17, 19, 20) of the run's renders at the frames of ``scene_dir``.
+
+    ``scale`` < 1 renders the cameras at that fraction of their size (against area-averaged true
+    images): the cheap periodic evaluation. Where the folder has true ``depth/`` maps (toy scenes)
+    the median relative depth errors and accumulation are reported too.
+    """
     from damagemap.field.losses import mse, psnr, ssim
     from damagemap.field.inference import render_camera
-    from damagemap.scene import load_scene, read_image
+    from damagemap.scene import load_scene, read_depth, read_image
 
     scene = load_scene(scene_dir)
     frames = scene.frames[:max_views] if max_views else scene.frames
     per = []
     for f in frames:
-        pred = render_camera(run, f.camera)["rgb"]
-        true = read_image(f.image_path).astype(np.float32) / 255.0
-        per.append({"image": f.name, "psnr": psnr(pred, true), "ssim": ssim(pred, true), "mse": mse(pred, true)})
-    return {"views": len(per), **{k: float(np.mean([p[k] for p in per])) for k in ("psnr", "ssim", "mse")},
+        cam = f.camera if scale == 1.0 else f.camera.scaled(scale)
+        rendered = render_camera(run, cam)
+        true = _resize(read_image(f.image_path).astype(np.float32) / 255.0, cam)
+        pred = rendered["rgb"]
+        item = {"image": f.name, "psnr": psnr(pred, true), "ssim": ssim(pred, true), "mse": mse(pred, true)}
+        depth_path = scene.depth_path(f)
+        if depth_path is not None:
+            true_z = read_depth(depth_path, (f.camera.height, f.camera.width))
+            item.update(_depth_errors(rendered, _resize(true_z, cam, nearest=True)))
+        per.append(item)
+    keys = [k for k in per[0] if k != "image"] if per else []
+    return {"views": len(per), "scale": scale, **{k: float(np.mean([p[k] for p in per if k in p])) for k in keys},
             "per_image": per}
+
+
+def _resize(img: np.ndarray, cam, *, nearest: bool = False) -> np.ndarray:
+    """``img`` at ``cam``'s size: area average (integer factors) or nearest sample."""
+    h, w = img.shape[:2]
+    if (h, w) == (cam.height, cam.width):
+        return img
+    fy, fx = h // cam.height, w // cam.width
+    if nearest or fy * cam.height != h or fx * cam.width != w:
+        rows = ((np.arange(cam.height) + 0.5) * h / cam.height).astype(int)
+        cols = ((np.arange(cam.width) + 0.5) * w / cam.width).astype(int)
+        return img[rows][:, cols]
+    return img.reshape(cam.height, fy, cam.width, fx, *img.shape[2:]).mean(axis=(1, 3))
 
 
 def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", iters: int | None = None,
@@ -188,7 +224,9 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
 
     batcher = RayBatcher(scene.cameras, images, stats.frame, seed=cfg.seed + step)
     model.train()
-    t_start, rays_done, history = time.perf_counter(), 0, []
+    test_dir = scene_dir / "test"
+    has_test = (test_dir / "transforms.json").exists()
+    t_start, rays_done, history, periodic = time.perf_counter(), 0, [], []
     loss_ema = psnr_ema = None
     ckpt = lambda: save_checkpoint(out_dir, cfg=cfg, step=step, elapsed_s=elapsed_before + time.perf_counter() - t_start,  # noqa: E731
                                    model=model, optim=optim, num_images=len(images))
@@ -219,14 +257,23 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
                 progress(step, cfg.iters, {"rays_per_s": rate, "loss": loss_ema, "psnr": psnr_ema})
         if cfg.checkpoint_every > 0 and step % cfg.checkpoint_every == 0:
             ckpt()
+        if cfg.eval_every > 0 and step % cfg.eval_every == 0 and has_test:
+            t_eval = time.perf_counter()
+            model.eval()
+            quick = evaluate(Run(model, cfg, stats.frame, step, device), test_dir, max_views=1, scale=cfg.eval_scale)
+            model.train()
+            t_start += time.perf_counter() - t_eval  # evaluation time does not count as training time
+            periodic.append({"step": step, "elapsed_s": elapsed_before + time.perf_counter() - t_start,
+                             **{k: v for k, v in quick.items() if k != "per_image"}})
     train_time = time.perf_counter() - t_start
     ckpt()
     model.eval()
     metrics: dict[str, Any] = {"preset": cfg.preset, "step": step, "train_time_s": elapsed_before + train_time,
                                "rays_per_s": rays_done / max(train_time, 1e-9), "device": device,
-                               "threads": torch.get_num_threads(), "history": history}
-    test_dir = scene_dir / "test"
-    if (test_dir / "transforms.json").exists():
+                               "threads": torch.get_num_threads(), "history": history, "periodic_eval": periodic}
+    if has_test:
+        t_eval = time.perf_counter()
         metrics["eval"] = evaluate(Run(model, cfg, stats.frame, step, device), test_dir, max_views=eval_views)
+        metrics["eval"]["time_s"] = time.perf_counter() - t_eval
     write_json(out_dir / "metrics.json", metrics)
     return metrics
