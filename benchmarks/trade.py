@@ -188,7 +188,7 @@ def plot(summary: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = np.array([s["total_s"] for s in summary])
+    t = np.array([s["cpu_s"] for s in summary])
     panels = [("1 - 3D crack IoU", np.array([1 - s["iou"] for s in summary])),
               ("median |length error| %", np.array([s["len_err_pct"] for s in summary])),
               ("median |mean-width error| mm", np.array([s["width_err_mm"] for s in summary]))]
@@ -203,7 +203,7 @@ def plot(summary: list[dict], path: Path) -> None:
         idx = idx[np.argsort(t[idx])]
         ax.plot(t[idx], err[idx], "k--", lw=1, label="Pareto front")
         ax.set_xscale("log")
-        ax.set_xlabel("time per scene, s (extract + segmentation of the views used)")
+        ax.set_xlabel("CPU s per scene (extract + segmentation of the views used)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].legend(handles=[plt.Line2D([], [], marker="o", ls="", color=c, label=f"masks {m}")

@@ -1,0 +1,123 @@
+"""How extract's time and memory grow with the number of views and of points (log-log).
+
+One toy pier rendered with 200 views (480x360, 2 mm/px, seed 30; the scene of
+``bench_extremes.py``'s "200 views" case, cached in the same folder), TRUE masks and depth.
+
+- views: ``max_views`` in --views (evenly spaced over the 200), stride 1;
+- points: 35 views, stride 4, 2, 1 and stride 1 with a 1 mm voxel (half a pixel);
+- streaming: all 200 views under a --cap-mb image cap (views read from disk in chunks).
+
+Each extract runs in a fresh child process (wall, CPU s, peak RSS, via benchmarks/trade.py). The
+memory that extract adds is peak RSS minus the RSS of a child that only imports the modules
+(``baseline``); the log-log slope of that against views or points is printed: <= 1 is at most
+linear. Writes a markdown table (--md) and a log-log plot (--png).
+
+    nice -n 10 .venv/bin/python benchmarks/bench_scaling.py --md /tmp/scaling.md --png docs/benchmarks/scaling.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_extremes import CASES, scene_for  # noqa: E402
+from trade import ROOT, run_child  # noqa: E402
+
+BASELINE = ("import resource, json, numpy, scipy.spatial, threadpoolctl, plyfile;"
+            "import damagemap.extract, damagemap.fusion, damagemap.measure, damagemap.export.ply;"
+            "print(json.dumps({'maxrss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))")
+
+
+def baseline_mb() -> float:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", BASELINE], capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])["maxrss_mb"]
+
+
+def slope(x, y) -> float:
+    x, y = np.log(np.asarray(x, float)), np.log(np.asarray(y, float))
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--views", type=int, nargs="*", default=[12, 25, 50, 100, 200])
+    ap.add_argument("--cap-mb", type=float, default=20.0)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_extremes"))
+    ap.add_argument("--md", type=Path)
+    ap.add_argument("--png", type=Path)
+    args = ap.parse_args(argv)
+    scene_args, _, _ = CASES["200 views"]
+    scene = scene_for(args.work, "200 views", scene_args, None)
+    base = baseline_mb()
+    print(f"scene {scene}; import-only child RSS {base:.0f} MB", flush=True)
+    runs = []
+
+    def run(series: str, label: str, setting: dict):
+        out = args.work / "scaling" / f"{series}_{label}".replace(" ", "_")
+        info = run_child("extract", str(scene), str(scene / "masks"), str(out), json.dumps(setting))
+        row = {"series": series, "label": label, **info, "extra_mb": max(info["maxrss_mb"] - base, 1.0),
+               "load": os.getloadavg()[0]}
+        runs.append(row)
+        print(f"{series:<9} {label:<16} views {info['n_images']:>3} points {info['n_points'] / 1e6:6.2f} M wall "
+              f"{info['wall_s']:7.1f} s CPU {info['extract_cpu_s']:7.1f} s RSS {info['maxrss_mb']:6.0f} MB "
+              f"(+{row['extra_mb']:.0f}) load {row['load']:.1f}", flush=True)
+
+    for v in args.views:
+        run("views", f"{v} views", {"stride": 1, "max_views": v, "masks": "truth"})
+    for label, s in [("stride 4", {"stride": 4}), ("stride 2", {"stride": 2}), ("stride 1", {"stride": 1}),
+                     ("voxel 1 mm", {"stride": 1, "voxel_mm": 1.0})]:
+        run("points", label, {**s, "max_views": 35, "masks": "truth"})
+    run("stream", f"200 views, cap {args.cap_mb:g} MB", {"stride": 1, "masks": "truth",
+                                                          "_params": {"max_memory_mb": args.cap_mb}})
+    (args.work / "scaling.json").write_text(json.dumps(runs, indent=1))
+    lines = ["| series | run | views | points M | wall s | CPU s | peak RSS MB | RSS above imports MB | dense CPU-side s"
+             " | voting s | measure s |", "|" + "---|" * 11]
+    for r in runs:
+        t = r["timings_s"]
+        lines.append(f"| {r['series']} | {r['label']} | {r['n_images']} | {r['n_points'] / 1e6:.2f} | {r['wall_s']:.1f} | "
+                     f"{r['extract_cpu_s']:.1f} | {r['maxrss_mb']:.0f} | {r['extra_mb']:.0f} | {t.get('dense points', 0):.1f}"
+                     f" | {t.get('voting', 0):.1f} | {t.get('measure', 0):.1f} |")
+    vs = [r for r in runs if r["series"] == "views"]
+    ps = [r for r in runs if r["series"] == "points"]
+    notes = [f"import-only child RSS: {base:.0f} MB.",
+             f"log-log slopes against views ({vs[0]['n_images']}-{vs[-1]['n_images']}): CPU s "
+             f"{slope([r['n_images'] for r in vs], [r['extract_cpu_s'] for r in vs]):.2f}, RSS above imports "
+             f"{slope([r['n_images'] for r in vs], [r['extra_mb'] for r in vs]):.2f}.",
+             f"log-log slopes against points ({ps[0]['n_points'] / 1e6:.2f}-{ps[-1]['n_points'] / 1e6:.2f} M): CPU s "
+             f"{slope([r['n_points'] for r in ps], [r['extract_cpu_s'] for r in ps]):.2f}, RSS above imports "
+             f"{slope([r['n_points'] for r in ps], [r['extra_mb'] for r in ps]):.2f}."]
+    text = "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes)
+    print(text)
+    if args.md:
+        args.md.write_text(text + "\n")
+    if args.png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+        for ax, rs, key, xlabel in [(axes[0], vs, "n_images", "views"), (axes[1], ps, "n_points", "points")]:
+            x = np.array([r[key] for r in rs], float)
+            for yk, lab in [("wall_s", "wall s"), ("extract_cpu_s", "CPU s"), ("extra_mb", "RSS above imports, MB")]:
+                ax.loglog(x, [r[yk] for r in rs], "o-", label=lab)
+            ax.loglog(x, x / x[0] * rs[0]["extra_mb"], "k:", lw=1, label="linear (from the first RSS)")
+            ax.set_xlabel(xlabel)
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7)
+        axes[0].set_title("extract against views (stride 1)")
+        axes[1].set_title("extract against points (35 views)")
+        fig.tight_layout()
+        fig.savefig(args.png, dpi=110)
+
+
+if __name__ == "__main__":
+    main()
