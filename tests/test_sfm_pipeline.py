@@ -44,17 +44,19 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "damagemap", *args], capture_output=True, text=True, timeout=300)
 
 
-def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def cli_scene(tiny_pier: Path, tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """`damagemap sfm` run once on the tiny pier (default seed and 2 threads, 0.10 m markers)."""
+    out = tmp_path_factory.mktemp("cli") / "scene"
+    return out, _cli("sfm", str(tiny_pier / "images"), "--out", str(out), "--marker-size", str(MARKER_M))
+
+
+def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, cli_scene) -> None:
     from damagemap.export.ply import read_ply
     from damagemap.scene import load_scene
     from damagemap.sfm.accuracy import pose_errors
 
-    out = tmp_path / "scene"
-    run = _cli("sfm", str(tiny_pier / "images"), "--out", str(out), "--marker-size", str(MARKER_M))
-    if run.returncode == 0 and "registered 12/12 images" not in run.stdout:
-        # Known: pycolmap's mapping is not deterministic with 2 threads; about 1 run in 8 here
-        # registers 11/12 of this 12-view scene. One retry keeps CI stable; two misses still fail.
-        run = _cli("sfm", str(tiny_pier / "images"), "--out", str(out), "--marker-size", str(MARKER_M))
+    out, run = cli_scene
     assert run.returncode == 0, run.stderr[-2000:]
     summary = [ln for ln in run.stdout.splitlines() if "registered" in ln]
     assert "registered 12/12 images" in run.stdout and "metric scale from 5 marker(s)" in run.stdout, summary
@@ -80,6 +82,23 @@ def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, tmp_path: Path) -> None:
     with pytest.warns(UserWarning, match="no DICT_6X6_250 marker found"):
         poses, report = apply_marker_scale(est_poses(est), out / "images", size_m=MARKER_M, dictionary="DICT_6X6_250")
     assert poses.units == "scene units" and poses.scale_source == "unknown" and "no DICT_6X6_250" in report["reason"]
+
+
+def test_sfm_is_reproducible(tiny_pier: Path, cli_scene, tmp_path: Path) -> None:
+    """Same images and seed, 2 threads, two processes: bit-identical poses (images are numbered in
+    name order before the threaded extractor runs; mapping and bundle adjustment use one thread).
+    Before, about 1 run in 8 of this scene registered 11/12 images."""
+    from damagemap.scene import load_scene
+    from damagemap.sfm.pipeline import SfmOptions, sfm
+
+    assert cli_scene[1].returncode == 0, cli_scene[1].stderr[-2000:]
+    res = sfm(tiny_pier / "images", tmp_path / "lib", options=SfmOptions(num_threads=2, marker_size_m=MARKER_M))
+    assert res.registered == 12
+    a, b = load_scene(cli_scene[0]), load_scene(tmp_path / "lib")
+    assert [f.name for f in a.frames] == [f.name for f in b.frames]
+    for fa, fb in zip(a.frames, b.frames):
+        np.testing.assert_array_equal(fa.camera.world_from_camera, fb.camera.world_from_camera)
+        assert (fa.camera.fx, fa.camera.cx, fa.camera.cy) == (fb.camera.fx, fb.camera.cx, fb.camera.cy)
 
 
 def est_poses(scene):

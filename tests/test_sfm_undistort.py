@@ -32,3 +32,13 @@ def test_undistort_identity_and_size_check() -> None:
     np.testing.assert_array_equal(undistort_image(img, cam), img)
     with pytest.raises(ValueError, match="image is 10x20"):
         undistort_image(img.T, cam)
+
+
+def test_undistort_nearest_keeps_depth_values() -> None:
+    """Depth maps are resampled nearest-neighbour: no value between a near and a far surface."""
+    cam = Camera(200, 150, 180.0, 182.0, 101.3, 74.2, np.eye(4), model="OPENCV", distortion=(-0.12, 0.03, 0.0, 0.0))
+    depth = np.where(np.arange(200)[None, :] < 100, 1.0, 5.0).astype(np.float32).repeat(150, axis=0)
+    near = undistort_image(depth, cam, nearest=True)
+    assert set(np.unique(near)) <= {0.0, 1.0, 5.0} and (near == 1.0).sum() > 5000 and (near == 5.0).sum() > 5000
+    blended = undistort_image(depth, cam)
+    assert ((blended > 1.01) & (blended < 4.99)).sum() > 0  # bilinear mixes the two surfaces at the edge

@@ -49,7 +49,11 @@ class SfmOptions:
             features in a 480x360 photo of smooth concrete; 0.002 finds several times more).
         affine_sift: affine-shape estimation and domain-size pooling (DSP-SIFT): slower
             extraction, but faces seen 30-60 deg apart still match (a box pier's corners).
-        num_threads: CPU threads for pycolmap.
+        num_threads: CPU threads for pycolmap's feature extraction and matching (and for the
+            mapper and bundle adjustment when ``deterministic`` is False).
+        deterministic: mapping and bundle adjustment on one thread, so that the same images and
+            ``seed`` give bit-identical poses (with 2 threads they differ by ~1e-9 from run to run;
+            mapping costs ~3 s of CPU against ~45 s for features and matching on 35 images).
         undistort: write undistorted PINHOLE images when the camera has distortion.
         guided_matching: re-match each verified pair along its epipolar geometry (more inliers).
         retriangulate: re-triangulate all verified matches on the mapped poses before the final
@@ -70,6 +74,7 @@ class SfmOptions:
     sift_peak_threshold: float = 0.002
     affine_sift: bool = True
     num_threads: int = 2
+    deterministic: bool = True
     undistort: bool = True
     retriangulate: bool = False
     guided_matching: bool = False
@@ -162,6 +167,10 @@ def _extract(pycolmap, db: Path, folder: Path, names: list[str], opts: SfmOption
     extraction.sift.domain_size_pooling = opts.affine_sift
     mode = pycolmap.CameraMode.AUTO if mixed else pycolmap.CameraMode.SINGLE
     progress("features", 0, len(names))
+    # Images first, in name order: the threaded extractor otherwise numbers them in the order its
+    # threads finish, and a different numbering changed the model (1 run in ~8 lost an image).
+    pycolmap.Database.open(db).close()
+    pycolmap.import_images(db, folder, camera_mode=mode, image_names=names, options=reader)
     pycolmap.extract_features(db, folder, image_names=names, camera_mode=mode, reader_options=reader,
                               extraction_options=extraction, device=pycolmap.Device.cpu)
     progress("features", len(names), len(names))
@@ -171,22 +180,32 @@ def _match(pycolmap, db: Path, n: int, opts: SfmOptions, progress: Progress) -> 
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = opts.num_threads
     matching.guided_matching = opts.guided_matching
+    verification = pycolmap.TwoViewGeometryOptions()
+    # RANSAC's default seed (-1) is the clock: two-view geometries, and so the whole model,
+    # differed from run to run; a fixed seed makes matching reproducible
+    verification.ransac.random_seed = opts.seed
     progress("matching", 0, 1)
     kind = opts.matcher if opts.matcher != "auto" else ("exhaustive" if n <= opts.exhaustive_max_images else "sequential")
     if kind == "exhaustive":
-        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(db, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.cpu)
     elif kind == "sequential":
         pairing = pycolmap.SequentialPairingOptions()
         pairing.overlap = 20
-        pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+        pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing,
+                                  verification_options=verification, device=pycolmap.Device.cpu)
     else:
         raise ValueError(f"unknown matcher {opts.matcher!r}")
     progress("matching", 1, 1)
 
 
+def _mapping_threads(opts: SfmOptions) -> int:
+    return 1 if opts.deterministic else opts.num_threads
+
+
 def _incremental(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress) -> dict:
     o = pycolmap.IncrementalPipelineOptions()
-    o.num_threads = opts.num_threads
+    o.num_threads = _mapping_threads(opts)
     o.random_seed = opts.seed
     o.min_model_size = 3
     o.max_runtime_seconds = int(opts.max_runtime_s)
@@ -211,7 +230,7 @@ def _incremental(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: Sfm
 
 def _global(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress) -> dict:
     o = pycolmap.GlobalPipelineOptions()
-    o.num_threads = opts.num_threads
+    o.num_threads = _mapping_threads(opts)
     o.random_seed = opts.seed
     if opts.intrinsics is not None:
         o.mapper.bundle_adjustment.refine_focal_length = False
@@ -250,7 +269,7 @@ def _refine(pycolmap, rec, opts: SfmOptions) -> None:
     ba.refine_focal_length = ba.refine_extra_params = opts.intrinsics is None
     ba.ceres.loss_function_type = pycolmap.LossFunctionType.HUBER
     ba.ceres.loss_function_scale = 1.0
-    ba.ceres.solver_options.num_threads = opts.num_threads
+    ba.ceres.solver_options.num_threads = _mapping_threads(opts)
     ba.ceres.solver_options.max_num_iterations = 100
     pycolmap.bundle_adjustment(rec, ba)
 
@@ -259,7 +278,7 @@ def _retriangulate(pycolmap, rec, db: Path, folder: Path, work: Path, opts: SfmO
     """COLMAP's point triangulator on the mapped poses: tracks from every verified match (the
     global mapper keeps fewer), which the final bundle adjustment then uses."""
     o = pycolmap.IncrementalPipelineOptions()
-    o.num_threads = opts.num_threads
+    o.num_threads = _mapping_threads(opts)
     o.random_seed = opts.seed
     (work / "tri").mkdir(exist_ok=True)
     return pycolmap.triangulate_points(rec, db, folder, work / "tri", clear_points=True, options=o,
@@ -311,6 +330,10 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
         mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
         image_dir = folder
         poses = _poses_from_reconstruction(rec)
+        # the estimated camera before undistortion: masks or depth of the original photos need it
+        estimated = {"model": poses.cameras[0].model, "fx": poses.cameras[0].fx, "fy": poses.cameras[0].fy,
+                     "cx": poses.cameras[0].cx, "cy": poses.cameras[0].cy,
+                     "distortion": [float(v) for v in poses.cameras[0].distortion]}
         if options.undistort and any(c.has_distortion for c in poses.cameras):
             from damagemap.sfm.undistort import undistort_folder
 
@@ -332,7 +355,8 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
             result.markers = {**report, "reason": "no --marker-size given"}
         result.poses = replace(result.poses, meta={**result.poses.meta, "sfm": {
             "registered": n_reg, "total": len(names), "mean_reprojection_px": float(mean_err),
-            "points": int(n_pts), "mapper": mapper}})
+            "points": int(n_pts), "mapper": mapper, "estimated_camera": estimated,
+            "undistorted": image_dir != folder}})
         progress("writing", 0, 1)
         _write(result.poses, out, image_dir)
         progress("writing", 1, 1)

@@ -26,8 +26,11 @@ def pinhole(camera: Camera) -> Camera:
     return replace(camera, model="PINHOLE", distortion=(0.0, 0.0, 0.0, 0.0))
 
 
-def undistort_image(rgb: np.ndarray, camera: Camera) -> np.ndarray:
-    """(H, W[, C]) image of ``camera`` -> the image of :func:`pinhole` (``camera``), same size."""
+def undistort_image(rgb: np.ndarray, camera: Camera, *, nearest: bool = False) -> np.ndarray:
+    """(H, W[, C]) image of ``camera`` -> the image of :func:`pinhole` (``camera``), same size.
+
+    ``nearest``: nearest-neighbour sampling (for depth maps, whose edges must not blend).
+    """
     import cv2
 
     if rgb.shape[:2] != (camera.height, camera.width):
@@ -38,7 +41,8 @@ def undistort_image(rgb: np.ndarray, camera: Camera) -> np.ndarray:
     xy = np.stack([(uv[:, 0] - camera.cx) / camera.fx, (uv[:, 1] - camera.cy) / camera.fy], axis=-1)
     src = camera.normalized_to_pixel(xy).reshape(camera.height, camera.width, 2) - 0.5
     return cv2.remap(rgb, src[..., 0].astype(np.float32), src[..., 1].astype(np.float32),
-                     interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                     interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def undistort_folder(poses: PoseSet, src_dir: Path, dst_dir: Path,
