@@ -10,8 +10,8 @@ the true crack bands, tolerance ``--tol-mm``), cracks found / false, median |len
 median |mean-width error| (:func:`damagemap.evaluate.evaluate_files`).
 
 Prints a table per setting (medians over the scenes), writes ``--md`` (markdown, with the
-command) and ``--png`` (error against time, Pareto front marked), and the raw rows to
-``<work>/trade.json``. Scenes and masks are cached under ``--work``.
+command) and ``--png`` (error against CPU time, Pareto front marked), and the raw rows to
+``--json``. Scenes and masks are cached under ``--work``.
 
     nice -n 10 .venv/bin/python benchmarks/trade.py --scenes 3 --md docs/benchmarks/trade.md \\
         --png docs/benchmarks/trade.png
@@ -73,8 +73,13 @@ def child_segment(scene: str, method: str, out: str) -> dict:
             prob = segment_images([f.image_path], method=kind, tta=tta, threads=1)[0]
             write_probability_png(stage / f"{f.name}.png", prob)
     n = max(len(frames), 1)
+    import hashlib
+
+    from damagemap.segment import DEFAULT_WEIGHTS
+
+    weights = hashlib.sha1(Path(DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12] if kind == "strnet" else None
     return {"per_image_wall_s": (time.perf_counter() - t0) / n, "per_image_cpu_s": (time.process_time() - c0) / n,
-            "images": len(frames)}
+            "images": len(frames), "weights_sha1": weights}
 
 
 def child_extract(scene: str, masks: str, out: str, setting: dict) -> dict:
@@ -236,6 +241,7 @@ def main(argv=None) -> None:
     ap.add_argument("--budget", type=float, default=None, help="stop starting new settings after this many seconds")
     ap.add_argument("--tol-mm", type=float, default=2.0, help="IoU tolerance (default: one pixel of the scene)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_trade"))
+    ap.add_argument("--json", type=Path, help="raw rows [default: WORK/trade_<settings>.json]")
     ap.add_argument("--md", type=Path)
     ap.add_argument("--png", type=Path)
     args = ap.parse_args(argv)
@@ -272,7 +278,8 @@ def main(argv=None) -> None:
                   f"{row['cpu_total_s']:.1f}), RSS {info['maxrss_mb']:.0f} MB, IoU {row['iou']:.3f}, found "
                   f"{row['found']}/{row['n_true']}, false {row['false']}, L {row['len_err_pct']:.2f} %, "
                   f"w {row['width_err_mm']:.3f} mm, load {row['load']:.1f}", flush=True)
-    (args.work / "trade.json").write_text(json.dumps(rows, indent=1, default=float))
+    rows_path = args.json or args.work / f"trade_{Path(args.settings).stem}.json"
+    rows_path.write_text(json.dumps(rows, indent=1, default=float))
     summary = summarise(rows)
     text = table(summary)
     print(text)

@@ -10,6 +10,7 @@ Public API::
                keep_per_view=False, cull=True, progress=None)
     probs, weights = vote_per_view(points, normals, views)                        # (V, N) each
     res = aggregate(probs, weights)                                               # same as vote
+    views = stream_views(scene, masks_dir=None, depth_dir=None, view_chunk=8)     # StreamedViews
 
 ``vote`` takes ANY points and normals (a fused cloud, or a fine grid on one crack's surface for
 measurement); ``vote_per_view`` returns the dense per-view probabilities of a small point set so
@@ -42,24 +43,31 @@ Design note.
   and a chunk x view pair whose bounding box projects outside the image is skipped (exact; 2x
   on a long wall where each view sees a tenth, docs/benchmarks/fusion.md). BLAS is held to one
   thread (threadpoolctl): the (n, 3) @ (3, 3) projections stalled with threads on a busy CPU.
+- **Streaming** (:mod:`damagemap.fusion.stream`): :class:`StreamedViews` reads each view from
+  disk when indexed (LRU cache of ``view_chunk`` views) and ``vote`` then visits the views in
+  groups of ``view_chunk``: memory O(view_chunk views + N points), results bitwise the in-memory
+  ones. ``ExtractParams.max_memory_mb`` switches extract to it when the views would not fit.
 - **Dense points**: depth samples seen at a grazing angle (``cos < min_cos``, 0.1) are dropped
   before merging; rendered "flying pixels" between a foreground and a background get such
   normals. Voxels are merged in batches (memory O(voxels + one batch)).
 """
 
 from damagemap.fusion.points import DenseCloud, points_from_depth
+from damagemap.fusion.stream import StreamedViews, stream_views
 from damagemap.fusion.views import ViewSet, load_views
 from damagemap.fusion.voting import PerViewSamples, VoteResult, aggregate, sample_bilinear, vote, vote_per_view
 
 __all__ = [
     "DenseCloud",
     "PerViewSamples",
+    "StreamedViews",
     "ViewSet",
     "VoteResult",
     "aggregate",
     "load_views",
     "points_from_depth",
     "sample_bilinear",
+    "stream_views",
     "vote",
     "vote_per_view",
 ]
