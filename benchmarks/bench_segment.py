@@ -1,7 +1,8 @@
 """Segmentation benchmark: accuracy on CrackForest's test split and unseen toy scenes, CPU speed.
 
     .venv/bin/python benchmarks/bench_segment.py [--weights W] [--threads 2] [--methods strnet,tta,classical]
-        [--toy-seeds 100-101] [--toy-cache DIR] [--tta-toy] [--skip-speed] [--skip-accuracy]
+        [--toy-seeds 100-101] [--toy-cache DIR] [--toy-small] [--tta-toy] [--skip-speed] [--skip-accuracy]
+        [--speed-weights OLD.pt,NEW.pt] [--speed-threads 1,2]
 
 Accuracy at threshold 0.5 (the shipped default; the best threshold is printed for reference,
 never used to pick the reported row). Toy scenes are rendered with seeds the training never used.
@@ -60,25 +61,28 @@ def accuracy(name: str, images: list, trues: list, **kw) -> dict:
     return r
 
 
-def toy_set(seeds: list[int], tmp: Path):
+def toy_set(seeds: list[int], tmp: Path, *, size=(480, 360), kinds=("pier", "wall"), views: int = 6,
+            min_crack_px: int = 20):
+    """Toy views and their true masks (coverage >= 0.5); views with < ``min_crack_px`` crack pixels
+    are left out (``min_crack_px=0`` keeps every view: edges without cracks count as negatives)."""
     from damagemap.scene import read_probability_png
     from damagemap.synth import make_scene
 
     images, trues = [], []
     for seed in seeds:
-        for kind in ("pier", "wall"):
-            d = tmp / f"{kind}{seed}"
+        for kind in kinds:
+            d = tmp / (f"{kind}{seed}" if tuple(size) == (480, 360) else f"{kind}{seed}-{size[0]}x{size[1]}")
             if not (d / "gt.json").exists():
-                make_scene(d, kind=kind, seed=seed, views=6, size=(480, 360), test_views=0)
+                make_scene(d, kind=kind, seed=seed, views=views, size=tuple(size), test_views=0)
             for p in sorted((d / "images").glob("*.png")):
                 t = read_probability_png(d / "masks" / p.name) >= 0.5
-                if t.sum() >= 20:  # views that show a crack
+                if t.sum() >= min_crack_px:  # views that show a crack
                     images.append(p)
                     trues.append(t)
     return images, trues
 
 
-def speed(weights, threads: int) -> None:
+def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classical: bool = True) -> None:
     import torch
 
     from damagemap.segment import segment_images
@@ -94,18 +98,67 @@ def speed(weights, threads: int) -> None:
         segment_images([hd] * n, weights=weights, tile=1280)
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     # CPU seconds per image bound what an unshared machine could do: threads / (cpu / n) images/s
-    print(f"| 1280x720 untiled | {threads} | {n / dt:.2f} images/s ({dt / n:.2f} s/image; {cpu / n:.2f} CPU-s/image, "
-          f"i.e. <= {threads * n / cpu:.2f} images/s on {threads} idle cores) | {mem.peak:.0f} MiB |")
-    with PeakRSS() as mem:
-        t0 = time.perf_counter()
-        segment_images([big], weights=weights, tile=512, overlap=64, batch=4)
-        dt = time.perf_counter() - t0
-    print(f"| 2992x2000 tiled 512/64 | {threads} | {1 / dt:.3f} images/s ({dt:.1f} s/image) | {mem.peak:.0f} MiB |")
-    with PeakRSS() as mem:
-        t0 = time.perf_counter()
-        segment_images([hd], method="classical")
-        dt = time.perf_counter() - t0
-    print(f"| 1280x720 classical | 1 | {1 / dt:.2f} images/s | {mem.peak:.0f} MiB |")
+    print(f"| {label}1280x720 untiled | {threads} | {n / dt:.2f} images/s ({dt / n:.3f} s/image; {cpu / n:.3f} CPU-s/image, "
+          f"i.e. <= {threads * n / cpu:.2f} images/s on {threads} idle cores) | {mem.peak:.0f} MiB | "
+          f"{os.getloadavg()[0]:.1f} |", flush=True)
+    if tiled:
+        with PeakRSS() as mem:
+            t0, c0 = time.perf_counter(), time.process_time()
+            segment_images([big], weights=weights, tile=512, overlap=64, batch=4)
+            dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"| {label}2992x2000 tiled 512/64 | {threads} | {1 / dt:.3f} images/s ({dt:.2f} s/image; {cpu:.2f} CPU-s) | "
+              f"{mem.peak:.0f} MiB | {os.getloadavg()[0]:.1f} |", flush=True)
+    if classical:
+        with PeakRSS() as mem:
+            t0 = time.perf_counter()
+            segment_images([hd], method="classical")
+            dt = time.perf_counter() - t0
+        print(f"| 1280x720 classical | 1 | {1 / dt:.2f} images/s | {mem.peak:.0f} MiB | {os.getloadavg()[0]:.1f} |")
+
+
+def ablation(rounds: int = 5) -> None:
+    """CPU-s per 1280x720 image (1 thread, BatchNorm folded, min of interleaved rounds) of the
+    shipped STRNet, the first session's, and the shipped one with each speed departure undone."""
+    import torch
+
+    import damagemap.segment.model as M
+    from damagemap.segment.infer import fuse_batchnorm
+    from damagemap.segment.legacy import STRNetV1
+
+    torch.set_num_threads(1)
+    base = M.ENCODER_TABLE
+    wide = tuple((c, {48: 108, 72: 132}.get(e, e) if i in (1, 2) else e, k, s, a) for i, (c, e, k, s, a) in enumerate(base))
+    swish = tuple((c, e, k, s, "swish" if a == "hswish" else a) for c, e, k, s, a in base)
+
+    def build(table, pool2=16):
+        M.ENCODER_TABLE = table
+        try:
+            m = M.STRNet()
+        finally:
+            M.ENCODER_TABLE = base
+        m.att2.pool = pool2
+        return fuse_batchnorm(m.eval()).to(memory_format=torch.channels_last)
+
+    variants = {"first session's STRNet (full-resolution stem and head)": fuse_batchnorm(STRNetV1().eval()),
+                "octave-shifted STRNet (shipped)": build(base),
+                "+ widths 108/132 for modules 2-3": build(wide),
+                "+ learnable Swish in modules 4-9 (1/8)": build(swish),
+                "+ attention-2 K/V pooled 8x, not 16x": build(base, 8)}
+    x = torch.rand(1, 3, 720, 1280).contiguous(memory_format=torch.channels_last)
+    best = {k: float("inf") for k in variants}
+    with torch.inference_mode():
+        for m in variants.values():
+            m.to(memory_format=torch.channels_last)(x)
+        for r in range(rounds):
+            for k, m in variants.items():
+                if k.startswith("first") and r >= 2:  # 10x slower: two rounds suffice
+                    continue
+                c0 = time.process_time()
+                m(x)
+                best[k] = min(best[k], time.process_time() - c0)
+    print(f"\nAblation (1 thread, load average {os.getloadavg()[0]:.1f})\n| variant | CPU-s per 1280x720 image |\n|---|---|")
+    for k in variants:
+        print(f"| {k} | {best[k]:.3f} |")
 
 
 def rows(imgs, trues, a, *, tta: bool) -> None:
@@ -133,9 +186,17 @@ def main() -> None:
     ap.add_argument("--tta-every", type=int, default=1,
                     help="TTA rows on every N-th image only (with a plain STRNet row on the same subset)")
     ap.add_argument("--sets", default="crackforest,toy", help="accuracy sets: crackforest, toy")
+    ap.add_argument("--toy-small", action="store_true",
+                    help="also the 320x240 toy piers (6 views each, all views: structure edges, ground line)")
+    ap.add_argument("--speed-weights", default=None,
+                    help="comma-separated weight files timed one after the other in this run (before/after)")
+    ap.add_argument("--speed-threads", default=None, help="comma-separated thread counts for the speed rows")
+    ap.add_argument("--ablation", action="store_true", help="only the CPU cost of each speed departure")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     a = ap.parse_args()
+    if a.ablation:
+        return ablation()
     import torch
 
     from damagemap.scene import read_probability_png
@@ -158,9 +219,19 @@ def main() -> None:
             imgs, trues = toy_set(seeds, Path(a.toy_cache or tmp))
             print(f"\nToy scenes, seeds {a.toy_seeds} (pier + wall, 480x360, views showing a crack)\n{head}")
             rows(imgs, trues, a, tta="tta" in a.methods and a.tta_toy)
+            if a.toy_small:
+                imgs, trues = toy_set(seeds, Path(a.toy_cache or tmp), size=(320, 240), kinds=("pier",),
+                                      min_crack_px=0)
+                print(f"\nToy piers, seeds {a.toy_seeds}, 320x240, all 6 views each (edges, ground line)\n{head}")
+                rows(imgs, trues, a, tta="tta" in a.methods and a.tta_toy)
     if not a.skip_speed:
-        print("\n| input | threads | speed | peak RSS |\n|---|---|---|---|")
-        speed(a.weights, a.threads)
+        print("\n| input | threads | speed | peak RSS | load |\n|---|---|---|---|---|")
+        threads = [int(t) for t in a.speed_threads.split(",")] if a.speed_threads else [a.threads]
+        weights = a.speed_weights.split(",") if a.speed_weights else [a.weights]
+        for i, w in enumerate(weights):
+            for k, t in enumerate(threads):
+                label = f"{Path(w).name}: " if len(weights) > 1 else ""
+                speed(w, t, label=label, classical=i == len(weights) - 1 and k == len(threads) - 1)
 
 
 if __name__ == "__main__":

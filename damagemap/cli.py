@@ -325,7 +325,7 @@ def segment_train_cmd(
     from damagemap.segment.train import TrainConfig, calibrate_threshold, train_strnet
 
     if calibrate_only:
-        calibrate_threshold(out, data, stems=stems, log=typer.echo)
+        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
         return
 
     cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
@@ -338,7 +338,7 @@ def segment_train_cmd(
                                progress=lambda k: bar.update(task, advance=k))
     typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
     if calibrate:
-        calibrate_threshold(out, data, stems=stems, log=typer.echo)
+        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
 
 
 @app.command("segment-eval")

@@ -61,7 +61,8 @@ def _build_sampler(data: Path, cfg: TrainConfig):
     crops = D.crack_crops(pairs, size=96, per_image=6, rng=rng)
     toy = []
     if cfg.toy_pairs:
-        toy = [(i, l, D.edge_points(i, l)) for i, l in toy_pairs(sorted(int(v) for v in D.parse_stems(cfg.toy_pairs)))]
+        seeds = sorted(int(v) for v in D.parse_stems(cfg.toy_pairs))
+        toy = [(i, l, D.edge_points(i, l)) for i, l in render_toy_pairs(seeds)]
     return D.Sampler(pairs, backgrounds, crops, size=cfg.crop, synth_fraction=cfg.synth_fraction,
                      seed=cfg.seed + 1, toy=toy, toy_fraction=cfg.toy_fraction if toy else 0.0), \
         len(pairs) + len(toy), len(backgrounds), len(crops)
@@ -71,7 +72,7 @@ TOY_PAIR_VIEWS = ((("pier", (320, 240), 0.002), 8), (("pier", (480, 360), 0.002)
                   (("wall", (320, 240), 0.002), 6), (("wall", (480, 360), 0.0015), 6))
 
 
-def toy_pairs(seeds: list[int]) -> list:
+def render_toy_pairs(seeds: list[int]) -> list:
     """Labelled toy-scene views [(image uint8, label bool)] of ``seeds``: piers and walls at
     320x240 and 480x360 (:data:`TOY_PAIR_VIEWS`), label = true crack coverage >= 0.5, so the net
     learns the toy scenes' thin widths and sees their structure edges and ground contact lines
@@ -212,46 +213,51 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
 
 
 def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | None = None,
-                        thresholds=None, log: Callable[[str], None] | None = print) -> float:
+                        toy_pairs: str | None = None, thresholds=None,
+                        log: Callable[[str], None] | None = print) -> float:
     """Fit the decision threshold on *training* images and store it in the weights file.
 
     Focal-Tversky with alpha > beta biases probabilities upwards (misses cost more), so 0.5 is not
-    the best cut. The threshold t maximising (strict F1 + 2-px F1) over ``data``/``stems`` is found
-    and ``meta["logit_bias"] = logit(t)`` is written; inference subtracts it from the logits, so
-    the shipped probabilities are 0.5 at t. Returns t.
+    the best cut. The threshold t maximising (strict F1 + 2-px F1) over ``data``/``stems`` (plus,
+    with equal weight, the same sum over the toy training pairs of the seeds ``toy_pairs``, see
+    :func:`render_toy_pairs`) is found and ``meta["logit_bias"] = logit(t)`` is written; inference
+    subtracts it from the logits, so the shipped probabilities are 0.5 at t. Returns t.
     """
     import numpy as np
     import torch
 
-    from damagemap.scene import read_probability_png
+    from damagemap.scene import read_image, read_probability_png
     from damagemap.segment import data as D
-    from damagemap.segment.infer import as_rgb, predict_strnet
+    from damagemap.segment.infer import as_rgb, fuse_batchnorm, predict_strnet
     from damagemap.segment.metrics import add, counts, scores
     from damagemap.segment.weights import load_model, save_weights, weights_meta
-
-    from damagemap.segment.infer import fuse_batchnorm
 
     model = load_model(weights)
     fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
     fast.logit_bias = 0.0
-    thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.3, 0.981, 0.02)]
-    totals: dict[float, dict] = {t: {} for t in thresholds}
-    for img, mask in D.list_pairs(data, stems=D.parse_stems(stems)):
-        prob = predict_strnet(fast, as_rgb(img))
-        true = read_probability_png(mask) > 0.5
-        for t in thresholds:
-            totals[t] = add(totals[t], counts(prob >= t, true))
-    score = {t: scores(c).f1 + scores(c).f1_tol for t, c in totals.items()}
-    best = max(score, key=score.get)
+    thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.1, 0.981, 0.02)]
+    sets = {"data": ((read_image(i), read_probability_png(m) > 0.5)
+                     for i, m in D.list_pairs(data, stems=D.parse_stems(stems)))}
+    if toy_pairs:
+        sets["toy"] = iter(render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs))))
+    totals = {name: {t: {} for t in thresholds} for name in sets}
+    for name, pairs in sets.items():
+        for img, true in pairs:
+            prob = predict_strnet(fast, as_rgb(img))
+            for t in thresholds:
+                totals[name][t] = add(totals[name][t], counts(prob >= t, true))
+    score = {t: sum(scores(tot[t]).f1 + scores(tot[t]).f1_tol for tot in totals.values()) for t in thresholds}
+    best = float(max(score, key=score.get))
     meta = weights_meta(weights)
-    best = float(best)
     meta.update(logit_bias=float(np.log(best / (1 - best))), calibrated_threshold=best,
-                calibrated_on=f"{data} {stems or 'all'}")
+                calibrated_on=f"{data} {stems or 'all'}" + (f" + toy pairs {toy_pairs}" if toy_pairs else ""))
     save_weights(model, weights, meta=meta)
     if log:
-        s = scores(totals[best])
-        log(f"threshold {best:.2f} (F1 {s.f1:.3f}, F1@2px {s.f1_tol:.3f} on the training images) -> {weights}")
-    return float(best)
+        for name, tot in totals.items():
+            sc = scores(tot[best])
+            log(f"threshold {best:.2f}: {name} F1 {sc.f1:.3f}, F1@2px {sc.f1_tol:.3f} (training images)")
+        log(f"-> {weights}")
+    return best
 
 
 def init_matching(model, path: str | Path) -> int:
