@@ -308,6 +308,7 @@ def segment_train_cmd(
     toy_pairs: Optional[str] = typer.Option(None, "--toy-pairs", help="Render toy scenes of these seeds as labelled pairs (true masks, structure edges as hard negatives)."),
     toy_fraction: float = typer.Option(0.3, "--toy-fraction", help="Share of toy-pair samples."),
     max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Wall-clock budget; the lr schedule anneals within it."),
+    tversky_alpha: float = typer.Option(0.7, "--tversky-alpha", help="Focal-Tversky weight of misses (false alarms: 1 - alpha)."),
     epochs: int = typer.Option(16), steps: int = typer.Option(60, "--steps-per-epoch"),
     batch: int = typer.Option(8), crop: int = typer.Option(128, help="Training window in px (multiple of 16)."),
     lr: float = typer.Option(2e-3), threads: int = typer.Option(2), seed: int = typer.Option(0),
@@ -331,7 +332,8 @@ def segment_train_cmd(
     cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
                       steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
-                      toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes)
+                      toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
+                      tversky_alpha=tversky_alpha)
     with Progress() as bar:
         task = bar.add_task("segment-train", total=epochs * steps)
         history = train_strnet(data, out, config=cfg, log=bar.console.print,

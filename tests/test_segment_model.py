@@ -197,3 +197,15 @@ def test_warm_start_copies_only_tensors_of_the_same_name_and_shape(tmp_path):
     with pytest.raises(InputError, match="x.pt"):
         (tmp_path / "x.pt").write_bytes(b"junk")
         init_matching(dst, tmp_path / "x.pt")
+
+
+def test_first_session_weight_files_still_load(tmp_path):
+    from damagemap.segment.legacy import STRNetV1
+
+    old = STRNetV1().eval()
+    sd = {k: v.half() if v.is_floating_point() else v for k, v in old.state_dict().items()}
+    torch.save({"format": "damagemap-strnet/1", "state_dict": sd, "meta": {"logit_bias": 0.5}}, tmp_path / "v1.pt")
+    m = load_model(tmp_path / "v1.pt")
+    assert isinstance(m, STRNetV1) and m.logit_bias == 0.5
+    with torch.no_grad():
+        assert m(torch.rand(1, 3, 40, 56)).shape == (1, 1, 40, 56)  # its stride is 8

@@ -1,7 +1,7 @@
-"""TEMPORARY: the first session's STRNet (stride 8, full-resolution stem and head), kept only so
-that the weights shipped before the octave-shifted network (:mod:`damagemap.segment.model`) still
-load (format ``damagemap-strnet/1``) while the new weights are being trained. Removed together
-with the old weights file."""
+"""The first session's STRNet (stride 8, full-resolution stem and 120-channel full-resolution head),
+kept so that weight files of that network (format ``damagemap-strnet/1``) still load, and so that
+``benchmarks/bench_segment.py`` can time it beside the current network in one run (before/after).
+Not used by default: :mod:`damagemap.segment.model` is the network that is trained and shipped."""
 
 from __future__ import annotations
 

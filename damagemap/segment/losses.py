@@ -27,9 +27,10 @@ def focal_tversky_loss(logits: torch.Tensor, target: torch.Tensor, *, alpha: flo
     return (1.0 - ti).clamp_min(0.0) ** (1.0 / gamma)
 
 
-def segmentation_loss(logits: torch.Tensor, target: torch.Tensor, *, bce_weight: float = 0.5) -> torch.Tensor:
-    """Focal-Tversky plus ``bce_weight`` x binary cross-entropy."""
-    loss = focal_tversky_loss(logits, target)
+def segmentation_loss(logits: torch.Tensor, target: torch.Tensor, *, bce_weight: float = 0.5,
+                      alpha: float = 0.7) -> torch.Tensor:
+    """Focal-Tversky (``alpha`` on misses, ``1 - alpha`` on false alarms) plus ``bce_weight`` x BCE."""
+    loss = focal_tversky_loss(logits, target, alpha=alpha, beta=1.0 - alpha)
     if bce_weight:
         loss = loss + bce_weight * F.binary_cross_entropy_with_logits(logits, target)
     return loss

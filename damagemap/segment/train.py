@@ -37,6 +37,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     synth_fraction: float = 0.5       # share of synthesised samples
     bce_weight: float = 0.5           # BCE term added to focal-Tversky
+    tversky_alpha: float = 0.7        # focal-Tversky weight of misses (false alarms: 1 - alpha); 0.5 = no
+                                      # bias towards wide masks (thin toy cracks then keep their width)
     ema: float = 0.995                # EMA decay of the saved weights (0 = save raw weights)
     threads: int = 1                  # torch CPU threads (1 is faster than 2 on a shared, busy CPU)
     seed: int = 0
@@ -183,7 +185,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
                 g["lr"] = _lr_at(step, total, cfg.lr)
             x, y = sampler.batch(cfg.batch)
             x, y = torch.from_numpy(x).to(cfg.device), torch.from_numpy(y).to(cfg.device)
-            loss = segmentation_loss(model(x), y, bce_weight=cfg.bce_weight)
+            loss = segmentation_loss(model(x), y, bce_weight=cfg.bce_weight, alpha=cfg.tversky_alpha)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

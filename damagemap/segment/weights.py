@@ -12,7 +12,7 @@ from pathlib import Path
 from damagemap.errors import InputError
 
 FORMAT = "damagemap-strnet/2"          # the octave-shifted STRNet (damagemap.segment.model)
-LEGACY_FORMAT = "damagemap-strnet/1"   # TEMPORARY: the first STRNet (damagemap.segment.legacy)
+LEGACY_FORMAT = "damagemap-strnet/1"   # the first session's STRNet (damagemap.segment.legacy)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "strnet.pt"
 
 
