@@ -8,6 +8,7 @@ Subcommands (each prints a table; results go to docs/benchmarks/field.md):
                the PSNR-vs-time history (the speed/accuracy trade; attention vs none).
   consistency  for trained runs: how far the depths of the same surface disagree between views
                (back-project view i's rendered depth, project into view j, compare with j's).
+  extract      ``extract --run`` (or --truth) on a toy scene with its true masks, scored against gt.json.
 
 Timing claims are ratios within one run: the machine is shared, so absolute rays/s move with load
 (the load average is printed with every table).
@@ -39,6 +40,8 @@ def _one_throughput(preset: str, rays: int, steps: int, threads: int, scene: str
     from damagemap.field.trainer import _step_loss
 
     torch.set_num_threads(threads)
+    preset, _, spec = preset.partition(":")  # "auto:proposal_samples_1=32/proposal_samples_2=16"
+    extra = dict(kv.split("=", 1) for kv in spec.split("/") if kv)
     if preset.startswith("auto"):
         from damagemap.field.trainer import _load_images, resolve_config
         from damagemap.scene import load_scene
@@ -49,6 +52,9 @@ def _one_throughput(preset: str, rays: int, steps: int, threads: int, scene: str
             cfg = cfg.with_overrides({"attention": True, "layers": 2, "layers_color": 2, "hidden": 64, "hidden_color": 64})
     else:
         cfg = preset_config(preset)
+    cfg = cfg.with_overrides(extra)
+    if extra:
+        preset = f"{preset}:{spec}"
     model = FieldModel(cfg, 32)
     optim = torch.optim.Adam(model.parameters(), lr=1e-2, eps=1e-15)
     g = torch.Generator().manual_seed(0)
@@ -160,6 +166,27 @@ def consistency(args) -> None:
               f"{1000 * np.percentile(e, 90):>12.2f}{np.median(r):>11.4f}")
 
 
+def extract_cmd(args) -> None:
+    """``extract --run`` on a toy scene with its true masks, scored against gt.json."""
+    from damagemap.evaluate import evaluate_files, format_table
+    from damagemap.extract import ExtractParams, extract
+
+    params = ExtractParams(max_views=args.max_views, field_depth_scale=args.depth_scale,
+                           min_accumulation=args.min_accumulation, stride=args.stride)
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = extract(args.scene, args.out, masks_dir=Path(args.scene) / "masks", run_dir=None if args.truth else args.run,
+                  params=params)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    ev = evaluate_files(Path(args.out) / "cracks.json", Path(args.scene) / "gt.json")
+    print(f"scene {args.scene}; depth {'TRUE maps' if args.truth else 'field ' + str(args.run)}; true masks; "
+          f"max_views {args.max_views}, depth scale {args.depth_scale}, min accumulation {args.min_accumulation}; {_load()}")
+    print(format_table(ev))
+    print(f"found {ev.found}/{len(ev.matches)}, false {len(ev.false_ids)}, median |length err| "
+          f"{ev.median_abs_length_error_rel() * 100:.2f} %, median |mean-width err| {ev.median_abs_mean_width_error_m() * 1e3:.3f} mm; "
+          f"{res.n_points:,} points; wall {wall:.0f} s, CPU {cpu:.0f} s; stages " +
+          ", ".join(f"{k} {v:.0f} s" for k, v in res.timings_s.items()))
+
+
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "_one":
         preset, rays, steps, threads, scene = sys.argv[2:7]
@@ -185,8 +212,17 @@ def main() -> None:
     c.add_argument("--runs", nargs="*", default=[])
     c.add_argument("--views", type=int, default=4)
     c.add_argument("--scale", type=float, default=0.5)
+    e = sub.add_parser("extract")
+    e.add_argument("--scene", required=True)
+    e.add_argument("--run", default=None)
+    e.add_argument("--truth", action="store_true", help="use the scene's true depth maps instead of --run")
+    e.add_argument("--out", required=True)
+    e.add_argument("--max-views", type=int, default=None)
+    e.add_argument("--depth-scale", type=float, default=1.0)
+    e.add_argument("--min-accumulation", type=float, default=0.5)
+    e.add_argument("--stride", type=int, default=1)
     args = ap.parse_args()
-    {"throughput": throughput, "train": train_cmd, "consistency": consistency}[args.cmd](args)
+    {"throughput": throughput, "train": train_cmd, "consistency": consistency, "extract": extract_cmd}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ class ExtractParams:
     depth_tol_px: float = 3.0  # visibility: depth tolerance in ground-sampling distances
     min_cos: float = 0.2  # views at a grazing angle (cos below this) do not vote
     min_accumulation: float = 0.5  # field depth only: rays less opaque than this give no point
+    field_depth_scale: float = 1.0  # field depth only: render depth at this fraction of the image size, resized up
     max_views: int | None = None  # use this many of the scene's views, evenly spaced (None = all; masks needed only for those)
     max_memory_mb: float | None = None  # cap on the images held in memory: above it, views stream from disk
 
@@ -127,7 +128,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
 
         with _timed(timings, "render depth", log):
             depths, _acc = render_depth_maps(Path(run_dir), views.cameras, device=device,
-                                             min_accumulation=params.min_accumulation,
+                                             min_accumulation=params.min_accumulation, scale=params.field_depth_scale,
                                              progress=report_count("render depth"))
             views.depths = depths
     with _timed(timings, "dense points", log):

@@ -245,3 +245,26 @@ def test_depth_only_rendering_matches_full_rendering(trained):
     assert "rgb" in full and "rgb" not in fast
     for k in ("accumulation", "depth", "median_depth"):
         assert np.allclose(full[k], fast[k], atol=1e-5)
+
+
+def test_depth_rendered_at_half_scale_is_resized_to_the_camera(trained):
+    from damagemap.field import render_depth_maps
+    from damagemap.field.inference import upsample_depth
+    from damagemap.scene import load_scene
+
+    _, run, _, _ = trained
+    cam = load_scene(trained[0] / "test").cameras[1]
+    (half,), (acc,) = render_depth_maps(run, [cam], scale=0.5)
+    (full,), _ = render_depth_maps(run, [cam])
+    assert half.shape == acc.shape == (H, W)
+    both = np.isfinite(half) & np.isfinite(full)
+    assert both.mean() > 0.3 and np.median(np.abs(half[both] - full[both]) / full[both]) < 0.03
+    # a NaN hole never gets filled by interpolation; a linear ramp is kept exactly
+    ramp = np.add.outer(np.arange(6.0), np.arange(8.0)).astype(np.float32) + 1.0
+    ramp[2, 3] = np.nan
+    up = upsample_depth(ramp, (12, 16))
+    assert up.shape == (12, 16) and np.isnan(up[4:6, 6:8]).all() and np.isfinite(up).mean() > 0.7
+    assert np.nanmax(np.abs(up - upsample_depth(np.add.outer(np.arange(6.0), np.arange(8.0)).astype(np.float32) + 1.0,
+                                                (12, 16)))) < 1e-5
+    with pytest.raises(InputError, match="scale"):
+        render_depth_maps(run, [cam], scale=0.0)

@@ -4,7 +4,7 @@ Public API (torch is imported only when these are called):
 
 - ``train(scene_dir, out_dir, *, preset="auto", iters=None, device="cpu", resume=False, overrides={}, progress=None)``
 - ``render(run_dir, cameras_json, out_dir, *, depth=False)``
-- ``render_depth_maps(run_dir, cameras, *, device="cpu", chunk=8192, min_accumulation=0.5, progress=None)``
+- ``render_depth_maps(run_dir, cameras, *, device="cpu", chunk=4096, min_accumulation=0.5, scale=1.0, progress=None)``
 - ``PRESETS`` names: nerfacto, modified-1, modified-2, abm, fast, auto.
 
 Module map: encodings (hash grid, SH, contraction), attention, networks (proposal nets, DANN-A/B),

@@ -102,19 +102,46 @@ def consistent_depth(rendered: dict[str, np.ndarray], camera: Camera, *, min_acc
     return np.where(ok, z, np.nan).astype(np.float32)
 
 
+def upsample_depth(z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Bilinear resize of a z-depth map with NaN holes to ``shape`` (H, W); a pixel stays NaN unless
+    all four source pixels it interpolates are finite (no depth is invented across an edge)."""
+    import cv2
+
+    if z.shape == tuple(shape):
+        return z
+    ok = np.isfinite(z)
+    size = (int(shape[1]), int(shape[0]))
+    filled = cv2.resize(np.where(ok, z, 0.0).astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+    weight = cv2.resize(ok.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+    return np.where(weight > 0.999, filled / np.maximum(weight, 1e-6), np.nan).astype(np.float32)
+
+
 def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 4096,
-                      min_accumulation: float = 0.5, progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+                      min_accumulation: float = 0.5, scale: float = 1.0,
+                      progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(H, W) float32 z-depth in scene units and frame (NaN where accumulation < ``min_accumulation``
     or the depth is inconsistent) and (H, W) float32 accumulation, per camera.
 
+    ``scale`` < 1 renders each camera at that fraction of its size (``scale**2`` of the rays) and
+    resizes the depth bilinearly (:func:`upsample_depth`) and the accumulation to the camera's size.
     ``progress``, when given, is called as ``progress(done_cameras, total_cameras)``.
     """
+    import cv2
+
+    if not 0.0 < scale <= 1.0:
+        raise InputError(f"depth render scale must be in (0, 1], got {scale}")
     run = load_run(run_dir, device=device)
     depths, accs = [], []
     for i, cam in enumerate(cameras):
-        rendered = render_camera(run, cam, chunk=chunk, depth_only=True)
-        depths.append(consistent_depth(rendered, cam, min_accumulation=min_accumulation))
-        accs.append(rendered["accumulation"].astype(np.float32))
+        small = cam if scale == 1.0 else cam.scaled(scale)
+        rendered = render_camera(run, small, chunk=chunk, depth_only=True)
+        z = consistent_depth(rendered, small, min_accumulation=min_accumulation)
+        acc = rendered["accumulation"].astype(np.float32)
+        if small is not cam:
+            z = upsample_depth(z, (cam.height, cam.width))
+            acc = cv2.resize(acc, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+        depths.append(z)
+        accs.append(acc)
         if progress is not None:
             progress(i + 1, len(cameras))
     return depths, accs
