@@ -3,7 +3,9 @@
 Steps: list and check the images -> SIFT features (one shared camera per image size; the model
 ``SIMPLE_RADIAL`` with COLMAP's focal guess 1.2 x max(w, h), or ``PINHOLE`` fixed by
 ``intrinsics``) -> matching (exhaustive up to ``exhaustive_max_images``, else sequential) ->
-global and incremental mapping, each bundle-adjusted to convergence, the better model kept ->
+global mapping (twice without ``intrinsics``: the second pass takes the first pass's intrinsics as
+focal priors) and incremental mapping, each bundle-adjusted to convergence (Cauchy loss, 0.5 px),
+the better model kept (deterministic for a given ``seed``) ->
 undistortion when the camera has distortion (:mod:`damagemap.sfm.undistort`: same size and
 intrinsics, so masks of the original images stay aligned) -> optional ArUco marker scale and up
 (:mod:`damagemap.sfm.markers`) -> the scene folder: ``transforms.json`` (OpenGL camera-to-world,
@@ -55,6 +57,9 @@ class SfmOptions:
             ``seed`` give bit-identical poses (with 2 threads they differ by ~1e-9 from run to run;
             mapping costs ~3 s of CPU against ~45 s for features and matching on 35 images).
         undistort: write undistorted PINHOLE images when the camera has distortion.
+        focal_prior_pass: without ``intrinsics``, map globally twice, the second time with the
+            first pass's bundle-adjusted intrinsics as priors (GLOMAP needs a good focal prior).
+        ba_loss_scale_px: scale of the Cauchy loss of the final bundle adjustment, pixels.
         guided_matching: re-match each verified pair along its epipolar geometry (more inliers).
         retriangulate: re-triangulate all verified matches on the mapped poses before the final
             bundle adjustment.
@@ -75,6 +80,8 @@ class SfmOptions:
     affine_sift: bool = True
     num_threads: int = 2
     deterministic: bool = True
+    focal_prior_pass: bool = True
+    ba_loss_scale_px: float = 0.5
     undistort: bool = True
     retriangulate: bool = False
     guided_matching: bool = False
@@ -237,7 +244,33 @@ def _global(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptio
         o.mapper.bundle_adjustment.refine_extra_params = False
     progress("mapping", 0, n)
     (work / "glob").mkdir(exist_ok=True)
-    return pycolmap.global_mapping(db, folder, work / "glob", options=o)
+    recs = pycolmap.global_mapping(db, folder, work / "glob", options=o)
+    first = _best(recs)
+    if opts.intrinsics is not None or not opts.focal_prior_pass or first is None or first.num_reg_images() < 3:
+        return recs
+    # Second pass with the first pass's refined intrinsics as priors. Without a focal prior
+    # (COLMAP guesses 1.2 x width, 15 % off on the toy pier) GLOMAP's positioning collapsed part
+    # of the cameras of 2 of 4 35-view piers to a point (32 deg and 0.6 deg median rotation
+    # error) while their intrinsics still came out within 0.1 %.
+    _refine(pycolmap, first, opts)
+    calibrated = work / "database_calibrated.db"
+    shutil.copy(db, calibrated)
+    _set_camera_priors(pycolmap, calibrated, first)
+    (work / "glob2").mkdir(exist_ok=True)
+    return pycolmap.global_mapping(calibrated, folder, work / "glob2", options=o)
+
+
+def _set_camera_priors(pycolmap, db: Path, rec) -> None:
+    """Write ``rec``'s camera parameters into ``db`` as prior focal lengths (same camera ids)."""
+    database = pycolmap.Database.open(db)
+    try:
+        for cam in database.read_all_cameras():
+            if cam.camera_id in rec.cameras:
+                cam.params = rec.cameras[cam.camera_id].params
+                cam.has_prior_focal_length = True
+                database.update_camera(cam)
+    finally:
+        database.close()
 
 
 def _map(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress):
@@ -262,13 +295,16 @@ def _map(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions,
 
 
 def _refine(pycolmap, rec, opts: SfmOptions) -> None:
-    """A final bundle adjustment (Huber loss, 1 px) to convergence: the global mapper stops after
-    a few iterations; this halves the median rotation error on the toy pier."""
+    """A final bundle adjustment to convergence: the global mapper stops after a few iterations.
+
+    Cauchy loss of scale ``opts.ba_loss_scale_px`` (0.5 px): on four 35-view toy piers the median
+    rotation error was 0.078-0.090 deg, against 0.086-0.108 with Huber 1 px (a few observations
+    with 1-3 px residuals, e.g. at the pier's silhouette, pull the poses otherwise)."""
     ba = pycolmap.BundleAdjustmentOptions()
     ba.print_summary = False
     ba.refine_focal_length = ba.refine_extra_params = opts.intrinsics is None
-    ba.ceres.loss_function_type = pycolmap.LossFunctionType.HUBER
-    ba.ceres.loss_function_scale = 1.0
+    ba.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    ba.ceres.loss_function_scale = opts.ba_loss_scale_px
     ba.ceres.solver_options.num_threads = _mapping_threads(opts)
     ba.ceres.solver_options.max_num_iterations = 100
     pycolmap.bundle_adjustment(rec, ba)
