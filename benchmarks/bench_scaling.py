@@ -30,14 +30,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_extremes import CASES, scene_for  # noqa: E402
 from trade import ROOT, run_child  # noqa: E402
 
-BASELINE = ("import resource, json, numpy, scipy.spatial, threadpoolctl, plyfile;"
+BASELINE = ("import json, sys, numpy, scipy.spatial, threadpoolctl, plyfile;"
             "import damagemap.extract, damagemap.fusion, damagemap.measure, damagemap.export.ply;"
-            "print(json.dumps({'maxrss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))")
+            "sys.path.insert(0, 'benchmarks'); import trade; print(json.dumps(trade._usage()))")
 
 
 def baseline_mb() -> float:
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", BASELINE], capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run([sys.executable, "-c", BASELINE], capture_output=True, text=True, env=env, check=True,
+                         cwd=ROOT)
     return json.loads(out.stdout.strip().splitlines()[-1])["maxrss_mb"]
 
 

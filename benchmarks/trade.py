@@ -45,26 +45,35 @@ GRID = [  # what each axis of the trade costs and buys; the rest at the default
     {"stride": 1, "masks": "strnet_tta"},
     {"stride": 1, "masks": "classical"},
     {"stride": 2, "masks": "strnet"},
-    {"stride": 2, "max_views": 18, "masks": "strnet"},
     {"stride": 2, "max_views": 12, "masks": "strnet"},
-    {"stride": 3, "max_views": 12, "masks": "strnet"},
-    {"stride": 2, "masks": "strnet_tta"},
+    {"stride": 1, "max_views": 18, "masks": "strnet"},
+    {"stride": 1, "max_views": 12, "masks": "strnet"},
+    {"stride": 1, "max_views": 12, "masks": "strnet_tta", "_seeds": 1},  # 8 passes an image: first scene only
 ]
 
 
 # ---- child processes ---------------------------------------------------------------------------
 def _usage() -> dict:
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    return {"cpu_s": time.process_time(), "maxrss_mb": ru.ru_maxrss / 1024.0}
+    """CPU s and peak RSS of this process. The peak is /proc/self/status VmHWM: Linux carries
+    ``ru_maxrss`` across exec, so a child's ru_maxrss is at least its parent's RSS at the fork."""
+    try:
+        text = Path("/proc/self/status").read_text()
+        peak_mb = int(text.split("VmHWM:")[1].split()[0]) / 1024.0
+    except (OSError, IndexError, ValueError):
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"cpu_s": time.process_time(), "maxrss_mb": peak_mb, "rss_source": "VmHWM"}
 
 
-def child_segment(scene: str, method: str, out: str) -> dict:
-    """Segment every image of ``scene`` into ``out`` with ``method``; per-image wall and CPU s."""
+def child_segment(scene: str, method: str, out: str, max_views: str = "all") -> dict:
+    """Segment the images of ``scene`` extract will use (``max_views`` of them, evenly spaced, or
+    all) into ``out`` with ``method``; per-image wall and CPU s."""
     from damagemap.atomic import staged_dir
     from damagemap.scene import load_scene, write_probability_png
     from damagemap.segment import segment_images
 
-    frames = load_scene(scene).frames
+    from damagemap.extract import select_frames
+
+    frames = select_frames(load_scene(scene), None if max_views == "all" else int(max_views)).frames
     tta = method == "strnet_tta"
     kind = "classical" if method == "classical" else "strnet"
     t0, c0 = time.perf_counter(), time.process_time()
@@ -90,11 +99,20 @@ def child_extract(scene: str, masks: str, out: str, setting: dict) -> dict:
     overrides = setting.pop("_params", {})  # ExtractParams fields beyond the setting (e.g. max_memory_mb)
     setting = {k: v for k, v in setting.items() if k != "name"}
     params = extract_params(setting, **overrides)
+    peaks, stages = {}, []
+
+    def log(stage: str) -> None:  # peak RSS so far, at the start of each stage = peak of the stages before
+        if stages:
+            peaks[stages[-1]] = _usage()["maxrss_mb"]
+        stages.append(stage)
+
     t0, c0 = time.perf_counter(), time.process_time()
-    res = extract(scene, out, masks_dir=masks, depth_dir=Path(scene) / "depth", params=params)
+    res = extract(scene, out, masks_dir=masks, depth_dir=Path(scene) / "depth", params=params, log=log)
+    peaks[stages[-1]] = _usage()["maxrss_mb"]
     summary = json.loads((Path(out) / "summary.json").read_text())
     return {"wall_s": time.perf_counter() - t0, "extract_cpu_s": time.process_time() - c0, **_usage(),
-            "timings_s": res.timings_s, "n_points": res.n_points, "n_images": summary["n_images"]}
+            "timings_s": res.timings_s, "n_points": res.n_points, "n_images": summary["n_images"],
+            "rss_after_stage_mb": peaks}
 
 
 def run_child(*args: str) -> dict:
@@ -115,13 +133,16 @@ def scene_for(work: Path, kind: str, seed: int, scene_args: dict) -> Path:
     return path
 
 
-def masks_for(work: Path, scene: Path, method: str) -> tuple[Path, dict]:
+def masks_for(work: Path, scene: Path, method: str, max_views: int | None) -> tuple[Path, dict]:
+    """Masks of the views used: all of them for STRNet and classical (cheap, shared by every
+    setting), only the ``max_views`` used for STRNet+TTA (8 network passes an image)."""
     if method == "truth":
         return scene / "masks", {"per_image_wall_s": 0.0, "per_image_cpu_s": 0.0}
-    out = work / "masks" / scene.name / method
-    meta = out.parent / f"{method}.json"
+    subset = "all" if method != "strnet_tta" or max_views is None else str(max_views)
+    out = work / "masks" / scene.name / (method if subset == "all" else f"{method}_v{subset}")
+    meta = out.parent / f"{out.name}.json"
     if not meta.exists():
-        info = run_child("segment", str(scene), method, str(out))
+        info = run_child("segment", str(scene), method, str(out), subset)
         meta.write_text(json.dumps(info))
     return out, json.loads(meta.read_text())
 
@@ -257,23 +278,33 @@ def main(argv=None) -> None:
     from damagemap.quality import check_setting, label
 
     t_start, rows, skipped = time.perf_counter(), [], []
+    done_path = args.work / "rows.jsonl"  # every finished run, so an interrupted benchmark resumes
+    done = [json.loads(line) for line in done_path.read_text().splitlines()] if done_path.exists() else []
     for setting in settings:
         setting = {"name": setting.get("name") or label(setting), **setting}
+        n_seeds = setting.pop("_seeds", None)
         if args.budget is not None and time.perf_counter() - t_start > args.budget:
             skipped.append(setting["name"])
             continue
         full = check_setting({k: v for k, v in setting.items() if k != "name"})
-        for seed in seeds:
+        for seed in seeds[:n_seeds]:
+            key = {"setting": full, "seed": seed, "kind": args.kind, "views": args.views, "size": list(args.size)}
+            old = [r for r in done if all(r.get(k) == v for k, v in key.items())]
+            if old:
+                rows.append({**old[-1], "name": setting["name"]})
+                continue
             scene = scene_for(args.work, args.kind, seed, scene_args)
-            masks, seg = masks_for(args.work, scene, full["masks"])
+            masks, seg = masks_for(args.work, scene, full["masks"], full["max_views"])
             out = args.work / "runs" / f"{scene.name}_{setting['name'].replace(' ', '_')}"
             info = run_child("extract", str(scene), str(masks), str(out), json.dumps(full))
             seg_s = seg["per_image_wall_s"] * info["n_images"]
             row = {"name": setting["name"], "setting": full, "seed": seed, **info, **evaluate_run(scene, out, args.tol_mm / 1000),
                    "segment_s": seg_s, "total_s": info["wall_s"] + seg_s,
                    "cpu_total_s": info["extract_cpu_s"] + seg["per_image_cpu_s"] * info["n_images"],
-                   "load": os.getloadavg()[0]}
+                   "load": os.getloadavg()[0], **{k: v for k, v in key.items() if k not in ("setting", "seed")}}
             rows.append(row)
+            with open(done_path, "a") as fh:
+                fh.write(json.dumps(row, default=float) + "\n")
             print(f"{setting['name']:<28} seed {seed}: total {row['total_s']:6.1f} s (extract {info['wall_s']:.1f}, CPU "
                   f"{row['cpu_total_s']:.1f}), RSS {info['maxrss_mb']:.0f} MB, IoU {row['iou']:.3f}, found "
                   f"{row['found']}/{row['n_true']}, false {row['false']}, L {row['len_err_pct']:.2f} %, "
