@@ -133,6 +133,14 @@ def preset_config(name: str) -> FieldConfig:
     return FieldConfig(preset=name, **PRESETS[name])
 
 
+#: ``auto``'s finest grid resolution cap: in the few hundred steps a CPU budget gives, finer grids
+#: (and larger tables) let the field memorise each view on floaters in front of it instead of
+#: finding the surface (pier proxy, 300 steps: max_res 2048 -> 20 %, 512 -> 18 %, 256 -> 15 % median
+#: depth error; docs/benchmarks/field.md).
+AUTO_MAX_RES = 512
+AUTO_NEAR_FRACTION = 0.8
+
+
 def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple[float, float],
                  bounded: bool, exposure_varies: bool) -> FieldConfig:
     """Size ``cfg`` from what the scene requires (all lengths in the normalised frame).
@@ -141,22 +149,25 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
       spacing from ``near`` to ``far`` of the depth range; otherwise contraction and piecewise
       spacing up to 1.5x the farthest surface distance (beyond it: the learned background).
     - finest grid resolution: two cells per ground-sampling distance ``gsd_field`` at the
-      surfaces, over the grid's span (4 units contracted, 2 bounded), capped at 2048 (the table,
-      not the resolution, limits detail beyond that on a CPU-sized table).
-    - sample counts grow with the depth range measured in GSDs (log-scaled, within CPU limits).
+      surfaces, over the grid's span (4 units contracted, 2 bounded), capped at ``AUTO_MAX_RES``.
+    - sample counts grow with the depth range (log-scaled, within CPU limits); proposal samples
+      2.5x and 1.25x the NeRF samples (they are most of the grid lookups).
+    - unbounded: ``near`` at ``AUTO_NEAR_FRACTION`` of the nearest surface distance.
     - appearance embedding only when exposure varies between images.
     """
     near, far = depth_range_field
     span = 2.0 if bounded else 4.0
-    max_res = int(min(2048, max(128, 2.0 * span / max(gsd_field, 1e-9))))
+    max_res = int(min(AUTO_MAX_RES, max(128, 2.0 * span / max(gsd_field, 1e-9))))
     depth_octaves = math.log2(max(far / max(near, 1e-6), 2.0))
     nerf = int(min(24, max(12, 8 + 2 * depth_octaves)))
     changes: dict[str, Any] = dict(
         preset="auto", max_res=max_res, nerf_samples=nerf,
-        proposal_samples_1=int(min(96, 4 * nerf)), proposal_samples_2=int(min(48, 2 * nerf)),
+        proposal_samples_1=int(min(64, round(2.5 * nerf))), proposal_samples_2=int(min(32, round(1.25 * nerf))),
         appearance_dim=16 if exposure_varies else 0,
         contract=not bounded, spacing="uniform" if bounded else "piecewise",
-        near=float(near) if bounded else max(0.02, float(near) * 0.5),
+        # no sample closer than 0.8x the nearest surface: the room in front of each camera is where
+        # per-view "screens" (floaters) memorise its pixels (0.5x: 20 % depth error, 0.8x: 17 %)
+        near=float(near) if bounded else max(0.02, float(near) * AUTO_NEAR_FRACTION),
         # unbounded: no sample beyond 1.5x the farthest surface seen; the sky is the background
         # colour. A far shell (far = 1000) explains the views early in training and leaves no depth.
         far=float(far) if bounded else 1.5 * float(far),
