@@ -18,6 +18,7 @@ The printed table and ``evaluation.json`` name the inputs, so no figure is mista
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -26,6 +27,7 @@ from typing import Callable, Literal
 Log = Callable[[str], None]
 MaskSource = Literal["strnet", "truth"]
 DepthSource = Literal["truth", "field"]
+FIELD_DEPTH_SCALE = 0.5  # depth="field": render the field's depth at this fraction of the image size
 
 
 def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35, size: tuple[int, int] = (480, 360),
@@ -85,6 +87,9 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
         if (run_dir / "checkpoint.pt").exists():
             shutil.rmtree(run_dir)
         metrics = train(scene, run_dir, preset="auto", overrides={"max_time_s": float(train_seconds)}, eval_views=1)
+        # the field's depth at half size, resized: a quarter of the rays (35 full views are ~6 M rays,
+        # ~9 CPU-minutes; docs/benchmarks/field.md)
+        params = dataclasses.replace(params, field_depth_scale=FIELD_DEPTH_SCALE)
         psnr = metrics.get("eval", {}).get("psnr")
         field_note = f", field held-out PSNR {psnr:.2f} dB" if psnr is not None else ""
         log(f"      {metrics['step']} steps, {metrics['rays_per_s']:.0f} rays/s{field_note}")
