@@ -67,3 +67,19 @@ def test_table4_presets():
     assert (m2["rays_per_batch"], m2["proposal_samples_1"], m2["proposal_samples_2"], m2["nerf_samples"]) == (16384, 512, 512, 64)
     assert m2["appearance_dim"] == 128 and abm["attention"] and abm["layers"] == 4 and abm["hidden"] == 256
     assert FieldConfig.from_dict(preset_config("abm").to_dict()) == preset_config("abm")
+
+
+@pytest.mark.parametrize("degree", [0, 1, 3])
+def test_sh_degree_sets_how_much_colour_depends_on_direction(degree):
+    torch.manual_seed(0)
+    net = RadianceField(**SMALL, sh_degree=degree)
+    torch.nn.init.uniform_(net.grid.table, -1.0, 1.0)
+    assert net.dann_b.hidden[0].in_features == (degree + 1) ** 2 + 15
+    pts = torch.rand(3, 5, 3)
+    dirs = torch.nn.functional.normalize(torch.randn(3, 3), dim=-1)
+    _, rgb_a = net(pts, dirs)
+    _, rgb_b = net(pts, -dirs)
+    change = float((rgb_a - rgb_b).abs().max())
+    assert (change == 0.0) if degree == 0 else (change > 1e-4)
+    with pytest.raises(ValueError, match="sh_degree"):
+        RadianceField(**SMALL, sh_degree=4)

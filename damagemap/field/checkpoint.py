@@ -20,7 +20,7 @@ FORMAT = "damagemap-field"
 CHECKPOINT = "checkpoint.pt"
 # Fields that change the shapes of the parameters: a checkpoint must match them to be resumed.
 STRUCTURAL = ("levels", "features", "log2_table", "base_res", "max_res", "hidden", "layers", "hidden_color",
-              "layers_color", "geo_features", "appearance_dim", "attention", "heads", "proposal_levels",
+              "layers_color", "geo_features", "appearance_dim", "sh_degree", "attention", "heads", "proposal_levels",
               "proposal_log2_table", "proposal_max_res_1", "proposal_max_res_2", "proposal_hidden",
               "contract", "background")
 

@@ -54,6 +54,7 @@ class FieldConfig:
     layers_color: int = 2  # hidden layers of DANN-B
     geo_features: int = 15
     appearance_dim: int = 0  # per-image appearance embedding (0 = none)
+    sh_degree: int = 3  # spherical-harmonics degree of the view direction fed to DANN-B (0: colour independent of direction)
     attention: bool = False  # 8-head self-attention across a ray's samples after hidden layer 2
     heads: int = 8
     # sampling

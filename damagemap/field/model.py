@@ -39,7 +39,8 @@ class FieldModel(nn.Module):
                                    base_res=cfg.base_res, max_res=cfg.max_res, hidden=cfg.hidden, layers=cfg.layers,
                                    hidden_color=cfg.hidden_color, layers_color=cfg.layers_color,
                                    geo_features=cfg.geo_features, appearance_dim=cfg.appearance_dim,
-                                   num_images=max(1, num_images), attention=cfg.attention, heads=cfg.heads)
+                                   num_images=max(1, num_images), attention=cfg.attention, heads=cfg.heads,
+                                   sh_degree=cfg.sh_degree)
         if cfg.background not in ("learned", "black", "white"):
             raise ValueError(f"unknown background {cfg.background!r} (expected learned, black or white)")
         self.background_logit = nn.Parameter(torch.zeros(3), requires_grad=cfg.background == "learned")

@@ -2,7 +2,7 @@
 
 - :class:`ProposalDensity`: a small hash grid + one tiny hidden layer -> density, for proposal sampling.
 - :class:`RadianceField`: DANN-A (hash grid -> MLP -> density and a ``geo_features``-d feature) and
-  DANN-B (SH(view direction, 16) + geometry feature + appearance embedding -> MLP -> RGB in [0, 1]),
+  DANN-B (SH(view direction) up to ``sh_degree``, 16 values at degree 3, + geometry feature + appearance embedding -> MLP -> RGB in [0, 1]),
   with optional 8-head self-attention after DANN-A's and DANN-B's 2nd hidden layer across a ray's
   samples. Inputs are per ray: positions ``(R, S, 3)`` (contracted frame mapped to [0, 1]), unit
   directions ``(R, 3)``, image indices ``(R,)`` (``None`` at inference: the mean embedding is used).
@@ -79,8 +79,11 @@ class RadianceField(nn.Module):
     def __init__(self, *, levels: int, log2_table: int, base_res: int, max_res: int, features: int = 2,
                  hidden: int = 64, layers: int = 1, hidden_color: int = 64, layers_color: int = 3,
                  geo_features: int = 15, appearance_dim: int = 0, num_images: int = 1,
-                 attention: bool = False, heads: int = 8):
+                 attention: bool = False, heads: int = 8, sh_degree: int = 3):
         super().__init__()
+        if not 0 <= sh_degree <= 3:
+            raise ValueError(f"sh_degree must be 0..3, got {sh_degree}")
+        self.n_sh = (sh_degree + 1) ** 2
         self.grid = HashGrid(levels=levels, features=features, log2_table=log2_table, base_res=base_res,
                              max_res=max_res)
         att = 2 if attention else None
@@ -90,7 +93,7 @@ class RadianceField(nn.Module):
         self.appearance = nn.Embedding(num_images, appearance_dim) if appearance_dim > 0 else None
         if self.appearance is not None:
             nn.init.normal_(self.appearance.weight, std=0.01)
-        self.dann_b = RayMLP(16 + geo_features + appearance_dim, hidden_color, layers_color, 3,
+        self.dann_b = RayMLP(self.n_sh + geo_features + appearance_dim, hidden_color, layers_color, 3,
                              attention_after=att, heads=heads)
 
     def density(self, points01: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -102,7 +105,7 @@ class RadianceField(nn.Module):
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         density, geo = self.density(points01)
         r, s, _ = points01.shape
-        parts = [spherical_harmonics(dirs)[:, None, :].expand(r, s, 16), geo]
+        parts = [spherical_harmonics(dirs)[:, None, : self.n_sh].expand(r, s, self.n_sh), geo]
         if self.appearance is not None:
             if image_idx is None:
                 emb = self.appearance.weight.mean(dim=0).expand(r, -1)

@@ -25,7 +25,10 @@ from damagemap.field.config import FieldConfig, preset_config, resolve_auto
 
 # lr_final: with a wall-clock budget of a few hundred steps, decaying 100x (nerfacto's 1e-2 -> 1e-4)
 # froze the pier field as a far shell; 5x keeps it learning (measured, docs/benchmarks/field.md).
-AUTO_BASE = dict(iters=4000, max_time_s=540.0, rays_per_batch=2048, lr_final=2e-3)
+# rays_per_batch: 2048-ray steps see too few views each and the field memorises each view on
+# floaters in front of it (pier proxy, 300 steps: train PSNR 25 dB, held-out 17.5 dB, depth error
+# 13 %); 4096-ray steps: held-out 21.8 dB, 3.1 % median depth error.
+AUTO_BASE = dict(iters=4000, max_time_s=540.0, rays_per_batch=4096, lr_final=2e-3)
 
 
 class RayBatcher:
