@@ -225,3 +225,22 @@ def test_shipped_weights_on_crackforest_test_images(shared_dir):
     r = evaluate(probs, trues, sweep=(0.5,))
     assert r["overall"].f1_tol > 0.7, r["overall"]
     assert r["overall"].f1 > 0.45, r["overall"]
+
+
+def test_shipped_weights_ignore_toy_pier_edges_and_keep_crack_widths(tmp_path):
+    """An unseen toy pier (seed 100, never trained on) at 320x240: box edges and the ground contact
+    line in view, true crack = coverage >= 0.5. The first shipped weights scored F1@2px 0.54 here."""
+    import cv2
+
+    from damagemap.scene import read_probability_png
+    from damagemap.synth import make_scene
+
+    d = make_scene(tmp_path / "pier", kind="pier", seed=100, views=6, size=(320, 240), test_views=0)
+    imgs = sorted((d / "images").glob("*.png"))
+    trues = [read_probability_png(d / "masks" / p.name) >= 0.5 for p in imgs]
+    probs = segment_images(imgs)
+    s = evaluate(probs, trues, sweep=(0.5,))["overall"]
+    assert s.f1_tol > 0.8 and s.precision_tol > 0.75, s
+    band = [cv2.dilate(t.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0 for t in trues]
+    mass = sum(float(p[b].sum()) for p, b in zip(probs, band)) / sum(int(t.sum()) for t in trues)
+    assert 0.7 < mass < 1.4, mass  # probability mass near the cracks ~ their true pixel count (width)
