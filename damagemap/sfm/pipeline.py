@@ -28,7 +28,8 @@ from typing import Any, Literal
 import numpy as np
 
 from damagemap.errors import InputError
-from damagemap.sfm.poses import IMAGE_SUFFIXES, PoseSet, write_scene
+from damagemap.sfm.inputs import image_sizes, list_images, parse_intrinsics  # noqa: F401  (re-exported)
+from damagemap.sfm.poses import PoseSet, write_scene
 
 Progress = Callable[[str, int, int], None]  # (stage description, done, total)
 
@@ -110,34 +111,6 @@ class SfmResult:
                  else f"scene units (scale unknown{': ' + self.markers['reason'] if self.markers.get('reason') else ''})")
         return (f"registered {self.registered}/{self.total_images} images ({self.mapper} mapper), "
                 f"mean reprojection error {self.mean_reprojection_px:.3f} px, {self.num_points} points; {scale}")
-
-
-def list_images(folder: Path) -> list[str]:
-    """Sorted image names in ``folder`` (PNG, JPEG, TIFF, BMP), checked to be readable."""
-    from PIL import Image, UnidentifiedImageError
-
-    if not folder.is_dir():
-        raise InputError("image folder not found", folder)
-    names = sorted(p.name for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-    if len(names) < 2:
-        raise InputError(f"structure from motion needs at least 2 images, found {len(names)}", folder)
-    for name in names:
-        try:
-            with Image.open(folder / name) as img:
-                img.verify()
-        except (UnidentifiedImageError, OSError, SyntaxError) as err:
-            raise InputError(f"unreadable image ({err.__class__.__name__})", folder / name) from None
-    return names
-
-
-def image_sizes(folder: Path, names: list[str]) -> dict[tuple[int, int], list[str]]:
-    from PIL import Image
-
-    sizes: dict[tuple[int, int], list[str]] = {}
-    for name in names:
-        with Image.open(folder / name) as img:
-            sizes.setdefault(img.size, []).append(name)
-    return sizes
 
 
 def _poses_from_reconstruction(rec) -> PoseSet:
@@ -408,22 +381,3 @@ def _write(poses: PoseSet, out: Path, image_dir: Path) -> None:
             (stage / "images" / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(image_dir / name, stage / "images" / name)
         write_scene(poses, stage, image_dir=stage / "images")
-
-
-def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
-    """``"fx,fy,cx,cy"`` (pixels, pixel-corner origin) or the path of a transforms.json to take them from."""
-    path = Path(text)
-    if path.suffix == ".json" or path.is_dir():
-        from damagemap.scene import load_scene
-
-        cam = load_scene(path, require_images=False).cameras[0]
-        if cam.has_distortion:
-            raise InputError("its camera has distortion; --intrinsics takes a pinhole camera", path)
-        return (cam.fx, cam.fy, cam.cx, cam.cy)
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise InputError(f"--intrinsics {text!r}: expected 'fx,fy,cx,cy' or a transforms.json") from None
-    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
-        raise InputError(f"--intrinsics {text!r}: expected four finite numbers 'fx,fy,cx,cy' with fx, fy > 0")
-    return vals  # type: ignore[return-value]
