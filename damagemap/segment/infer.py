@@ -53,6 +53,8 @@ def as_rgb(image, *, name: str = "image") -> np.ndarray:
 
 
 def _pad_to(x: np.ndarray, h: int, w: int) -> np.ndarray:
+    if x.shape[0] == h and x.shape[1] == w:
+        return x
     return np.pad(x, ((0, h - x.shape[0]), (0, w - x.shape[1]), (0, 0)), mode="edge")
 
 
@@ -78,12 +80,15 @@ def _forward(model, windows: list[np.ndarray], *, tta: bool, device: str) -> lis
     """Probabilities (h, w) for equally sized (h, w, 3) windows, h, w multiples of the stride."""
     import torch
 
-    x = torch.from_numpy(np.stack(windows).transpose(0, 3, 1, 2).copy()).to(device)
-    x = x.contiguous(memory_format=torch.channels_last)  # ~25 % faster convs on CPU (oneDNN)
+    # (B, H, W, 3) memory viewed as (B, 3, H, W) is channels-last already (faster convs on CPU,
+    # oneDNN), so no copy is made here; one window needs no stacking either
+    nhwc = windows[0][None] if len(windows) == 1 else np.stack(windows)
+    x = torch.from_numpy(np.ascontiguousarray(nhwc)).permute(0, 3, 1, 2).to(device)
+    x = x.contiguous(memory_format=torch.channels_last)  # a no-op on CPU
     bias = float(getattr(model, "logit_bias", 0.0))  # calibrated decision threshold, as a logit
     with torch.inference_mode():
         if not tta:
-            p = torch.sigmoid(model(x) - bias)
+            p = torch.sigmoid_(model(x).sub_(bias))
         else:
             p = torch.zeros_like(x[:, :1])
             for k, f in DIHEDRAL:
