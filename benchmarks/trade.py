@@ -42,13 +42,12 @@ GRID = [  # what each axis of the trade costs and buys; the rest at the default
     {"stride": 1, "max_views": 12, "masks": "truth"},
     {"stride": 1, "max_views": 8, "masks": "truth"},
     {"stride": 1, "masks": "strnet"},
-    {"stride": 1, "masks": "strnet_tta"},
-    {"stride": 1, "masks": "classical"},
-    {"stride": 2, "masks": "strnet"},
+    {"stride": 1, "masks": "strnet_tta", "_seeds": 1},  # 8 network passes an image: first scene only (CPU time)
     {"stride": 2, "max_views": 12, "masks": "strnet"},
+    {"stride": 2, "masks": "strnet"},
     {"stride": 1, "max_views": 18, "masks": "strnet"},
     {"stride": 1, "max_views": 12, "masks": "strnet"},
-    {"stride": 1, "max_views": 12, "masks": "strnet_tta", "_seeds": 1},  # 8 passes an image: first scene only
+    {"stride": 1, "masks": "classical"},
 ]
 
 
@@ -184,7 +183,9 @@ def summarise(rows: list[dict]) -> list[dict]:
         def med(key):
             return float(np.median([r[key] for r in rs]))
 
-        out.append({"name": name, "setting": rs[0]["setting"], "label": label(rs[0]["setting"]), "scenes": len(rs),
+        short = label(rs[0]["setting"])
+        out.append({"name": name, "setting": rs[0]["setting"], "label": short if name == short else f"{name} ({short})",
+                    "scenes": len(rs),
                     "total_s": med("total_s"), "extract_s": med("wall_s"), "segment_s": med("segment_s"),
                     "cpu_s": med("cpu_total_s"), "rss_mb": med("maxrss_mb"), "points_m": med("n_points") / 1e6,
                     "iou": med("iou"), "found": sum(r["found"] for r in rs), "n_true": sum(r["n_true"] for r in rs),
@@ -217,23 +218,30 @@ def plot(summary: list[dict], path: Path) -> None:
     t = np.array([s["cpu_s"] for s in summary])
     panels = [("1 - 3D crack IoU", np.array([1 - s["iou"] for s in summary])),
               ("median |length error| %", np.array([s["len_err_pct"] for s in summary])),
-              ("median |mean-width error| mm", np.array([s["width_err_mm"] for s in summary]))]
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+              ("median |mean-width error| mm", np.array([s["width_err_mm"] for s in summary])),
+              ("false cracks per scene", np.array([s["false"] / s["scenes"] for s in summary]))]
+    fig, axes = plt.subplots(1, 4, figsize=(21, 5))
     colors = {"truth": "tab:green", "strnet": "tab:blue", "strnet_tta": "tab:purple", "classical": "tab:orange"}
     for ax, (title, err) in zip(axes, panels):
-        front = pareto(t, np.nan_to_num(err, nan=np.inf))
         for s, x, y in zip(summary, t, err):
             ax.scatter(x, y, c=colors.get(s["setting"].get("masks", "strnet"), "k"), s=30)
             ax.annotate(s["label"], (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
-        idx = np.flatnonzero(front)
-        idx = idx[np.argsort(t[idx])]
-        ax.plot(t[idx], err[idx], "k--", lw=1, label="Pareto front")
+        # one front for the oracle (true masks: extract's own trade), one for masks a user can make
+        oracle = np.array([s["setting"].get("masks") == "truth" for s in summary])
+        for group, style in ((oracle, "g--"), (~oracle, "b--")):
+            front = np.zeros(len(t), bool)
+            front[group] = pareto(t[group], np.nan_to_num(err[group], nan=np.inf))
+            idx = np.flatnonzero(front)
+            idx = idx[np.argsort(t[idx])]
+            ax.plot(t[idx], err[idx], style, lw=1)
         ax.set_xscale("log")
+        ax.set_yscale("symlog", linthresh=0.1 if "IoU" in title else 1.0)
         ax.set_xlabel("CPU s per scene (extract + segmentation of the views used)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].legend(handles=[plt.Line2D([], [], marker="o", ls="", color=c, label=f"masks {m}")
-                            for m, c in colors.items()] + [plt.Line2D([], [], ls="--", color="k", label="front")],
+                            for m, c in colors.items()] + [plt.Line2D([], [], ls="--", color="g", label="front, true masks"),
+                                                   plt.Line2D([], [], ls="--", color="b", label="front, made masks")],
                    fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -260,6 +268,7 @@ def main(argv=None) -> None:
     ap.add_argument("--size", type=int, nargs=2, default=(480, 360))
     ap.add_argument("--settings", default="grid", help="grid | presets | a JSON file with a list of settings")
     ap.add_argument("--budget", type=float, default=None, help="stop starting new settings after this many seconds")
+    ap.add_argument("--no-run", action="store_true", help="only tabulate the finished runs (WORK/rows.jsonl)")
     ap.add_argument("--tol-mm", type=float, default=2.0, help="IoU tolerance (default: one pixel of the scene)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_trade"))
     ap.add_argument("--json", type=Path, help="raw rows [default: WORK/trade_<settings>.json]")
@@ -281,7 +290,8 @@ def main(argv=None) -> None:
     done_path = args.work / "rows.jsonl"  # every finished run, so an interrupted benchmark resumes
     done = [json.loads(line) for line in done_path.read_text().splitlines()] if done_path.exists() else []
     for setting in settings:
-        setting = {"name": setting.get("name") or label(setting), **setting}
+        setting = {"name": setting.get("name") or label({k: v for k, v in setting.items() if k[0] != "_"}),
+                   **setting}
         n_seeds = setting.pop("_seeds", None)
         if args.budget is not None and time.perf_counter() - t_start > args.budget:
             skipped.append(setting["name"])
@@ -292,6 +302,9 @@ def main(argv=None) -> None:
             old = [r for r in done if all(r.get(k) == v for k, v in key.items())]
             if old:
                 rows.append({**old[-1], "name": setting["name"]})
+                continue
+            if args.no_run:
+                skipped.append(f"{setting['name']} seed {seed}")
                 continue
             scene = scene_for(args.work, args.kind, seed, scene_args)
             masks, seg = masks_for(args.work, scene, full["masks"], full["max_views"])
@@ -315,7 +328,7 @@ def main(argv=None) -> None:
     text = table(summary)
     print(text)
     if skipped:
-        print(f"skipped (budget): {', '.join(skipped)}")
+        print(f"not run (budget or --no-run): {', '.join(skipped)}")
     cmd = "nice -n 10 .venv/bin/python benchmarks/trade.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.png:
         plot(summary, args.png)
@@ -327,7 +340,7 @@ def main(argv=None) -> None:
               f"Scenes: {args.kind} x seeds {seeds}, {args.views} views at {args.size[0]}x{args.size[1]}, ~2 mm/px,"
               f" TRUE depth. Medians over the scenes (found and false: sums).", "", text, ""]
         if skipped:
-            md.append(f"Skipped for the budget: {', '.join(skipped)}.\n")
+            md.append(f"Not run (budget or --no-run): {', '.join(skipped)}.\n")
         args.md.write_text("\n".join(md))
 
 
