@@ -82,7 +82,8 @@ def toy_set(seeds: list[int], tmp: Path, *, size=(480, 360), kinds=("pier", "wal
     return images, trues
 
 
-def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classical: bool = True) -> None:
+def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classical: bool = True,
+          workers: int = 1) -> None:
     import torch
 
     from damagemap.segment import segment_images
@@ -101,6 +102,13 @@ def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classic
     print(f"| {label}1280x720 untiled | {threads} | {n / dt:.2f} images/s ({dt / n:.3f} s/image; {cpu / n:.3f} CPU-s/image, "
           f"i.e. <= {threads * n / cpu:.2f} images/s on {threads} idle cores) | {mem.peak:.0f} MiB | "
           f"{os.getloadavg()[0]:.1f} |", flush=True)
+    if threads == 1 and workers > 1:  # the same images, one per core
+        with PeakRSS() as mem:
+            t0, c0 = time.perf_counter(), time.process_time()
+            segment_images([hd] * (2 * n), weights=weights, tile=1280, workers=workers)
+            dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"| {label}1280x720 untiled, {workers} workers | 1 each | {2 * n / dt:.2f} images/s ({dt / (2 * n):.3f} s/image; "
+              f"{cpu / (2 * n):.3f} CPU-s/image) | {mem.peak:.0f} MiB | {os.getloadavg()[0]:.1f} |", flush=True)
     if tiled:
         with PeakRSS() as mem:
             t0, c0 = time.perf_counter(), time.process_time()
@@ -192,6 +200,8 @@ def main() -> None:
                     help="comma-separated weight files timed one after the other in this run (before/after)")
     ap.add_argument("--speed-threads", default=None, help="comma-separated thread counts for the speed rows")
     ap.add_argument("--ablation", action="store_true", help="only the CPU cost of each speed departure")
+    ap.add_argument("--workers", type=int, default=1, help="also time N images at once, one thread each")
+    ap.add_argument("--no-tiled", action="store_true", help="skip the tiled 2992x2000 speed rows")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     a = ap.parse_args()
@@ -231,7 +241,8 @@ def main() -> None:
         for i, w in enumerate(weights):
             for k, t in enumerate(threads):
                 label = f"{Path(w).name}: " if len(weights) > 1 else ""
-                speed(w, t, label=label, classical=i == len(weights) - 1 and k == len(threads) - 1)
+                speed(w, t, label=label, classical=i == len(weights) - 1 and k == len(threads) - 1,
+                      workers=a.workers, tiled=not a.no_tiled)
 
 
 if __name__ == "__main__":

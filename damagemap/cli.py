@@ -277,7 +277,8 @@ def segment_cmd(
     method: str = typer.Option("strnet", help="strnet or classical (multi-scale black-top-hat baseline)."),
     tta: bool = typer.Option(False, "--tta", help="Average the 8 flips/rotations (8x slower)."),
     batch: int = typer.Option(4, help="Tiles per forward pass."),
-    tile: int = typer.Option(512, help="Tile size in px (multiple of 8); larger images are tiled with overlap."),
+    tile: int = typer.Option(512, help="Tile size in px (multiple of 16); larger images are tiled with overlap."),
+    workers: int = typer.Option(1, help="Images segmented at once, one torch thread each (e.g. one per core)."),
     bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
 ) -> None:
@@ -292,7 +293,8 @@ def segment_cmd(
     with Progress(transient=True) as bar:
         task = bar.add_task(f"segment ({method})", total=n)
         written = segment_folder(input, out, bits=bits, weights=weights, method=method, tta=tta, batch=batch,
-                                 tile=tile, device=device, progress=lambda k: bar.update(task, advance=k))
+                                 tile=tile, device=device, workers=workers,
+                                 progress=lambda k: bar.update(task, advance=k))
     dt = time.perf_counter() - t0
     typer.echo(f"{len(written)} masks ({method}{', TTA' if tta else ''}) in {dt:.1f} s "
                f"({len(written) / max(dt, 1e-9):.2f} images/s) -> {written[0].parent}")

@@ -244,3 +244,20 @@ def test_shipped_weights_ignore_toy_pier_edges_and_keep_crack_widths(tmp_path):
     band = [cv2.dilate(t.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0 for t in trues]
     mass = sum(float(p[b].sum()) for p, b in zip(probs, band)) / sum(int(t.sum()) for t in trues)
     assert 0.7 < mass < 1.4, mass  # probability mass near the cracks ~ their true pixel count (width)
+
+
+def test_parallel_workers_give_the_same_maps_in_order(tmp_path):
+    imgs = [crack_image(64, 96, seed=i)[0] for i in range(4)]
+    one = segment_images(imgs)
+    two = segment_images(imgs, workers=2)
+    assert len(two) == 4 and torch.get_num_threads() == 1  # the module's setting is restored
+    for a, b in zip(one, two):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    d, _ = _folder(tmp_path, n=3)
+    from damagemap.segment import segment_folder
+
+    written = segment_folder(d, tmp_path / "m", workers=2)
+    assert [p.name for p in written] == ["v0.png", "v1.png", "v2.png"]
+    back = np.asarray(Image.open(tmp_path / "m" / "v2.png"), np.float32) / 255
+    ref = segment_images([d / "v2.png"])[0]
+    assert np.abs(back - ref).max() <= 1 / 255 + 1e-6

@@ -37,9 +37,14 @@ def _model(weights, device: str):
 
 def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: bool = False,
                    method: Method = "strnet", device: str = "cpu", batch: int = 4, tile: int = 512,
-                   overlap: int = 64, threads: int | None = None,
+                   overlap: int = 64, threads: int | None = None, workers: int = 1,
                    progress: Callable[[int], None] | None = None) -> list[np.ndarray]:
-    """Crack probability maps for ``images``; ``progress(1)`` is called after each image."""
+    """Crack probability maps for ``images``; ``progress(1)`` is called after each image.
+
+    ``workers`` > 1 runs that many images at once, each on one torch thread (throughput on a
+    multi-core CPU: one image per core avoids the intra-op threads' synchronisation); the result
+    is the same list in the same order.
+    """
     from damagemap.segment.infer import as_rgb, predict_strnet
 
     if method not in ("strnet", "classical"):
@@ -49,18 +54,41 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
 
         torch.set_num_threads(int(threads))
     model = _model(weights, device) if method == "strnet" else None
-    out = []
-    for i, image in enumerate(images):
+
+    def one(item):
+        i, image = item
         rgb = as_rgb(image, name=str(image) if isinstance(image, (str, Path)) else f"image {i}")
         if method == "strnet":
-            out.append(predict_strnet(model, rgb, tile=tile, overlap=overlap, batch=batch, tta=tta, device=device))
-        else:
-            from damagemap.segment.classical import classical_probability
+            return predict_strnet(model, rgb, tile=tile, overlap=overlap, batch=batch, tta=tta, device=device)
+        from damagemap.segment.classical import classical_probability
 
-            out.append(classical_probability(rgb))
+        return classical_probability(rgb)
+
+    out = []
+    for prob in map_images(one, list(enumerate(images)), workers=workers):
+        out.append(prob)
         if progress:
             progress(1)
     return out
+
+
+def map_images(fn, items: list, *, workers: int = 1):
+    """Yield ``fn(item)`` in order; with ``workers`` > 1 from a thread pool, torch limited to one
+    intra-op thread meanwhile (torch ops release the GIL, so the images really run in parallel)."""
+    if workers <= 1 or len(items) <= 1:
+        yield from map(fn, items)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=int(workers)) as pool:
+            yield from pool.map(fn, items)
+    finally:
+        torch.set_num_threads(before)
 
 
 def list_images(folder: str | Path) -> list[tuple[str, Path]]:
@@ -91,10 +119,12 @@ def segment_folder(input: str | Path, out: str | Path | None = None, *, bits: in
 
     items = list_images(input)
     out = Path(out) if out is not None else Path(input) / "masks"
+    workers = int(options.pop("workers", 1))
     written = []
     with staged_dir(out) as stage:
-        for stem, path in items:
-            prob = segment_images([path], progress=None, **options)[0]
+        probs = map_images(lambda item: segment_images([item[1]], progress=None, **options)[0], items,
+                           workers=workers)
+        for (stem, _), prob in zip(items, probs):
             write_probability_png(stage / f"{stem}.png", prob, bits=bits)
             written.append(out / f"{stem}.png")
             if progress:
