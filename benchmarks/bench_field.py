@@ -172,14 +172,16 @@ def extract_cmd(args) -> None:
     from damagemap.extract import ExtractParams, extract
 
     params = ExtractParams(max_views=args.max_views, field_depth_scale=args.depth_scale,
-                           min_accumulation=args.min_accumulation, stride=args.stride)
+                           min_accumulation=args.min_accumulation, stride=args.stride, depth_tol_rel=args.depth_tol_rel)
     w0, c0 = time.perf_counter(), time.process_time()
-    res = extract(args.scene, args.out, masks_dir=Path(args.scene) / "masks", run_dir=None if args.truth else args.run,
-                  params=params)
+    use_run = not args.truth and args.depth is None
+    res = extract(args.scene, args.out, masks_dir=Path(args.scene) / "masks", run_dir=args.run if use_run else None,
+                  depth_dir=args.depth, params=params)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     ev = evaluate_files(Path(args.out) / "cracks.json", Path(args.scene) / "gt.json")
-    print(f"scene {args.scene}; depth {'TRUE maps' if args.truth else 'field ' + str(args.run)}; true masks; "
-          f"max_views {args.max_views}, depth scale {args.depth_scale}, min accumulation {args.min_accumulation}; {_load()}")
+    source = "TRUE maps" if args.truth else (f"maps in {args.depth}" if args.depth else f"field {args.run}")
+    print(f"scene {args.scene}; depth {source}; true masks; max_views {args.max_views}, depth scale {args.depth_scale}, "
+          f"min accumulation {args.min_accumulation}, depth_tol_rel {args.depth_tol_rel}; {_load()}")
     print(format_table(ev))
     print(f"found {ev.found}/{len(ev.matches)}, false {len(ev.false_ids)}, median |length err| "
           f"{ev.median_abs_length_error_rel() * 100:.2f} %, median |mean-width err| {ev.median_abs_mean_width_error_m() * 1e3:.3f} mm; "
@@ -221,6 +223,8 @@ def main() -> None:
     e.add_argument("--depth-scale", type=float, default=1.0)
     e.add_argument("--min-accumulation", type=float, default=0.5)
     e.add_argument("--stride", type=int, default=1)
+    e.add_argument("--depth", default=None, help="a folder of z-depth maps (e.g. the field's, saved by `render --depth`)")
+    e.add_argument("--depth-tol-rel", type=float, default=0.01, help="voting visibility tolerance (fraction of depth)")
     args = ap.parse_args()
     {"throughput": throughput, "train": train_cmd, "consistency": consistency, "extract": extract_cmd}[args.cmd](args)
 

@@ -137,7 +137,7 @@ def preset_config(name: str) -> FieldConfig:
 #: ``auto``'s finest grid resolution cap: in the few hundred steps a CPU budget gives, finer grids
 #: (and larger tables) let the field memorise each view on floaters in front of it instead of
 #: finding the surface (pier proxy, 300 steps: max_res 2048 -> 20 %, 512 -> 18 %, 256 -> 15 % median
-#: depth error; docs/benchmarks/field.md).
+#: expected-depth error; docs/benchmarks/field.md, "Levers").
 AUTO_MAX_RES = 512
 AUTO_NEAR_FRACTION = 0.8
 
