@@ -62,6 +62,7 @@ def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, cli_scene) -> None:
     assert "registered 12/12 images" in run.stdout and "metric scale from 5 marker(s)" in run.stdout, summary
     data = json.loads((out / "transforms.json").read_text())
     assert data["units"] == "m" and data["scale_source"] == "markers" and data["sfm"]["registered"] == 12
+    assert 0.0 <= data["sfm"]["mapper_agreement_deg"] < 0.5  # global and incremental models agree
     est, true = load_scene(out), load_scene(tiny_pier)
     assert [f.name for f in est.frames] == [f.name for f in true.frames]
     assert all(f.image_path.parent == out / "images" for f in est.frames)

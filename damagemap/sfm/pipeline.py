@@ -254,17 +254,49 @@ def _map(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions,
     either mapper alone occasionally returns a poorer model on a tiny scene.
     """
     order = {"auto": ["global", "incremental"], "global": ["global"], "incremental": ["incremental"]}[opts.mapper]
-    best, used, best_key = None, opts.mapper, None
+    best, used, best_key, models = None, opts.mapper, None, {}
     for kind in order:
         run = _global if kind == "global" else _incremental
         rec = _best(run(pycolmap, db, folder, work, n, opts, progress))
         if rec is None or rec.num_reg_images() < 2:
             continue
         _refine(pycolmap, rec, opts)
+        models[kind] = rec
         key = (rec.num_reg_images(), -rec.compute_mean_reprojection_error())
         if best_key is None or key > best_key:
             best, used, best_key = rec, kind, key
-    return best, used
+    agreement = None
+    if len(models) == 2:
+        agreement = mapper_agreement_deg(models["global"], models["incremental"])
+        if agreement is not None and agreement > MAX_MAPPER_DISAGREEMENT_DEG:
+            import warnings
+
+            warnings.warn(f"the global and incremental models disagree by {agreement:.2f} deg (median over the "
+                          f"images both registered); keeping the {used} model: check its poses", stacklevel=3)
+    return best, used, agreement
+
+
+#: Above this median rotation difference between the two mappers' models, ``sfm`` warns. Measured
+#: on 35-view toy piers: healthy models agree within 0.05-0.12 deg; the one-pass GLOMAP models
+#: that had collapsed (docs/benchmarks/sfm.md) differed from the incremental one by 1.4 and 60 deg.
+MAX_MAPPER_DISAGREEMENT_DEG = 1.0
+
+
+def mapper_agreement_deg(rec_a, rec_b) -> float | None:
+    """Median rotation difference (deg) of two models over the images both registered, after a
+    similarity alignment of their camera centres; None when they share fewer than 3 images."""
+    from damagemap.sfm.accuracy import pose_errors
+
+    a, b = _poses_from_reconstruction(rec_a), _poses_from_reconstruction(rec_b)
+    pose_a = {name: cam.world_from_camera for name, cam in zip(a.names, a.cameras)}
+    common = [(pose_a[name], cam.world_from_camera) for name, cam in zip(b.names, b.cameras) if name in pose_a]
+    if len(common) < 3:
+        return None
+    try:
+        errors = pose_errors(np.array([c[1] for c in common]), np.array([c[0] for c in common]))
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    return float(np.median(errors["rotation_deg"])) if np.isfinite(errors["scale"]) else None
 
 
 def _refine(pycolmap, rec, opts: SfmOptions) -> None:
@@ -326,7 +358,7 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
         db = work / "database.db"
         _extract(pycolmap, db, folder, names, options, len(sizes) > 1, progress)
         _match(pycolmap, db, len(names), options, progress)
-        rec, mapper = _map(pycolmap, db, folder, work, len(names), options, progress)
+        rec, mapper, agreement = _map(pycolmap, db, folder, work, len(names), options, progress)
         if rec is None or rec.num_reg_images() < 2:
             raise InputError("no two images could be matched into a model (the images share too few "
                              "features: too little overlap or texture)", folder)
@@ -364,7 +396,7 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
             result.markers = {**report, "reason": "no --marker-size given"}
         result.poses = replace(result.poses, meta={**result.poses.meta, "sfm": {
             "registered": n_reg, "total": len(names), "mean_reprojection_px": float(mean_err),
-            "points": int(n_pts), "mapper": mapper, "estimated_camera": estimated,
+            "points": int(n_pts), "mapper": mapper, "mapper_agreement_deg": agreement, "estimated_camera": estimated,
             "undistorted": image_dir != folder}})
         progress("writing", 0, 1)
         _write(result.poses, out, image_dir)
