@@ -169,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         base.mkdir(parents=True, exist_ok=True)
         for seed in args.seed:
             r = run_one(args.kind, seed, args.views, size, args.threads, base)
-            print(f"# {args.kind} seed {seed}: {r['sfm']['summary']}", flush=True)
+            print(f"# {args.kind} seed {seed}: {r['sfm']['summary']}; extract on the recovered poses "
+                  f"{r['extract_wall_s']:.1f} s wall, {r['extract_cpu_s']:.1f} s CPU", flush=True)
             rows.append(r)
     print(f"# {args.kind}, {args.views} views {args.size}, sfm from images alone (--marker-size only), "
           f"{args.threads} threads; true masks + true z-depth; load average {os.getloadavg()[0]:.1f}")
