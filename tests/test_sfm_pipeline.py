@@ -154,3 +154,22 @@ def test_sfm_bad_input(tmp_path: Path) -> None:
             from damagemap.sfm.poses import PoseSet
 
             apply_marker_scale(PoseSet([], []), noise, size_m=-1.0)
+
+
+def test_sfm_mixed_sizes_one_camera_per_size(tiny_pier: Path, tmp_path: Path) -> None:
+    """Alternate photos downsized to 280x210: one camera per size (COLMAP's AUTO mode gave each
+    of the 12 photos its own camera, 1.0 deg median rotation error), focal within 3 % of truth."""
+    from PIL import Image
+
+    from damagemap.sfm.pipeline import sfm
+
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    for k, path in enumerate(sorted((tiny_pier / "images").glob("*.png"))):
+        img = Image.open(path)
+        (img.resize((280, 210), Image.LANCZOS) if k % 2 else img).save(folder / path.name)
+    res = sfm(folder, tmp_path / "out")
+    assert res.registered == 12
+    focal = {c.width: c.fx for c in res.poses.cameras}
+    assert len({(c.width, c.fx) for c in res.poses.cameras}) == 2 and set(focal) == {320, 280}
+    assert abs(focal[320] / 333.0 - 1) < 0.03 and abs(focal[280] / (333.0 * 280 / 320) - 1) < 0.03

@@ -149,11 +149,20 @@ def _extract(pycolmap, db: Path, folder: Path, names: list[str], opts: SfmOption
     progress("features", 0, len(names))
     # Images first, in name order: the threaded extractor otherwise numbers them in the order its
     # threads finish, and a different numbering changed the model (1 run in ~8 lost an image).
+    # One camera per image size: COLMAP's AUTO mode compares each image only with the previous one,
+    # so alternating sizes gave every image its own camera (12 focal lengths for 12 photos, 1 deg).
     pycolmap.Database.open(db).close()
-    pycolmap.import_images(db, folder, camera_mode=mode, image_names=names, options=reader)
+    groups = [names] if not mixed else [g for g in _size_groups(folder, names)]
+    for group in groups:
+        pycolmap.import_images(db, folder, camera_mode=pycolmap.CameraMode.SINGLE, image_names=group, options=reader)
     pycolmap.extract_features(db, folder, image_names=names, camera_mode=mode, reader_options=reader,
                               extraction_options=extraction, device=pycolmap.Device.cpu)
     progress("features", len(names), len(names))
+
+
+def _size_groups(folder: Path, names: list[str]) -> list[list[str]]:
+    """``names`` grouped by image size, each group in name order, groups by their first name."""
+    return sorted((sorted(g) for g in image_sizes(folder, names).values()), key=lambda g: g[0])
 
 
 def _match(pycolmap, db: Path, n: int, opts: SfmOptions, progress: Progress) -> None:
