@@ -72,20 +72,21 @@ def child_segment(scene: str, method: str, out: str, max_views: str = "all") -> 
 
     from damagemap.extract import select_frames
 
+    import hashlib
+
+    from damagemap.segment import DEFAULT_WEIGHTS
+
     frames = select_frames(load_scene(scene), None if max_views == "all" else int(max_views)).frames
     tta = method == "strnet_tta"
     kind = "classical" if method == "classical" else "strnet"
+    # hash the weights before the model is loaded (the first call loads them; the file may change later)
+    weights = hashlib.sha1(Path(DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12] if kind == "strnet" else None
     t0, c0 = time.perf_counter(), time.process_time()
     with staged_dir(out) as stage:
         for f in frames:
             prob = segment_images([f.image_path], method=kind, tta=tta, threads=1)[0]
             write_probability_png(stage / f"{f.name}.png", prob)
     n = max(len(frames), 1)
-    import hashlib
-
-    from damagemap.segment import DEFAULT_WEIGHTS
-
-    weights = hashlib.sha1(Path(DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12] if kind == "strnet" else None
     return {"per_image_wall_s": (time.perf_counter() - t0) / n, "per_image_cpu_s": (time.process_time() - c0) / n,
             "images": len(frames), "weights_sha1": weights}
 
