@@ -79,8 +79,8 @@ def main(argv=None) -> None:
     run("stream", f"200 views, cap {args.cap_mb:g} MB", {"stride": 1, "masks": "truth",
                                                           "_params": {"max_memory_mb": args.cap_mb}})
     (args.work / "scaling.json").write_text(json.dumps(runs, indent=1))
-    lines = ["| series | run | views | points M | wall s | CPU s | peak RSS MB | RSS above imports MB | dense CPU-side s"
-             " | voting s | measure s |", "|" + "---|" * 11]
+    lines = ["| series | run | views | points M | wall s | CPU s | peak RSS MB | RSS above imports MB | dense wall s"
+             " | voting wall s | measure wall s |", "|" + "---|" * 11]
     for r in runs:
         t = r["timings_s"]
         lines.append(f"| {r['series']} | {r['label']} | {r['n_images']} | {r['n_points'] / 1e6:.2f} | {r['wall_s']:.1f} | "

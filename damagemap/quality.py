@@ -25,14 +25,14 @@ DEPTH_SOURCES = ("truth", "field")
 KEYS = ("stride", "voxel_mm", "max_views", "masks", "depth")
 
 #: The named presets (chosen on the measured front, docs/benchmarks/trade.md). Measured on unseen
-#: toy piers (35 views 480x360, 2 mm/px, seeds 40-42, shipped STRNet, true depth), CPU s per scene:
-#: draft 14-16 CPU s, 3D IoU 0.67, 6-11 false cracks, |L err| 1.9 %, |w err| 4.8 mm;
-#: standard 47-53 CPU s, IoU 0.64, 4-5 false, 1.7 %, 4.5 mm; survey (8-fold TTA) ~120-175 CPU s,
-#: fewer false cracks on 2 of 3 scenes measured. Width errors are STRNet's (+4-5 mm wider than
-#: the truth); with true masks the same extract settings give 0.04-0.06 mm.
+#: toy piers (35 views 480x360, 2 mm/px, seeds 40-42, true depth) with the STRNet weights shipped
+#: at 15:19 UTC 2026-12-13, CPU s per scene (extract + segmentation): draft 8.3 CPU s, 3D IoU
+#: 0.98, no false crack, |length err| 3.5 %, |mean-width err| 0.77 mm; standard 33.5 CPU s, IoU
+#: 0.99, no false crack, 3.0 %, 0.59 mm; survey (8-fold TTA): see trade.md (gain not established).
+#: With true masks the same extract settings give 1.5 % / 0.06 mm (draft) and 0.95 % / 0.036 mm.
 PRESETS: dict[str, dict[str, Any]] = {
-    "draft": {"stride": 2, "max_views": 12, "masks": "strnet"},  # a third of standard's CPU time
-    "standard": {"stride": 1, "max_views": None, "masks": "strnet"},  # every view: half draft's false cracks
+    "draft": {"stride": 2, "max_views": 12, "masks": "strnet"},  # a quarter of standard's CPU time
+    "standard": {"stride": 1, "max_views": None, "masks": "strnet"},  # the default before presets
     "survey": {"stride": 1, "max_views": None, "masks": "strnet_tta"},  # for a GPU: TTA is 8 passes an image
 }
 
