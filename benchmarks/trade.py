@@ -253,6 +253,8 @@ def settings_from(arg: str) -> list[dict]:
 
     if arg == "grid":
         return [dict(s) for s in GRID]
+    if arg == "strnet":  # the STRNet rows of the grid (to re-measure them when the weights change)
+        return [dict(s) for s in GRID if s.get("masks", "").startswith("strnet")]
     if arg == "presets":
         return [{"name": k, **v} for k, v in PRESETS.items()]
     return json.loads(Path(arg).read_text())
@@ -267,7 +269,7 @@ def main(argv=None) -> None:
     ap.add_argument("--kind", default="pier")
     ap.add_argument("--views", type=int, default=35)
     ap.add_argument("--size", type=int, nargs=2, default=(480, 360))
-    ap.add_argument("--settings", default="grid", help="grid | presets | a JSON file with a list of settings")
+    ap.add_argument("--settings", default="grid", help="grid | strnet (its STRNet rows) | presets | a JSON file with a list of settings")
     ap.add_argument("--budget", type=float, default=None, help="stop starting new settings after this many seconds")
     ap.add_argument("--no-run", action="store_true", help="only tabulate the finished runs (WORK/rows.jsonl)")
     ap.add_argument("--tol-mm", type=float, default=2.0, help="IoU tolerance (default: one pixel of the scene)")
