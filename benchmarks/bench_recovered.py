@@ -4,7 +4,8 @@
 
 Per scene: ``make_scene(markers=True)`` -> ``damagemap sfm IMAGES --out REC --marker-size M``
 (the CLI, images alone: no intrinsics) -> the recovered poses against the true ones (as
-``bench_sfm.py``) -> ``extract`` on the recovered scene with the scene's TRUE masks and TRUE
+``bench_sfm.py``) -> ``extract`` on the recovered scene with the scene's TRUE masks (or, with ``--masks strnet``,
+STRNet's masks of the recovered scene's own images) and TRUE
 z-depth maps (re-indexed by image name, and undistorted with the estimated camera when sfm
 undistorted the images, so they stay aligned with the images of the recovered scene) -> the
 measured crack polylines mapped into the true frame by the similarity that aligns the recovered
@@ -90,7 +91,16 @@ def aligned_cracks(cracks_json: Path, scale: float, rot: np.ndarray, trans: np.n
     return cracks
 
 
-def run_one(kind: str, seed: int, views: int, size: tuple[int, int], threads: int, base: Path) -> dict:
+def strnet_masks(scene_dir: Path, dst: Path) -> Path:
+    """STRNet (shipped weights) probability PNGs for the images of ``scene_dir``, in ``dst``."""
+    from damagemap.segment import segment_folder
+
+    segment_folder(scene_dir, dst, bits=16, workers=2)
+    return dst
+
+
+def run_one(kind: str, seed: int, views: int, size: tuple[int, int], threads: int, base: Path,
+            masks_from: str = "truth") -> dict:
     from bench_sfm import evaluate as pose_eval
 
     from damagemap.evaluate import evaluate_cracks, evaluate_files
@@ -107,6 +117,10 @@ def run_one(kind: str, seed: int, views: int, size: tuple[int, int], threads: in
                             threads=threads)
     poses = pose_eval(rec, truth)
     masks, depth = true_inputs_for(rec, truth, base / f"{rec.name}_inputs")
+    true_masks = None  # the scene's own masks/ for the true-pose baseline
+    if masks_from == "strnet":  # the recovered scene's (undistorted) images, segmented like a user's photos
+        masks = strnet_masks(rec, base / f"{rec.name}_strnet")
+        true_masks = strnet_masks(truth, base / f"{truth.name}_strnet")
     c0, t0 = time.process_time(), time.perf_counter()
     extract(rec, base / f"{rec.name}_out", masks_dir=masks, depth_dir=depth)
     ext_wall, ext_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -119,7 +133,7 @@ def run_one(kind: str, seed: int, views: int, size: tuple[int, int], threads: in
                                          np.array([true_by[f.name] for f in common]))
     ev_rec = evaluate_cracks(aligned_cracks(base / f"{rec.name}_out" / "cracks.json", scale, rot, trans),
                              gt["cracks"])
-    extract(truth, base / f"{truth.name}_out")  # baseline: true poses, same true masks and depth
+    extract(truth, base / f"{truth.name}_out", masks_dir=true_masks)  # baseline: true poses, same kind of masks
     ev_true = evaluate_files(base / f"{truth.name}_out" / "cracks.json", truth / "gt.json")
     return {"kind": kind, "seed": seed, "sfm": sfm_stats, "poses": poses, "ev_rec": ev_rec, "ev_true": ev_true,
             "extract_wall_s": ext_wall, "extract_cpu_s": ext_cpu, "align_scale": scale}
@@ -159,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", default="480x360")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--keep", type=Path, default=None, help="keep scenes under this folder")
+    ap.add_argument("--masks", default="truth", choices=["truth", "strnet"],
+                    help="true masks, or STRNet's on each scene's own images (photos -> sfm -> segment -> extract)")
     args = ap.parse_args(argv)
     size = tuple(int(v) for v in args.size.split("x"))
     import PIL.Image  # noqa: F401  (before pycolmap, DESIGN.md)
@@ -168,12 +184,12 @@ def main(argv: list[str] | None = None) -> int:
         base = args.keep or Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
         for seed in args.seed:
-            r = run_one(args.kind, seed, args.views, size, args.threads, base)
+            r = run_one(args.kind, seed, args.views, size, args.threads, base, masks_from=args.masks)
             print(f"# {args.kind} seed {seed}: {r['sfm']['summary']}; extract on the recovered poses "
                   f"{r['extract_wall_s']:.1f} s wall, {r['extract_cpu_s']:.1f} s CPU", flush=True)
             rows.append(r)
     print(f"# {args.kind}, {args.views} views {args.size}, sfm from images alone (--marker-size only), "
-          f"{args.threads} threads; true masks + true z-depth; load average {os.getloadavg()[0]:.1f}")
+          f"{args.threads} threads; {args.masks} masks + true z-depth; load average {os.getloadavg()[0]:.1f}")
     print(_tables(rows))
     return 0
 
