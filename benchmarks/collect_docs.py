@@ -1,13 +1,16 @@
 """Rebuild docs/benchmarks.md: the headline table (docs/benchmarks/_summary.md) followed by every
-stage's benchmark page (docs/benchmarks/<stage>.md), headings demoted one level.
+stage's benchmark page (docs/benchmarks/<stage>.md), headings demoted one level and relative
+image links re-pointed into docs/benchmarks/.
 
     .venv/bin/python benchmarks/collect_docs.py
 """
 
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "docs"
-ORDER = ["extract", "measure", "fusion", "synth", "segment", "field", "sfm", "mesh"]
+ORDER = ["extract", "measure", "fusion", "synth", "segment", "field", "sfm", "mesh", "trade", "scaling"]
+IMAGE = re.compile(r"(!\[[^\]]*\]\()(?!https?:|/)([^)]+\))")  # a relative image link of a page
 
 
 def main() -> None:
@@ -16,7 +19,7 @@ def main() -> None:
     pages.sort(key=lambda p: ORDER.index(p.stem) if p.stem in ORDER else len(ORDER))
     for page in pages:
         lines = page.read_text().rstrip().splitlines()
-        body = ["#" + ln if ln.startswith("#") else ln for ln in lines]
+        body = ["#" + ln if ln.startswith("#") else IMAGE.sub(r"\1benchmarks/\2", ln) for ln in lines]
         if not body or not body[0].startswith("##"):
             body.insert(0, f"## {page.stem}")
         parts.append(f"\n<!-- from docs/benchmarks/{page.name} -->\n" + "\n".join(body) + "\n")
