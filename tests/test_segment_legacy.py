@@ -1,0 +1,131 @@
+"""The first session's STRNet (:mod:`damagemap.segment.legacy`, weight format ``damagemap-strnet/1``)
+must keep producing the same logits while its building blocks are shared with the current network.
+
+``tests/data/strnet_v1_reference.pt`` holds an input and the logits the network gave for it before
+the blocks were shared (legacy.py at commit 68da02c, torch 2.13.0, AVX512, 1 thread), with weights
+filled by :func:`deterministic_state` (a function of each tensor's name and shape only, so it does
+not depend on the order in which the modules create their parameters). Regenerate it only on
+purpose: ``python tests/test_segment_legacy.py``.
+
+On the machine kind and torch that made the file the logits must be equal bit for bit; elsewhere
+(another CPU's kernels round differently) within 1e-5.
+"""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+
+import pytest
+import torch
+
+REFERENCE = Path(__file__).resolve().parent / "data" / "strnet_v1_reference.pt"
+
+
+def deterministic_state(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """Every floating tensor of ``model.state_dict()`` filled from a generator seeded by its name,
+    scaled so that activations stay O(1), and rounded to fp16 (so a /1 weight file holds it exactly)."""
+    out = {}
+    for name, v in model.state_dict().items():
+        if not v.is_floating_point():
+            out[name] = v.clone()
+            continue
+        g = torch.Generator().manual_seed(zlib.crc32(name.encode()))
+        n = torch.randn(v.shape, generator=g)
+        leaf = name.rsplit(".", 1)[-1]
+        if leaf == "running_var":
+            x = 0.5 + torch.rand(v.shape, generator=g)
+        elif v.ndim == 0 or (v.ndim == 1 and leaf == "weight"):   # Swish beta, BatchNorm scale
+            x = 1.0 + 0.1 * n
+        elif v.ndim == 1:                                         # biases, running means
+            x = 0.1 * n
+        else:                                                     # conv weights: 1/sqrt(fan-in)
+            x = n / (v[0].numel() ** 0.5)
+        out[name] = x.half().float()
+    return out
+
+
+def reference_input() -> torch.Tensor:
+    return torch.rand(2, 3, 48, 64, generator=torch.Generator().manual_seed(1))
+
+
+def logits(model: torch.nn.Module, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Eval-mode logits (no grad) and train-mode logits (batch statistics) of ``x``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.no_grad():
+            ev = model.eval()(x)
+            tr = model.train()(x)
+        model.eval()
+    finally:
+        torch.set_num_threads(threads)
+    return {"eval": ev, "train": tr}
+
+
+def _legacy_net():
+    from damagemap.segment.legacy import STRNetV1
+
+    net = STRNetV1()
+    net.load_state_dict(deterministic_state(net), strict=True)
+    return net
+
+
+def _assert_same(got: torch.Tensor, want: torch.Tensor, ref: dict) -> None:
+    same_machine = ref["torch"] == torch.__version__ and ref["cpu"] == torch.backends.cpu.get_cpu_capability()
+    assert got.shape == want.shape
+    if same_machine:
+        assert torch.equal(got, want), f"max |diff| {(got - want).abs().max().item():.3g}"
+    else:
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict:
+    return torch.load(REFERENCE, weights_only=True)
+
+
+def test_legacy_net_reproduces_the_reference_logits(reference):
+    got = logits(_legacy_net(), reference["input"])
+    assert reference["eval"].abs().max() > 0.1 and reference["eval"].std() > 0.01   # a real signal
+    _assert_same(got["eval"], reference["eval"], reference)
+    _assert_same(got["train"], reference["train"], reference)
+
+
+def test_format_1_weight_file_loads_to_the_same_logits(tmp_path, reference):
+    from damagemap.segment.legacy import STRNetV1
+    from damagemap.segment.weights import LEGACY_FORMAT, load_model
+
+    net = _legacy_net()
+    sd = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
+    torch.save({"format": LEGACY_FORMAT, "state_dict": sd, "meta": {"logit_bias": 0.25}}, tmp_path / "v1.pt")
+    loaded = load_model(tmp_path / "v1.pt")
+    assert isinstance(loaded, STRNetV1) and loaded.logit_bias == 0.25
+    _assert_same(logits(loaded, reference["input"])["eval"], reference["eval"], reference)
+
+
+def test_legacy_keeps_its_own_hard_activations():
+    """The first network's H-swish / H-sigmoid are ``x * relu6(x + 3) / 6`` and ``relu6(x + 3) / 6``
+    written out (the current network uses the fused kernels); the shared blocks take them as arguments."""
+    from damagemap.segment import legacy
+
+    x = torch.linspace(-5, 5, 1001)
+    assert torch.equal(legacy.HSwish()(x), x * torch.nn.functional.relu6(x + 3.0) / 6.0)
+    assert torch.equal(legacy.HSigmoid()(x), torch.nn.functional.relu6(x + 3.0) / 6.0)
+    net = legacy.STRNetV1()
+    kinds = {f"{type(m).__name__}@{type(m).__module__}" for m in net.modules()
+             if type(m).__name__ in ("HSwish", "HSigmoid")}
+    assert kinds == {"HSwish@damagemap.segment.legacy", "HSigmoid@damagemap.segment.legacy"}
+
+
+def _write_reference() -> None:
+    x = reference_input()
+    out = logits(_legacy_net(), x)
+    REFERENCE.parent.mkdir(exist_ok=True)
+    torch.save({"input": x, **out, "torch": str(torch.__version__), "cpu": torch.backends.cpu.get_cpu_capability()},
+               REFERENCE)
+    print(f"wrote {REFERENCE}: eval logits {tuple(out['eval'].shape)}, |max| {out['eval'].abs().max():.3f}")
+
+
+if __name__ == "__main__":
+    _write_reference()
