@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "strnet_v1_reference.pt"
 
@@ -104,18 +106,27 @@ def test_format_1_weight_file_loads_to_the_same_logits(tmp_path, reference):
     _assert_same(logits(loaded, reference["input"])["eval"], reference["eval"], reference)
 
 
-def test_legacy_keeps_its_own_hard_activations():
-    """The first network's H-swish / H-sigmoid are ``x * relu6(x + 3) / 6`` and ``relu6(x + 3) / 6``
-    written out (the current network uses the fused kernels); the shared blocks take them as arguments."""
-    from damagemap.segment import legacy
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1e4, 1e4, width=32, allow_subnormal=True), min_size=1, max_size=300))
+def test_fused_hard_activations_equal_the_first_sessions_formulas(values):
+    """The first network wrote H-swish and H-sigmoid out as ``x * relu6(x + 3) / 6`` and
+    ``relu6(x + 3) / 6``; it now uses the blocks' fused kernels, which must give the same floats."""
+    from damagemap.segment.blocks import HSigmoid, HSwish
 
-    x = torch.linspace(-5, 5, 1001)
-    assert torch.equal(legacy.HSwish()(x), x * torch.nn.functional.relu6(x + 3.0) / 6.0)
-    assert torch.equal(legacy.HSigmoid()(x), torch.nn.functional.relu6(x + 3.0) / 6.0)
+    relu6 = torch.nn.functional.relu6
+    x = torch.tensor(values + [-3.0, 3.0, 0.0, -0.0, 1.0 / 3.0], dtype=torch.float32).repeat(40)  # > one SIMD width
+    assert torch.equal(HSigmoid()(x), relu6(x + 3.0) / 6.0)
+    with torch.no_grad():                                  # the in-place path used at inference
+        assert torch.equal(HSwish()(x.clone()), x * relu6(x + 3.0) / 6.0)
+    assert torch.equal(HSwish()(x), x * relu6(x + 3.0) / 6.0)
+
+
+def test_legacy_builds_from_the_shared_blocks():
+    from damagemap.segment import blocks, legacy
+
     net = legacy.STRNetV1()
-    kinds = {f"{type(m).__name__}@{type(m).__module__}" for m in net.modules()
-             if type(m).__name__ in ("HSwish", "HSigmoid")}
-    assert kinds == {"HSwish@damagemap.segment.legacy", "HSigmoid@damagemap.segment.legacy"}
+    assert all(type(m) is blocks.STRModule for m in net.encoder)
+    assert type(net.att1) is blocks.AttentionBlock and type(net.att2) is blocks.AttentionBlock
 
 
 def _write_reference() -> None:

@@ -1,7 +1,12 @@
 """The first session's STRNet (stride 8, full-resolution stem and 120-channel full-resolution head),
 kept so that weight files of that network (format ``damagemap-strnet/1``) still load, and so that
 ``benchmarks/bench_segment.py`` can time it beside the current network in one run (before/after).
-Not used by default: :mod:`damagemap.segment.model` is the network that is trained and shipped."""
+Not used by default: :mod:`damagemap.segment.model` is the network that is trained and shipped.
+
+Its blocks are those of :mod:`damagemap.segment.blocks`. The first session wrote H-swish and
+H-sigmoid out as ``x * relu6(x + 3) / 6`` and ``relu6(x + 3) / 6``; the fused kernels the blocks use
+give the same floats (tests/test_segment_legacy.py holds this network's logits, eval, train and
+inference mode, to a reference made before the blocks were shared, bit for bit)."""
 
 from __future__ import annotations
 
@@ -9,98 +14,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from damagemap.segment.blocks import AttentionBlock, HSwish, STRModule
+from damagemap.segment.blocks import conv_bn as _conv_bn
+from damagemap.segment.model import count_parameters  # noqa: F401  (re-exported)
+
 STRIDE = 8  # H and W must be multiples of this (three stride-2 stages)
 TRUNK = 24
 MEAN = (0.5, 0.5, 0.5)
 STD = (0.25, 0.25, 0.25)
-
-
-class Swish(nn.Module):
-    """Learnable Swish: ``x * sigmoid(beta * x)`` with ``beta`` a trained parameter (init 1)."""
-
-    def __init__(self, beta: float = 1.0):
-        super().__init__()
-        self.beta = nn.Parameter(torch.tensor(float(beta)))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * torch.sigmoid(self.beta * x)
-
-
-class HSigmoid(nn.Module):
-    """Hard sigmoid ``relu6(x + 3) / 6``."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu6(x + 3.0) / 6.0
-
-
-class HSwish(nn.Module):
-    """Hard swish ``x * relu6(x + 3) / 6``."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * F.relu6(x + 3.0) / 6.0
-
-
-def _act(name: str) -> nn.Module:
-    if name == "relu":
-        return nn.ReLU(inplace=True)
-    if name == "swish":
-        return Swish()
-    if name == "hswish":
-        return HSwish()
-    raise ValueError(f"unknown activation {name!r}; expected relu, swish or hswish")
-
-
-class SqueezeExcite(nn.Module):
-    """Channel attention: global average -> FC (C/2) -> ReLU -> FC (C) -> H-sigmoid gate, ``x * s``."""
-
-    def __init__(self, channels: int, reduction: int = 2):
-        super().__init__()
-        hidden = max(8, channels // reduction)
-        self.fc1 = nn.Conv2d(channels, hidden, 1)
-        self.fc2 = nn.Conv2d(hidden, channels, 1)
-        self.gate = HSigmoid()
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s = F.adaptive_avg_pool2d(x, 1)
-        s = self.gate(self.fc2(F.relu(self.fc1(s), inplace=True)))
-        return x * s
-
-
-def _conv_bn(cin: int, cout: int, k: int, *, stride: int = 1, groups: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, groups=groups, bias=False), nn.BatchNorm2d(cout))
-
-
-class STRModule(nn.Module):
-    """One STR module over the trunk: expand (1x1) -> depthwise (k x k) [-> SE] -> project (1x1).
-
-    ``config`` 1: no SE, stride 1, residual. 2: SE, stride 1 (residual) or 2. 3: SE, "down-up": the
-    module runs on the input average-pooled x2 and its result is upsampled x2 (bilinear) before the
-    residual sum (a wider receptive field at a quarter of the cost).
-    """
-
-    def __init__(self, config: int, cin: int, expanded: int, cout: int, kernel: int, stride: int, act: str):
-        super().__init__()
-        if config not in (1, 2, 3):
-            raise ValueError(f"STR config must be 1, 2 or 3, got {config}")
-        self.config, self.stride = config, stride
-        dw_stride = 1 if config == 3 else stride
-        layers: list[nn.Module] = []
-        if expanded != cin:
-            layers += [_conv_bn(cin, expanded, 1), _act(act)]
-        layers += [_conv_bn(expanded, expanded, kernel, stride=dw_stride, groups=expanded), _act(act)]
-        if config in (2, 3):
-            layers.append(SqueezeExcite(expanded))
-        layers.append(_conv_bn(expanded, cout, 1))
-        self.body = nn.Sequential(*layers)
-        self.residual = stride == 1 and cin == cout
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.config == 3:
-            y = self.body(F.avg_pool2d(x, 2, ceil_mode=True))
-            y = F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
-        else:
-            y = self.body(x)
-        return x + y if self.residual else y
 
 
 # (config, expanded width, kernel, stride, activation) per module: DESIGN.md's table.
@@ -118,28 +39,6 @@ ENCODER_TABLE = (
     (3, 864, 5, 1, "swish"),
 )
 SKIP_AFTER = {2: "half", 7: "quarter"}
-
-
-class AttentionBlock(nn.Module):
-    """Q, K, V by pointwise conv; softmax(Q K^T / sqrt(d)) V over positions (K, V average-pooled
-    by ``pool`` to bound memory); concatenate with the input; transposed conv x2 to ``cout``."""
-
-    def __init__(self, cin: int, cout: int, *, d: int = 32, pool: int = 4):
-        super().__init__()
-        self.q, self.k, self.v = nn.Conv2d(cin, d, 1), nn.Conv2d(cin, d, 1), nn.Conv2d(cin, cin, 1)
-        self.pool, self.scale = pool, d ** -0.5
-        self.up = nn.Sequential(nn.ConvTranspose2d(2 * cin, cout, 2, stride=2, bias=False),
-                                nn.BatchNorm2d(cout), HSwish())
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b, c, h, w = x.shape
-        kv = F.avg_pool2d(x, self.pool, ceil_mode=True) if min(h, w) >= self.pool else x
-        q = self.q(x).flatten(2).transpose(1, 2)             # (B, HW, d)
-        k = self.k(kv).flatten(2)                             # (B, d, hw)
-        v = self.v(kv).flatten(2).transpose(1, 2)             # (B, hw, C)
-        attn = torch.softmax((q @ k) * self.scale, dim=-1)    # (B, HW, hw)
-        a = (attn @ v).transpose(1, 2).reshape(b, c, h, w)
-        return self.up(torch.cat([x, a], dim=1))
 
 
 class STRNetV1(nn.Module):
@@ -175,8 +74,3 @@ class STRNetV1(nn.Module):
         coarse = F.interpolate(self.coarse(half), scale_factor=2, mode="bilinear", align_corners=False)
         half_up = F.interpolate(skips["half"], scale_factor=2, mode="bilinear", align_corners=False)
         return self.head(torch.cat([stem, coarse, half_up], dim=1))
-
-
-def count_parameters(model: nn.Module) -> int:
-    """Number of trainable parameters (the paper: about 2 M)."""
-    return sum(p.numel() for p in model.parameters() if p.requires_grad)
