@@ -141,9 +141,45 @@ class _Grid:
         return img.reshape(self.shape)
 
 
+def near_indices_balls(tree, points: np.ndarray, query: np.ndarray, radius: float) -> np.ndarray:
+    """Sorted indices of ``points`` (the cloud of ``tree``) within ``radius`` of any of ``query``
+    (M, 3): the union of one ball per query point. Reference implementation of
+    :func:`near_indices`; it holds every ball's Python list at once, O(M x points per ball)
+    memory (4.7 GB at 0.5 mm/px: docs/benchmarks/scaling.md)."""
+    near = tree.query_ball_point(query, r=radius)
+    return np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
+
+
+def near_indices(tree, points: np.ndarray, query: np.ndarray, radius: float, *, chunk: int = 256) -> np.ndarray:
+    """The same set as :func:`near_indices_balls` in O(result + M) memory.
+
+    The query points are thinned to one per cell of ``radius / 2``; every query point lies within
+    ``radius / 2 * sqrt(3)`` of its cell's representative, so the balls of radius
+    ``radius * (1 + sqrt(3) / 2)`` around the representatives hold every wanted point (marked in
+    an (N,) bool array, ``chunk`` balls at a time); the exact test keeps the points whose nearest
+    query point is within ``radius``.
+    """
+    from scipy.spatial import cKDTree
+
+    query = np.asarray(query, dtype=np.float64)
+    if len(query) == 0:
+        return np.zeros(0, np.int64)
+    cell = radius / 2.0
+    keys = np.floor((query - query.min(axis=0)) / cell).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    reps = query[np.sort(first)]
+    mark = np.zeros(len(points), bool)
+    for start in range(0, len(reps), chunk):
+        for lst in tree.query_ball_point(reps[start:start + chunk], r=radius * (1.0 + np.sqrt(3.0) / 2.0)):
+            mark[lst] = True
+    cand = np.flatnonzero(mark)
+    del mark
+    d, _ = cKDTree(query).query(points[cand], distance_upper_bound=radius * (1.0 + 1e-9) + 1e-300)
+    return cand[d <= radius]
+
+
 def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing) -> _Grid | None:
-    near = cloud_tree.query_ball_point(inst_pts, r=margin)
-    idx = np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
+    idx = near_indices(cloud_tree, cloud.points, inst_pts, margin)
     patch = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
     uv_inst = patch.to_2d(inst_pts)
     lo = uv_inst.min(axis=0) - margin
