@@ -40,7 +40,8 @@ class ExtractParams:
     min_accumulation: float = 0.5  # field depth only: rays less opaque than this give no point
     field_depth_scale: float = 1.0  # field depth only: render depth at this fraction of the image size, resized up
     max_views: int | None = None  # use this many of the scene's views, evenly spaced (None = all; masks needed only for those)
-    max_memory_mb: float | None = None  # cap on the images held in memory: above it, views stream from disk
+    max_memory_mb: float | None = None  # memory cap: images above it stream from disk; a cloud above half of it
+    # is fused, voted and written in spatial bins (damagemap.extract_bins), the same outputs
 
 
 @dataclass
@@ -131,6 +132,15 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
                                              min_accumulation=params.min_accumulation, scale=params.field_depth_scale,
                                              progress=report_count("render depth"))
             views.depths = depths
+    if run_dir is None and params.max_memory_mb is not None:  # a cloud larger than half the cap: spatial bins
+        from damagemap.extract_bins import binned_plan, extract_binned
+
+        with _timed(timings, "plan bins", log):
+            plan = binned_plan(views, params, stride=params.stride, progress=report("plan bins"))
+        if plan is not None:
+            del views
+            return extract_binned(scene, plan, Path(out_dir), masks=masks, depth=depth, params=params,
+                                  measure_params=measure_params, timings=timings, log=log, progress=progress)
     with _timed(timings, "dense points", log):
         cloud = points_from_depth(views, voxel_m=params.voxel_m, stride=params.stride, progress=report("dense points"))
     with _timed(timings, "voting", log):

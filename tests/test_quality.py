@@ -120,9 +120,11 @@ def test_extract_under_a_memory_cap_gives_the_same_outputs(tiny_pier, tmp_path):
     a = extract(tiny_pier, tmp_path / "a", params=ExtractParams(stride=2))
     b = extract(tiny_pier, tmp_path / "b", params=ExtractParams(stride=2, max_memory_mb=0.6))  # one view at a time
     pa, pb = read_ply(tmp_path / "a" / "cloud.ply"), read_ply(tmp_path / "b" / "cloud.ply")
-    assert np.array_equal(pa["points"], pb["points"])
+    # the cloud too is over the cap: it is fused in spatial bins, written bin by bin (another order)
+    oa, ob = np.lexsort(pa["points"].T[::-1]), np.lexsort(pb["points"].T[::-1])
+    assert np.array_equal(pa["points"][oa], pb["points"][ob])
     for key, values in pa["scalars"].items():
-        assert np.array_equal(values, pb["scalars"][key]), key
+        assert np.array_equal(values[oa], pb["scalars"][key][ob]), key
     ca = json.loads((tmp_path / "a" / "cracks.json").read_text())["cracks"]
     cb = json.loads((tmp_path / "b" / "cracks.json").read_text())["cracks"]
     assert ca == cb and len(ca) >= 5

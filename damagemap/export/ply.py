@@ -90,6 +90,56 @@ def write_ply(path: str | Path, points: np.ndarray, *, normals: np.ndarray | Non
     return Path(path)
 
 
+
+def write_ply_chunks(path: str | Path, chunks, *, n: int, large: bool, normals: bool = True, colors: bool = True,
+                     scalars: dict[str, str] | None = None, comments: list[str] | None = None) -> Path:
+    """Write a point cloud of ``n`` points from ``chunks`` without holding it in memory.
+
+    ``chunks`` yields dicts with ``points`` (k, 3) and, as declared, ``normals`` (k, 3), ``colors``
+    (k, 3) uint8 and ``scalars`` {name: (k,)}; ``scalars`` here maps each name to ``"i4"`` or
+    ``"f4"`` and ``large`` picks float64 positions (what :func:`write_ply` does when any
+    |coordinate| > 1e5). The file is byte for byte what :func:`write_ply` writes for the
+    concatenated arrays (a test holds them equal). Written atomically; a chunk count that does not
+    add up to ``n`` raises ValueError.
+    """
+    from plyfile import PlyData, PlyElement
+
+    pos_type = "f8" if large else "f4"
+    dtype = [("x", pos_type), ("y", pos_type), ("z", pos_type)]
+    if normals:
+        dtype += [("nx", "f4"), ("ny", "f4"), ("nz", "f4")]
+    if colors:
+        dtype += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    for name, kind in (scalars or {}).items():
+        _check_scalar_name(name)
+        if kind not in ("i4", "f4"):
+            raise ValueError(f"scalar {name!r}: kind must be 'i4' or 'f4', got {kind!r}")
+        dtype.append((SCALAR_PREFIX + name, kind))
+    header = PlyData([PlyElement.describe(np.empty(0, dtype=dtype), "vertex")], text=False, byte_order="<",
+                     comments=list(comments or [])).header
+    header = header.replace("element vertex 0\n", f"element vertex {int(n)}\n", 1)
+    written = 0
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write((header + "\n").encode("ascii"))
+        for chunk in chunks:
+            pts = np.asarray(chunk["points"])
+            k = len(pts)
+            vertex = np.empty(k, dtype=dtype)
+            vertex["x"], vertex["y"], vertex["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+            if normals:
+                nrm = np.asarray(chunk["normals"])
+                vertex["nx"], vertex["ny"], vertex["nz"] = nrm[:, 0], nrm[:, 1], nrm[:, 2]
+            if colors:
+                col = np.asarray(chunk["colors"], dtype=np.uint8)
+                vertex["red"], vertex["green"], vertex["blue"] = col[:, 0], col[:, 1], col[:, 2]
+            for name in scalars or {}:
+                vertex[SCALAR_PREFIX + name] = np.asarray(chunk["scalars"][name])
+            fh.write(vertex.astype(vertex.dtype.newbyteorder("<")).tobytes())
+            written += k
+        if written != n:
+            raise ValueError(f"write_ply_chunks: chunks held {written} points, n = {n}")
+    return Path(path)
+
 def read_ply(path: str | Path) -> dict[str, np.ndarray | dict]:
     """Read a PLY written by :func:`write_ply` (or any PLY with vertices).
 

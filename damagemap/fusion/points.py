@@ -108,9 +108,14 @@ def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_c
 
 
 def _reduce(keys: np.ndarray, pos: np.ndarray, attrs: np.ndarray, counts: np.ndarray):
-    """Sum the rows that share a voxel key: ``keys`` (M, 3) int32, ``pos`` (M, 3) float64 position
-    sums, ``attrs`` (M, 6) float32 normal + colour sums, ``counts`` (M,) int32. Returns the same
-    four arrays with one row per voxel, keys ascending (lexicographic z, y, x)."""
+    """Sum the rows that share a voxel key: ``keys`` (M, 3) int32, ``pos`` (M, 6) float64 position
+    + normal sums, ``attrs`` (M, 3) float32 colour sums, ``counts`` (M,) int32. Returns the same
+    four arrays with one row per voxel, keys ascending (lexicographic z, y, x).
+
+    ``np.bincount`` adds each voxel's rows in input order, and the running set's row comes first,
+    so a voxel's sums are the sequential sums of its samples in view order whatever the batching:
+    positions and normals are summed in float64 and colours (integers < 2^24) are exact in float32.
+    A cloud fused in spatial bins (:mod:`damagemap.fusion.bins`) is thus bitwise the in-memory one."""
     if len(keys) == 0:
         return keys, pos, attrs, counts
     lo = keys.min(axis=0).astype(np.int64)
@@ -137,7 +142,7 @@ def _reduce(keys: np.ndarray, pos: np.ndarray, attrs: np.ndarray, counts: np.nda
 
 
 class _VoxelGrid:
-    """Running per-voxel sums of position (float64), normal and colour (float32), 64 bytes per
+    """Running per-voxel sums of position and normal (float64) and colour (float32), 76 bytes per
     row. Samples are merged into the running set when they reach ``batch`` rows or half the
     running set (amortised O(M log M) work), so memory stays O(occupied voxels + one batch)."""
 
@@ -147,15 +152,16 @@ class _VoxelGrid:
         self.voxel_m, self.batch = voxel_m, batch
         self.parts: list[tuple[np.ndarray, ...]] = []
         self.pending = 0
-        self.merged: tuple[np.ndarray, ...] = (np.zeros((0, 3), np.int32), np.zeros((0, 3)),
-                                               np.zeros((0, 6), np.float32), np.zeros(0, np.int32))
+        self.merged: tuple[np.ndarray, ...] = (np.zeros((0, 3), np.int32), np.zeros((0, 6)),
+                                               np.zeros((0, 3), np.float32), np.zeros(0, np.int32))
+        self.keys = np.zeros((0, 3), np.int32)  # voxel keys of the rows means() returned
 
     def add(self, points: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> None:
         keys = np.floor(points / self.voxel_m)
         if keys.size and np.abs(keys).max() >= 2**31:
             raise ValueError(f"points span more than 2^31 voxels of {self.voxel_m} (choose a larger voxel_m)")
-        attrs = np.concatenate([normals, colors], axis=1, dtype=np.float32)
-        self.parts.append((keys.astype(np.int32), np.asarray(points, np.float64), attrs,
+        pos = np.concatenate([points, normals], axis=1, dtype=np.float64)
+        self.parts.append((keys.astype(np.int32), pos, np.asarray(colors, np.float32),
                            np.ones(len(points), np.int32)))
         self.pending += len(points)
         if self.pending >= max(self.batch, len(self.merged[0]) // 2):
@@ -173,13 +179,14 @@ class _VoxelGrid:
         """Mean positions (K, 3), unit mean normals (K, 3), mean colours (K, 3), counts (K,);
         voxels whose normals cancel (|mean| <= 1e-3) are dropped."""
         self._flush()
-        _, pos, attrs, counts = self.merged
+        keys, pos, attrs, counts = self.merged
         self.merged = ()
         n = np.maximum(counts, 1)[:, None]
-        normals = attrs[:, :3] / n
+        normals = pos[:, 3:] / n
         length = np.linalg.norm(normals, axis=1)
         ok = length > 1e-3
-        return pos[ok] / n[ok], normals[ok] / length[ok, None], attrs[ok, 3:] / n[ok], counts[ok]
+        self.keys = keys[ok]
+        return pos[ok, :3] / n[ok], normals[ok] / length[ok, None], attrs[ok] / n[ok], counts[ok]
 
 
 def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, voxel_m: float):
@@ -205,19 +212,36 @@ def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: i
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     if voxel_m is None:
-        voxel_m = views.median_gsd() * stride
-        if not np.isfinite(voxel_m):
-            raise InputError(f"no depth map of the {len(views)} view(s) holds any surface (all 0 or non-finite)")
+        voxel_m = default_voxel(views, stride)
     if not (voxel_m > 0 and np.isfinite(voxel_m)):
         raise ValueError(f"voxel_m must be a positive number, got {voxel_m}")
-    offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
+    offset = local_offset(views)
     grid = _VoxelGrid(float(voxel_m))
     with single_blas_thread():
         for i in range(len(views)):
             grid.add(*_view_samples(views, i, offset, stride, min_cos))
             if progress is not None:
                 progress((i + 1) / len(views))
+    return cloud_of(grid, offset)
+
+
+def cloud_of(grid: _VoxelGrid, offset: np.ndarray) -> DenseCloud:
+    """The merged :class:`DenseCloud` of a voxel grid whose samples are relative to ``offset``
+    (its voxel keys stay in ``grid.keys``)."""
     pos, nrm, col, counts = grid.means()
     return DenseCloud(points=pos + offset, normals=nrm.astype(np.float32),
-                      colors=np.clip(np.round(col), 0, 255).astype(np.uint8), spacing_m=float(voxel_m),
+                      colors=np.clip(np.round(col), 0, 255).astype(np.uint8), spacing_m=float(grid.voxel_m),
                       support=counts.astype(np.int32))
+
+
+def default_voxel(views: ViewSet, stride: int) -> float:
+    """The default voxel edge: median ground sampling distance x ``stride`` (InputError without depth)."""
+    voxel_m = views.median_gsd() * stride
+    if not np.isfinite(voxel_m):
+        raise InputError(f"no depth map of the {len(views)} view(s) holds any surface (all 0 or non-finite)")
+    return float(voxel_m)
+
+
+def local_offset(views: ViewSet) -> np.ndarray:
+    """(3,) the mean camera centre: all fusion arithmetic is relative to it."""
+    return np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
