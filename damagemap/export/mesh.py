@@ -21,11 +21,16 @@ it) -> transfer scalars from the cloud (pymeshlab moves only quality/colour/norm
 Every length parameter defaults to a multiple of the cloud spacing (points per area, see
 :func:`cloud_spacing`); the Poisson octree depth defaults to the one whose finest cell is about
 one spacing.
+
+Parts, in pipeline order (each re-exported here, so ``damagemap.export.mesh`` stays the one import):
+:mod:`~damagemap.export.mesh_cloud` (spacing, Poisson depth, normals),
+:mod:`~damagemap.export.mesh_cleanup` (pymeshlab clean-up, crack-band refinement, decimation),
+:mod:`~damagemap.export.mesh_scalars` (scalar transfer, crack areas). This module reads the cloud,
+runs Poisson and the parts in order, and writes the mesh.
 """
 
 from __future__ import annotations
 
-import math
 import re
 import time
 from dataclasses import asdict, dataclass, field
@@ -34,15 +39,19 @@ from pathlib import Path
 import numpy as np
 
 from damagemap.errors import InputError
+from damagemap.export.mesh_cleanup import MAX_HOLE_EDGES, clean_up, decimate_sparing_cracks, refine_crack_band
+from damagemap.export.mesh_cloud import (MAX_DEFAULT_DEPTH, MIN_DEPTH, cloud_spacing, estimate_normals,
+                                         local_spacing, poisson_depth)
+from damagemap.export.mesh_scalars import CRACK_THRESHOLD, area_above, crack_areas, transfer_scalars, triangle_areas
 from damagemap.export.ply import read_ply, write_ply
+
+__all__ = ["CRACK_THRESHOLD", "MAX_DEFAULT_DEPTH", "MAX_HOLE_EDGES", "MIN_DEPTH", "MeshSummary", "area_above",
+           "cloud_spacing", "crack_areas", "estimate_normals", "local_spacing", "make_mesh", "poisson_depth",
+           "transfer_scalars", "triangle_areas"]
 
 MIN_POINTS = 200  # screened Poisson needs a few points per octree cell over the whole extent
 MIN_EXTENT_IN_SPACINGS = 12.0  # below this the octree is too coarse to hold any surface detail
-CRACK_THRESHOLD = 0.5
-MIN_DEPTH = 5
-MAX_HOLE_EDGES = 30  # holes with fewer boundary edges are closed after the support trimming
 SPARSE_FACTOR = 2.0  # local spacing above this x the median: a sparsely seen region, not a hole
-MAX_DEFAULT_DEPTH = 9  # a pier on 8 m of ground: ~100 s of Poisson on 2 busy cores (docs/benchmarks/mesh.md)
 
 
 @dataclass
@@ -76,132 +85,6 @@ class MeshSummary:
         return d
 
 
-def local_spacing(points: np.ndarray, *, k: int = 6) -> np.ndarray:
-    """(N,) sampling spacing around each point: ``r_k sqrt(pi / k)``, ``r_k`` its k-th neighbour distance.
-
-    The local density is ``k / (pi r_k^2)`` points per unit area and the spacing is
-    ``1 / sqrt(density)``. On a square grid of pitch h this is ~h (the nearest-neighbour distance
-    is also h there), while on randomly placed points the nearest-neighbour distance is only about
-    half the pitch and would under-state it.
-    """
-    from scipy.spatial import cKDTree
-
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) <= k:
-        return np.full(len(points), np.inf)
-    dist, _ = cKDTree(points).query(points, k=k + 1)
-    return dist[:, k] * math.sqrt(math.pi / k)
-
-
-def cloud_spacing(points: np.ndarray, *, k: int = 6) -> float:
-    """Sampling spacing of a surface cloud (scene units): the median of :func:`local_spacing`."""
-    s = local_spacing(points, k=k)
-    s = s[np.isfinite(s) & (s > 0)]
-    return float(np.median(s)) if len(s) else float("inf")
-
-
-def poisson_depth(points: np.ndarray, spacing: float, *, cell_in_spacings: float = 1.0) -> int:
-    """Octree depth whose finest cell (Poisson's box is 1.1 x the largest extent) ~ the spacing.
-
-    Clamped to [MIN_DEPTH, MAX_DEFAULT_DEPTH]: a pier on 8 m of ground at 2 mm spacing would ask
-    for depth 12, and Poisson's time grows 2-4x per level (measured: depth 9 -> 10, 2.2x). Cracks
-    keep their outline anyway: faces around crack points are refined to the cloud spacing.
-    """
-    extent = float(np.ptp(points, axis=0).max()) * 1.1
-    depth = math.ceil(math.log2(extent / (cell_in_spacings * spacing)))
-    return int(np.clip(depth, MIN_DEPTH, MAX_DEFAULT_DEPTH))
-
-
-def estimate_normals(points: np.ndarray, *, spacing: float, k: int = 20) -> np.ndarray:
-    """Unit normals from local planes (open3d), oriented consistently and outwards-ish.
-
-    Orientation: consistent tangent-plane propagation, then the whole set is flipped if most normals
-    point towards the centroid (right for a closed structure seen from outside).
-    """
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4.0 * spacing, max_nn=k))
-    pcd.orient_normals_consistent_tangent_plane(k)
-    normals = np.asarray(pcd.normals)
-    outward = np.einsum("ij,ij->i", normals, points - points.mean(axis=0))
-    if np.mean(outward > 0) < 0.5:
-        normals = -normals
-    return normals.astype(np.float32)
-
-
-def transfer_scalars(cloud_points: np.ndarray, vertices: np.ndarray, scalars: dict[str, np.ndarray],
-                     colors: np.ndarray | None, *, k: int = 4, radius: float) -> dict:
-    """Carry the cloud's per-point values onto mesh vertices.
-
-    Float scalars: inverse-distance weights (power 2) over the ``k`` nearest points within
-    ``radius`` (the nearest one alone when none is that close). Integer scalars (ids, counts):
-    nearest point. Colours: same weights as floats. Returns ``{"scalars", "colors", "support_dist"}``.
-    """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(cloud_points)
-    k = max(1, min(k, len(cloud_points)))
-    dist, idx = tree.query(vertices, k=k)
-    dist, idx = dist.reshape(len(vertices), k), idx.reshape(len(vertices), k)
-    w = 1.0 / np.maximum(dist, 1e-3 * radius) ** 2
-    w[dist > radius] = 0.0
-    w[:, 0] = np.where(w.sum(axis=1) == 0, 1.0, w[:, 0])
-    w /= w.sum(axis=1, keepdims=True)
-    out_scalars = {}
-    for name, values in scalars.items():
-        values = np.asarray(values)
-        if np.issubdtype(values.dtype, np.integer):
-            out_scalars[name] = values[idx[:, 0]]
-        else:
-            out_scalars[name] = np.einsum("ij,ij->i", w, values.astype(np.float64)[idx]).astype(np.float32)
-    out_colors = None
-    if colors is not None:
-        out_colors = np.clip(np.round(np.einsum("ij,ijc->ic", w, colors.astype(np.float64)[idx])), 0, 255)
-        out_colors = out_colors.astype(np.uint8)
-    return {"scalars": out_scalars, "colors": out_colors, "support_dist": dist[:, 0].astype(np.float32)}
-
-
-def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) areas of triangles ``faces`` (F, 3) over ``vertices`` (V, 3)."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-
-
-def area_above(values: np.ndarray, faces: np.ndarray, areas: np.ndarray, threshold: float) -> np.ndarray:
-    """(F,) area of each triangle where the linearly interpolated vertex value is >= threshold.
-
-    For a linear function on a triangle with sorted vertex values f0 <= f1 <= f2 the region
-    {f >= t} is a corner triangle (t > f1: fraction ((f2-t)^2 / ((f2-f0)(f2-f1)))) or the complement
-    of one (t <= f1: 1 - (t-f0)^2 / ((f1-f0)(f2-f0))).
-    """
-    f = np.sort(values[faces].astype(np.float64), axis=1)
-    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
-    frac = np.zeros(len(f))
-    frac[f0 >= threshold] = 1.0
-    mid = (f0 < threshold) & (f2 >= threshold)
-    hi = mid & (threshold > f1)
-    lo = mid & ~hi
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac[hi] = (f2[hi] - threshold) ** 2 / ((f2[hi] - f0[hi]) * (f2[hi] - f1[hi]))
-        frac[lo] = 1.0 - (threshold - f0[lo]) ** 2 / ((f1[lo] - f0[lo]) * (f2[lo] - f0[lo]))
-    return np.clip(np.nan_to_num(frac, nan=1.0), 0.0, 1.0) * areas
-
-
-def crack_areas(vertices: np.ndarray, faces: np.ndarray, crack_prob: np.ndarray,
-                crack_id: np.ndarray | None = None, *, threshold: float = CRACK_THRESHOLD):
-    """(integral of crack_prob dA, area with crack_prob >= threshold, {id: thresholded area})."""
-    areas = triangle_areas(vertices, faces)
-    weighted = float(np.sum(areas * crack_prob[faces].mean(axis=1)))
-    above = area_above(crack_prob, faces, areas, threshold)
-    by_id: dict[int, float] = {}
-    if crack_id is not None:
-        face_id = crack_id[faces].max(axis=1)  # a face touching a crack vertex belongs to it
-        for cid in np.unique(face_id[face_id >= 0]):
-            by_id[int(cid)] = float(above[face_id == cid].sum())
-    return weighted, float(above.sum()), by_id
-
-
 def _load_cloud(cloud_ply: Path) -> dict:
     data = read_ply(cloud_ply)
     pts = data["points"]
@@ -223,105 +106,6 @@ def _units(comments: list[str]) -> str:
         if found:
             return found.group(1).strip()
     return "m"
-
-
-def _clean_up(ms, cloud_points: np.ndarray, *, support: np.ndarray, min_component_fraction: float) -> dict:
-    """Remove low-support faces and small components, repair non-manifold parts (in place).
-
-    ``support`` (N,): how far from cloud point i a vertex may lie and still count as seen.
-    """
-    import pymeshlab
-    from scipy.spatial import cKDTree
-
-    m = ms.current_mesh()
-    verts, faces = m.vertex_matrix(), m.face_matrix()
-    dist, nearest = cKDTree(cloud_points).query(verts, k=1)
-    seen = dist <= support[nearest]
-    keep = seen[faces].all(axis=1)
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces[keep]), "supported")
-    ms.meshing_remove_unreferenced_vertices()
-    n_before = ms.current_mesh().face_number()
-    ms.meshing_remove_connected_component_by_face_number(
-        mincomponentsize=max(10, int(min_component_fraction * n_before)), removeunref=True)
-    n_small = n_before - ms.current_mesh().face_number()
-    ms.meshing_remove_duplicate_faces()
-    ms.meshing_remove_null_faces()
-    ms.meshing_repair_non_manifold_edges()
-    ms.meshing_repair_non_manifold_vertices()
-    ms.meshing_remove_unreferenced_vertices()
-    # pin-holes where the sampling thinned locally (a few faces, < max_hole_edges boundary edges);
-    # real borders of the surface are far longer loops and stay open
-    try:
-        ms.meshing_close_holes(maxholesize=MAX_HOLE_EDGES, newfaceselected=False, selfintersection=False)
-    except pymeshlab.PyMeshLabException:  # refuses non-manifold input; leave the holes then
-        pass
-    return {"faces_low_support": int((~keep).sum()), "faces_small_components": int(n_small)}
-
-
-def _refine_cracks(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, spacing: float,
-                   prob_floor: float = 0.02, max_iterations: int = 6, max_faces: int | None = None) -> int:
-    """Subdivide the faces around crack points until their edges are ~ one cloud spacing.
-
-    A mesh coarser than the crack width cannot hold the crack's outline: the interpolated
-    probability is spread over whole coarse faces. Faces touching a vertex that is the nearest
-    vertex of some cloud point with ``crack_prob > prob_floor`` are refined (midpoint subdivision of
-    edges longer than ``spacing``; pymeshlab keeps the mesh conforming). Each iteration can make
-    a band face four, so with ``max_faces`` the iterations stop before the band could pass it
-    (a mesh decimated to a small budget has large faces). Returns faces added.
-    """
-    import pymeshlab
-    from scipy.spatial import cKDTree
-
-    m = ms.current_mesh()
-    verts, faces = m.vertex_matrix(), m.face_matrix()
-    hot = cloud_points[crack_prob > prob_floor]
-    if len(hot) == 0 or len(faces) == 0:
-        return 0
-    mark = np.zeros(len(verts))
-    mark[np.unique(cKDTree(verts).query(hot, k=1)[1])] = 1.0
-    edges = np.linalg.norm(verts[faces[:, [1, 2, 0]]] - verts[faces], axis=2)
-    longest = float(np.median(edges.max(axis=1)[mark[faces].max(axis=1) > 0]))
-    iterations = int(np.clip(math.ceil(math.log2(max(longest / spacing, 1.0))) + 1, 1, max_iterations))
-    if max_faces is not None:
-        n_band = max(int((mark[faces].max(axis=1) > 0).sum()), 1)
-        iterations = min(iterations, int(math.log(max(max_faces / n_band, 1.0), 4)))
-        if iterations < 1:
-            return 0
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=mark), "crack band")
-    ms.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
-    ms.compute_selection_transfer_vertex_to_face(inclusive=False)  # any selected corner
-    ms.meshing_surface_subdivision_midpoint(iterations=iterations, threshold=pymeshlab.PureValue(spacing),
-                                            selected=True)
-    ms.set_selection_none()
-    return ms.current_mesh().face_number() - len(faces)
-
-
-def _decimate_sparing_cracks(ms, crack_points: np.ndarray, face_budget: int) -> None:
-    """Quadric decimation to ``face_budget`` with the vertices nearest crack points weighted x100
-    (pymeshlab's quality weighting), so the refined crack band is collapsed last."""
-    import pymeshlab
-    from scipy.spatial import cKDTree
-
-    m = ms.current_mesh()
-    verts, faces = m.vertex_matrix(), m.face_matrix()
-    weight = np.ones(len(verts))
-    if len(crack_points):
-        weight[np.unique(cKDTree(verts).query(crack_points, k=1)[1])] = 100.0
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=weight), "weighted")
-    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=face_budget, preservenormal=True, preserveboundary=True,
-                                                planarquadric=True, qualityweight=True, autoclean=True)
-    _repair(ms)
-
-
-def _repair(ms, *, rounds: int = 3) -> None:
-    """Repair non-manifold edges and vertices until the mesh is two-manifold (one fix can expose
-    another), at most ``rounds`` times."""
-    for _ in range(rounds):
-        ms.meshing_repair_non_manifold_edges()
-        ms.meshing_repair_non_manifold_vertices()
-        ms.meshing_remove_unreferenced_vertices()
-        if ms.get_topological_measures()["is_mesh_two_manifold"]:
-            return
 
 
 def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None = None,
@@ -395,7 +179,7 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     # elsewhere the median is used, since the points along a cloud's border read ~sqrt(2) coarser.
     local = np.nan_to_num(local, posinf=h)
     local = np.where(local > SPARSE_FACTOR * h, local, h)
-    removed = _clean_up(ms, pts, support=support_factor * local, min_component_fraction=min_component_fraction)
+    removed = clean_up(ms, pts, support=support_factor * local, min_component_fraction=min_component_fraction)
     if ms.current_mesh().face_number() == 0:
         raise InputError(f"no surface left after clean-up: every Poisson face lies farther than "
                          f"{support_factor:g} x spacing ({support_factor * h:.4g} {units}) from the cloud", cloud_ply)
@@ -410,9 +194,9 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
     refined = 0
     if refine_cracks and "crack_prob" in data["scalars"]:
         prob = np.asarray(data["scalars"]["crack_prob"], np.float64)
-        refined = _refine_cracks(ms, pts, prob, spacing=h, max_faces=None if not face_budget else int(face_budget))
+        refined = refine_crack_band(ms, pts, prob, spacing=h, max_faces=None if not face_budget else int(face_budget))
         if face_budget and ms.current_mesh().face_number() > face_budget:
-            _decimate_sparing_cracks(ms, pts[prob > 0.02], int(face_budget))
+            decimate_sparing_cracks(ms, pts[prob > 0.02], int(face_budget))
     ms.compute_normal_per_vertex()
     topo = ms.get_topological_measures()
     lap("clean")
