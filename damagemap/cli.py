@@ -425,6 +425,48 @@ def render_cmd(
     typer.echo(f"{len(written)} files -> {out}")
 
 
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: the speed/accuracy trade (bench trade).")
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("trade")
+def bench_trade_cmd(
+    scenes: int = typer.Option(3, "--scenes", help="Number of toy scenes (seeds seed0, seed0+1, ...)."),
+    budget: Optional[float] = typer.Option(None, "--budget", help="Stop starting new settings after SECONDS."),
+    out: Path = typer.Option(Path("trade"), "--out", help="Folder for trade.md, trade.csv, trade.json, trade.png."),
+    settings: str = typer.Option("grid", "--settings",
+                                 help="grid | strnet | presets | field | a JSON file with a list of settings."),
+    seed0: int = typer.Option(20, "--seed0", help="Seed of the first scene."),
+    kind: str = typer.Option("pier", "--kind", help="Toy scene kind (pier or wall)."),
+    views: int = typer.Option(35, "--views", help="Views per toy scene."),
+    size: tuple[int, int] = typer.Option((480, 360), "--size", help="Image width and height."),
+    tol_mm: float = typer.Option(2.0, "--tol-mm", help="3D crack IoU tolerance (mm)."),
+    work: Path = typer.Option(Path("/tmp/damagemap_trade"), "--work",
+                              help="Cache of scenes, masks, fields and finished runs (resumes)."),
+) -> None:
+    """Measure the speed/accuracy trade on toy scenes: a table and a Pareto plot of error against CPU time."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from damagemap.bench import run_trade, settings_from, write_outputs
+
+    chosen = settings_from(settings)
+    with Progress(TextColumn("trade"), BarColumn(), TextColumn("{task.completed}/{task.total} runs"),
+                  TimeElapsedColumn()) as bar:
+        task = bar.add_task("trade", total=None)
+        result = run_trade(seeds=list(range(seed0, seed0 + scenes)), settings=chosen, work=work, kind=kind,
+                           views=views, size=size, budget_s=budget, tol_mm=tol_mm,
+                           progress=lambda done, total: bar.update(task, completed=done, total=total))
+    command = (f"damagemap bench trade --scenes {scenes} --seed0 {seed0} --settings {settings} --kind {kind} --views "
+               f"{views} --size {size[0]} {size[1]} --tol-mm {tol_mm:g} --out {out}"
+               + (f" --budget {budget:g}" if budget is not None else ""))
+    files = write_outputs(out, result, command=command)
+    best = min(result["summary"], key=lambda s: s["cpu_s"], default=None)
+    typer.echo(f"{len(result['summary'])} settings x {scenes} scene(s), {len(result['rows'])} runs"
+               + (f"; cheapest: {best['label']} {best['cpu_s']:.1f} CPU s, IoU {best['iou']:.3f}" if best else "")
+               + (f"; not run (budget): {len(result['skipped'])}" if result["skipped"] else "")
+               + f" -> {', '.join(str(f) for f in files.values())}")
+
+
 # ---- end of verbs -----------------------------------------------------------------------------
 
 

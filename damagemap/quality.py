@@ -7,7 +7,9 @@ A *setting* is a small flat dict; every key is optional and missing keys take th
 - ``max_views`` (int | None): views used, evenly spaced over the scene (None = all);
 - ``masks``: "truth" | "strnet" | "strnet_tta" | "classical" -- which crack probabilities are
   fused (``demo`` and the benchmark make them; ``extract`` fuses the masks it is given);
-- ``depth``: "truth" | "field" (``demo`` and the benchmark).
+- ``depth``: "truth" | "field" (``demo`` and the benchmark);
+- ``field_preset`` (str, "auto") and ``field_iters`` (int, 300): only with ``depth: "field"``, the
+  field the benchmark trains on the scene (``damagemap bench trade``, :mod:`damagemap.bench`).
 
 Field settings (preset, iterations) become keys of the same dict when the field's depth is usable
 (see docs/benchmarks/trade.md). :data:`PRESETS` holds the three named settings; their measured
@@ -22,7 +24,8 @@ from typing import Any, Literal
 Quality = Literal["draft", "standard", "survey"]
 MASK_SOURCES = ("truth", "strnet", "strnet_tta", "classical")
 DEPTH_SOURCES = ("truth", "field")
-KEYS = ("stride", "voxel_mm", "max_views", "masks", "depth")
+KEYS = ("stride", "voxel_mm", "max_views", "masks", "depth", "field_preset", "field_iters")
+FIELD_KEYS = ("field_preset", "field_iters")
 
 #: The named presets (chosen on the measured front, docs/benchmarks/trade.md). Measured on unseen
 #: toy piers (35 views 480x360, 2 mm/px, seeds 40-42, true depth) with the STRNet weights shipped
@@ -53,6 +56,12 @@ def check_setting(setting: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"masks must be one of {MASK_SOURCES}, got {out['masks']!r}")
     if out["depth"] not in DEPTH_SOURCES:
         raise ValueError(f"depth must be one of {DEPTH_SOURCES}, got {out['depth']!r}")
+    if out["depth"] == "field":
+        out = {"field_preset": "auto", "field_iters": 300, **out}
+        if not (isinstance(out["field_iters"], int) and out["field_iters"] >= 1):
+            raise ValueError(f"field_iters must be an integer >= 1, got {out['field_iters']!r}")
+    elif any(k in out for k in FIELD_KEYS):
+        raise ValueError(f"{[k for k in FIELD_KEYS if k in out]} need depth 'field'")
     return out
 
 
@@ -85,4 +94,6 @@ def label(setting: dict[str, Any]) -> str:
     parts.append(s["masks"])
     if s["depth"] != "truth":
         parts.append(f"depth {s['depth']}")
+    if s["depth"] == "field":
+        parts.append(f"{s['field_preset']} {s['field_iters']} it")
     return " ".join(parts)
