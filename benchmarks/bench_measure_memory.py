@@ -3,9 +3,11 @@
 The measure stage (``damagemap.measure.measure_cracks``) fits each crack's surface patch to the
 cloud points within ``margin`` (20 mm) of the crack's points. It used to ask the KD-tree for one
 ball per crack point and hold all of them (``near_indices_balls``: crack points x points per
-ball Python ints, ~5,000 a ball at 0.5 mm spacing); ``near_indices`` gives the same set from one
-ball per ``margin / 2`` cell. This script voted the cloud of a scene once (cached in --work), then
-runs measure in two fresh child processes, ``old`` (the ball union patched back in) and ``new``,
+ball Python ints, ~5,000 a ball at 0.5 mm spacing) and built a KD-tree over the whole cloud;
+``near_indices`` gives the same set from one ball per ``margin / 2`` cell, and the tree now covers
+only the crack candidates' neighbourhood. This script votes the cloud of a scene once (cached in
+--work), then runs measure in fresh child processes: ``old`` (both patched back in), ``thinned``
+(the new ball query, the whole cloud's tree) and ``new``,
 and prints wall, CPU s, peak RSS (the child's VmHWM), the RSS measure added above the loaded
 cloud, and whether both found the same cracks (lengths and widths to 1e-9 relative).
 
@@ -50,13 +52,16 @@ def cache(scene: Path, path: Path) -> None:
 
 def child(scene: str, npz: str, mode: str) -> dict:
     import damagemap.measure.cracks as cracks
+    import damagemap.measure.near as near
     from damagemap.fusion import DenseCloud, VoteResult
     from damagemap.fusion.stream import stream_views
     from damagemap.measure import measure_cracks
     from damagemap.scene import load_scene
 
-    if mode == "old":
-        cracks.near_indices = lambda tree, points, query, radius: cracks.near_indices_balls(tree, points, query, radius)
+    if mode in ("old", "thinned"):  # the whole cloud's KD-tree, as before
+        cracks.near_candidates = lambda points, cand, radius: np.arange(len(points))
+    if mode == "old":  # and one ball per crack point
+        cracks.near_indices = near.near_indices_balls
     d = np.load(npz)
     cloud = DenseCloud(points=d["points"], normals=d["normals"], colors=d["colors"], spacing_m=float(d["spacing"]),
                        support=d["support"])
@@ -82,7 +87,7 @@ def main(argv=None) -> None:
     ap.add_argument("--child", nargs=3)
     ap.add_argument("--scene", type=Path, default=Path("/tmp/damagemap_extremes/scenes/s8bb44a1c83"))
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_measure_memory"))
-    ap.add_argument("--modes", nargs="*", default=["old", "new"])
+    ap.add_argument("--modes", nargs="*", default=["old", "thinned", "new"])
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(child(*args.child)))
@@ -106,8 +111,8 @@ def main(argv=None) -> None:
         lines.append(f"| {r['mode']} | {r['n_points'] / 1e6:.2f} | {r['n_cracks']} | {r['n_crack_points']} | "
                      f"{r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['rss_before_mb']:.0f} | {r['peak_mb']:.0f} | "
                      f"{r['added_mb']:.0f} | {r['load']:.1f} |")
-    if len(rows) == 2:
-        a, b = rows
+    if len(rows) >= 2:
+        a, b = rows[0], rows[-1]
         same = a["n_cracks"] == b["n_cracks"] and np.allclose(a["lengths"], b["lengths"], rtol=1e-9, atol=0) and \
             np.allclose(a["widths"], b["widths"], rtol=1e-9, atol=0) and a["n_crack_points"] == b["n_crack_points"]
         lines.append(f"\nsame cracks (count, crack points, lengths and widths to 1e-9): {'yes' if same else 'NO'}; "

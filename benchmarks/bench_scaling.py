@@ -5,7 +5,11 @@ One toy pier rendered with 200 views (480x360, 2 mm/px, seed 30; the scene of
 
 - views: ``max_views`` in --views (evenly spaced over the 200), stride 1;
 - points: 35 views, stride 4, 2, 1 and stride 1 with a 1 mm voxel (half a pixel);
-- streaming: all 200 views under a --cap-mb image cap (views read from disk in chunks).
+- streaming: all 200 views under a --cap-mb image cap (views read from disk in chunks);
+- bins: the 0.5 mm/px wall of ``bench_extremes.py`` (35 views 960x720, 6.8 M points) in memory and
+  under ``--bins-cap-mb`` (``max_memory_mb``: views stream, the cloud is fused, voted and written
+  in spatial bins). "fixed" is the RSS of a child that imports the modules and runs the skeleton
+  kernel once (numba's JIT); a cap is respected when peak RSS - fixed <= cap.
 
 Each extract runs in a fresh child process (wall, CPU s, peak RSS, via benchmarks/trade.py). The
 memory that extract adds is peak RSS minus the RSS of a child that only imports the modules
@@ -13,6 +17,7 @@ memory that extract adds is peak RSS minus the RSS of a child that only imports 
 linear. Writes a markdown table (--md) and a log-log plot (--png).
 
     nice -n 10 .venv/bin/python benchmarks/bench_scaling.py --md /tmp/scaling.md --png docs/benchmarks/scaling.png
+    nice -n 10 .venv/bin/python benchmarks/bench_scaling.py --series bins --bins-cap-mb 400 --md /tmp/bins.md
 """
 
 from __future__ import annotations
@@ -35,9 +40,15 @@ BASELINE = ("import json, sys, numpy, scipy.spatial, threadpoolctl, plyfile;"
             "sys.path.insert(0, 'benchmarks'); import trade; print(json.dumps(trade._usage()))")
 
 
-def baseline_mb() -> float:
+FIXED = ("import json, sys, numpy as np; import damagemap.extract, damagemap.fusion, damagemap.measure,"
+         " damagemap.export.ply, damagemap.fusion.bins, damagemap.extract_bins;"
+         "from damagemap.measure import trace_cracks; img = np.zeros((40, 60)); img[18:22, 5:55] = 1.0;"
+         "trace_cracks(img); sys.path.insert(0, 'benchmarks'); import trade; print(json.dumps(trade._usage()))")
+
+
+def baseline_mb(code: str = BASELINE) -> float:
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", BASELINE], capture_output=True, text=True, env=env, check=True,
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True,
                          cwd=ROOT)
     return json.loads(out.stdout.strip().splitlines()[-1])["maxrss_mb"]
 
@@ -47,10 +58,42 @@ def slope(x, y) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
+def run_bins(args, run, runs) -> list[str]:
+    """The 0.5 mm/px wall in memory and under the cap; notes comparing their outputs."""
+    from bench_extremes import CASES as EXTREMES
+
+    from damagemap.export.ply import read_ply
+
+    wall_args, _, _ = EXTREMES["0.5 mm/px (wall 960x720, 100 MB cap)"]
+    wall = scene_for(args.work, "0.5 mm/px", wall_args, None)
+    fixed = baseline_mb(FIXED)
+    run("bins", "wall 0.5 mm/px, in memory", {"stride": 1, "masks": "truth"}, scene=wall)
+    run("bins", f"wall 0.5 mm/px, cap {args.bins_cap_mb:g} MB", {"stride": 1, "masks": "truth",
+                                                               "_params": {"max_memory_mb": args.bins_cap_mb}}, scene=wall)
+    a, b = runs[-2], runs[-1]
+    pa, pb = read_ply(Path(a["out"]) / "cloud.ply"), read_ply(Path(b["out"]) / "cloud.ply")
+    oa, ob = np.lexsort(pa["points"].T[::-1]), np.lexsort(pb["points"].T[::-1])
+    same = np.array_equal(pa["points"][oa], pb["points"][ob]) and all(
+        np.array_equal(v[oa], pb["scalars"][k][ob]) for k, v in pa["scalars"].items())
+    ca = json.loads((Path(a["out"]) / "cracks.json").read_text())["cracks"]
+    cb = json.loads((Path(b["out"]) / "cracks.json").read_text())["cracks"]
+    sb = json.loads((Path(b["out"]) / "summary.json").read_text()).get("spatial_bins", {})
+    return [f"fixed cost (imports + the skeleton kernel's JIT): {fixed:.0f} MB.",
+            f"bins: in memory peak {a['maxrss_mb']:.0f} MB ({a['maxrss_mb'] - fixed:.0f} above fixed); under a "
+            f"{args.bins_cap_mb:g} MB cap {b['maxrss_mb']:.0f} MB ({b['maxrss_mb'] - fixed:.0f} above fixed: cap "
+            f"{'respected' if b['maxrss_mb'] - fixed <= args.bins_cap_mb else 'EXCEEDED'}), {sb.get('bins')} bins, "
+            f"estimated {sb.get('estimated_points', 0) / 1e6:.2f} M points, measure read "
+            f"{sb.get('neighbourhood_points', 0) / 1e6:.2f} M; CPU {b['extract_cpu_s'] / a['extract_cpu_s']:.2f}x; "
+            f"cloud.ply points and scalars bitwise equal up to order: {'yes' if same else 'NO'}; cracks.json "
+            f"cracks equal: {'yes' if ca == cb else 'NO'} ({len(ca)} cracks)."]
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--views", type=int, nargs="*", default=[12, 25, 50, 100, 200])
     ap.add_argument("--cap-mb", type=float, default=20.0)
+    ap.add_argument("--series", nargs="*", default=["views", "points", "stream", "bins"])
+    ap.add_argument("--bins-cap-mb", type=float, default=400.0)
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_extremes"))
     ap.add_argument("--md", type=Path)
     ap.add_argument("--png", type=Path)
@@ -61,23 +104,25 @@ def main(argv=None) -> None:
     print(f"scene {scene}; import-only child RSS {base:.0f} MB", flush=True)
     runs = []
 
-    def run(series: str, label: str, setting: dict):
-        out = args.work / "scaling" / f"{series}_{label}".replace(" ", "_")
+    def run(series: str, label: str, setting: dict, scene: Path = scene):
+        out = args.work / "scaling" / f"{series}_{label}".replace(" ", "_").replace("/", "_")
         info = run_child("extract", str(scene), str(scene / "masks"), str(out), json.dumps(setting))
         row = {"series": series, "label": label, **info, "extra_mb": max(info["maxrss_mb"] - base, 1.0),
-               "load": os.getloadavg()[0]}
+               "load": os.getloadavg()[0], "out": str(out)}
         runs.append(row)
         print(f"{series:<9} {label:<16} views {info['n_images']:>3} points {info['n_points'] / 1e6:6.2f} M wall "
               f"{info['wall_s']:7.1f} s CPU {info['extract_cpu_s']:7.1f} s RSS {info['maxrss_mb']:6.0f} MB "
               f"(+{row['extra_mb']:.0f}) load {row['load']:.1f}", flush=True)
 
-    for v in args.views:
+    for v in args.views if "views" in args.series else []:
         run("views", f"{v} views", {"stride": 1, "max_views": v, "masks": "truth"})
     for label, s in [("stride 4", {"stride": 4}), ("stride 2", {"stride": 2}), ("stride 1", {"stride": 1}),
-                     ("voxel 1 mm", {"stride": 1, "voxel_mm": 1.0})]:
+                     ("voxel 1 mm", {"stride": 1, "voxel_mm": 1.0})] if "points" in args.series else []:
         run("points", label, {**s, "max_views": 35, "masks": "truth"})
-    run("stream", f"200 views, cap {args.cap_mb:g} MB", {"stride": 1, "masks": "truth",
-                                                          "_params": {"max_memory_mb": args.cap_mb}})
+    if "stream" in args.series:
+        run("stream", f"200 views, cap {args.cap_mb:g} MB", {"stride": 1, "masks": "truth",
+                                                              "_params": {"max_memory_mb": args.cap_mb}})
+    bins_notes = run_bins(args, run, runs) if "bins" in args.series else []
     (args.work / "scaling.json").write_text(json.dumps(runs, indent=1))
     lines = ["| series | run | views | points M | wall s | CPU s | peak RSS MB | RSS above imports MB | dense wall s"
              " | voting wall s | measure wall s |", "|" + "---|" * 11]
@@ -88,7 +133,8 @@ def main(argv=None) -> None:
                      f" | {t.get('voting', 0):.1f} | {t.get('measure', 0):.1f} |")
     vs = [r for r in runs if r["series"] == "views"]
     ps = [r for r in runs if r["series"] == "points"]
-    notes = [f"import-only child RSS: {base:.0f} MB.",
+    notes = [f"import-only child RSS: {base:.0f} MB."] + bins_notes
+    notes += [] if len(vs) < 2 or len(ps) < 2 else [
              f"log-log slopes against views ({vs[0]['n_images']}-{vs[-1]['n_images']}): CPU s "
              f"{slope([r['n_images'] for r in vs], [r['extract_cpu_s'] for r in vs]):.2f}, RSS above imports "
              f"{slope([r['n_images'] for r in vs], [r['extra_mb'] for r in vs]):.2f}.",
@@ -99,7 +145,7 @@ def main(argv=None) -> None:
     print(text)
     if args.md:
         args.md.write_text(text + "\n")
-    if args.png:
+    if args.png and len(vs) >= 2 and len(ps) >= 2:
         import matplotlib
 
         matplotlib.use("Agg")

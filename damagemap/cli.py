@@ -71,7 +71,7 @@ def extract_cmd(
     device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
     quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
                                 "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
-    max_memory_mb: Optional[float] = typer.Option(None, help="Cap on images held in memory; above it views stream from disk."),
+    max_memory_mb: Optional[float] = typer.Option(None, help="Memory cap (MB): above it views stream from disk, and a cloud over half of it is fused, voted and written in spatial bins (same outputs)."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract

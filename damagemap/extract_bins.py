@@ -9,9 +9,9 @@ one bin's points. Steps:
 1. per bin: dense points and votes (:func:`damagemap.fusion.bins.fuse_binned`) -> ``.npy`` files
    in a work folder next to ``out`` (removed at the end, also on failure);
 2. measure on the crack candidates (``prob >= MeasureParams.low_threshold``) and their
-   neighbourhood: every point within ``2 x margin + 4 x spacing`` of one (the measure stage reads
-   cloud points within ``margin`` of a crack's points to fit its surface, and within 3 spacings
-   of grid cells that lie within ``margin`` of them on that surface);
+   neighbourhood (:func:`damagemap.measure.near.neighbourhood_radius`: the points the measure
+   stage reads; it checks each crack's grid stays inside, ``CrackSet.uncovered`` counts those that
+   do not, and a warning says so);
 3. ``cloud.ply`` streamed bin by bin (:func:`damagemap.export.ply.write_ply_chunks`), the crack
    outputs from the neighbourhood, all through the same staging folder as the in-memory path.
 
@@ -30,7 +30,10 @@ import numpy as np
 
 
 def binned_plan(views, params, *, stride: int, progress=None):
-    """The bin plan for ``params.max_memory_mb`` (None when the cloud fits in half the cap)."""
+    """The bin plan for ``params.max_memory_mb`` (None when the cloud fits in half the cap, or when
+    the depths were replaced in memory -- consensus depth -- since bins re-read the views from disk)."""
+    if getattr(params, "consensus", False):
+        return None
     from damagemap.fusion.bins import BYTES_PER_POINT, plan_bins
     from damagemap.fusion.points import default_voxel
 
@@ -38,11 +41,6 @@ def binned_plan(views, params, *, stride: int, progress=None):
     max_points = 0.5 * params.max_memory_mb * 1e6 / BYTES_PER_POINT
     plan = plan_bins(views, voxel_m=voxel_m, stride=stride, max_points=max_points, progress=progress)
     return plan if len(plan.boxes) > 1 else None
-
-
-def neighbourhood_radius(measure_params, spacing_m: float) -> float:
-    """Distance from a crack candidate within which measure may read cloud points (step 2)."""
-    return 2.0 * measure_params.margin(spacing_m) + 4.0 * spacing_m
 
 
 def extract_binned(scene, plan, out_dir: Path, *, masks: Path, depth: Path, params, measure_params, timings: dict,
@@ -55,6 +53,7 @@ def extract_binned(scene, plan, out_dir: Path, *, masks: Path, depth: Path, para
     from damagemap.fusion.bins import BYTES_PER_POINT, fuse_binned
     from damagemap.fusion.stream import stream_views, view_chunk_for
     from damagemap.measure import measure_cracks
+    from damagemap.measure.near import neighbourhood_radius
 
     out_dir = Path(out_dir)
     chunk = view_chunk_for([f.camera for f in scene.frames], 0.5 * params.max_memory_mb)
@@ -77,6 +76,11 @@ def extract_binned(scene, plan, out_dir: Path, *, masks: Path, depth: Path, para
             low=measure_params.low_threshold, radius=neighbourhood_radius(measure_params, binned.spacing_m))
         report = None if progress is None else (lambda done, total: progress("measure", done / max(total, 1)))
         result = measure_cracks(cloud, votes, views, params=measure_params, progress=report)
+        if result.uncovered:  # measured on the neighbourhood only: may differ from the in-memory result
+            import warnings
+
+            warnings.warn(f"{result.uncovered} crack(s) reach beyond the candidates' neighbourhood "
+                          "used for spatial bins; their measurement may differ from an in-memory run", stacklevel=2)
         timings["measure"] = round(time.perf_counter() - t0, 3)
         cracks = [c.to_dict() for c in result.cracks]
         crack_id = np.asarray(result.point_crack_id, dtype=np.int32)

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from damagemap.measure.cracks import near_indices, near_indices_balls
+from damagemap.measure.near import near_indices, near_indices_balls
 
 
 @settings(max_examples=30, deadline=None)
@@ -36,3 +36,20 @@ def test_near_indices_on_a_dense_strip_holds_a_fraction_of_the_ball_lists():
     held_before = tree.query_ball_point(crack, r=0.02, return_length=True).sum()  # ints the union held at once
     assert held_before > 50 * len(got)
     assert 0 < len(got) < len(plane)
+
+
+def test_measure_on_the_candidates_neighbourhood_is_measure_on_the_whole_cloud(tiny_pier, monkeypatch):
+    import damagemap.measure.cracks as cracks
+    from damagemap.fusion import load_views, points_from_depth, vote
+    from damagemap.measure import measure_cracks
+    from damagemap.scene import load_scene
+
+    views = load_views(load_scene(tiny_pier))
+    cloud = points_from_depth(views, stride=2)
+    votes = vote(cloud.points, cloud.normals, views)
+    new = measure_cracks(cloud, votes, views)
+    assert new.uncovered == 0 and len(new.cracks) >= 5
+    monkeypatch.setattr(cracks, "near_candidates", lambda points, cand, radius: np.arange(len(points)))
+    old = measure_cracks(cloud, votes, views)  # the whole cloud's KD-tree, as before the fix
+    assert [c.to_dict() for c in new.cracks] == [c.to_dict() for c in old.cracks]
+    assert np.array_equal(new.point_crack_id, old.point_crack_id)

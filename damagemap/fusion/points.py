@@ -84,6 +84,25 @@ def grid_normals(grid: np.ndarray, center: np.ndarray) -> np.ndarray:
     return np.where((facing < 0)[..., None], -normal, normal)
 
 
+def _banded_normals(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray, center: np.ndarray,
+                    band: int = 64) -> np.ndarray:
+    """``grid_normals(grid, center)[rows, cols]`` computed ``band`` rows at a time (plus one halo row
+    each side: a normal reads only its row's and the adjacent rows' points), so the temporaries are
+    O(band x width) instead of ~10 full-image (h, w, 3) float64 arrays; bitwise the same values.
+    ``rows`` must be ascending (row-major pixel order)."""
+    h = grid.shape[0]
+    out = np.empty((len(rows), 3))
+    bounds = np.searchsorted(rows, np.arange(0, h + band, band))
+    for k, r0 in enumerate(range(0, h, band)):
+        a, b = bounds[k], bounds[k + 1]
+        if a == b:
+            continue
+        top = max(r0 - 1, 0)
+        sub = grid_normals(grid[top:min(r0 + band + 1, h)], center)
+        out[a:b] = sub[rows[a:b] - top, cols[a:b]]
+    return out
+
+
 def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float):
     """Back-projected points (m, 3) float64 in the local frame, unit normals (m, 3) float32 and
     colours (m, 3) uint8 of view i, without the samples seen at a grazing angle."""
@@ -96,7 +115,7 @@ def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_c
     h, w = -(-cam.height // stride), -(-cam.width // stride)
     grid = np.full((h, w, 3), np.nan)
     grid[rows, cols] = pts
-    normals = grid_normals(grid, cam.center)[rows, cols]
+    normals = _banded_normals(grid, rows, cols, cam.center)
     to_cam = cam.center - pts
     cos = np.einsum("ij,ij->i", normals, to_cam) / np.linalg.norm(to_cam, axis=1)
     ok = np.all(np.isfinite(normals), axis=1) & (cos >= min_cos)  # NaN cos fails

@@ -35,6 +35,8 @@ import warnings
 
 import numpy as np
 
+from damagemap.fusion.points import DenseCloud
+from damagemap.measure.near import near_candidates, near_indices, neighbourhood_radius
 from damagemap.measure.params import MeasureParams, width_class
 from damagemap.measure.surface import Patch, fit_patch, orientation_deg
 from damagemap.measure.trace2d import _STEP, Trace2D, cross_widths, tangents_of, trace_cracks
@@ -91,6 +93,9 @@ class CrackSet:
 
     cracks: list[Crack]
     point_crack_id: np.ndarray = field(repr=False)
+    #: instances whose surface grid reached beyond the candidates' neighbourhood and were measured
+    #: again on the whole cloud (see :func:`measure_cracks`); 0 in every scene measured so far
+    uncovered: int = 0
 
 
 def find_instances(points: np.ndarray, prob: np.ndarray, *, radius: float, seed: float, low: float) -> list[np.ndarray]:
@@ -141,44 +146,10 @@ class _Grid:
         return img.reshape(self.shape)
 
 
-def near_indices_balls(tree, points: np.ndarray, query: np.ndarray, radius: float) -> np.ndarray:
-    """Sorted indices of ``points`` (the cloud of ``tree``) within ``radius`` of any of ``query``
-    (M, 3): the union of one ball per query point. Reference implementation of
-    :func:`near_indices`; it holds every ball's Python list at once, O(M x points per ball)
-    memory (4.7 GB at 0.5 mm/px: docs/benchmarks/scaling.md)."""
-    near = tree.query_ball_point(query, r=radius)
-    return np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
+_UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neighbourhood
 
 
-def near_indices(tree, points: np.ndarray, query: np.ndarray, radius: float, *, chunk: int = 256) -> np.ndarray:
-    """The same set as :func:`near_indices_balls` in O(result + M) memory.
-
-    The query points are thinned to one per cell of ``radius / 2``; every query point lies within
-    ``radius / 2 * sqrt(3)`` of its cell's representative, so the balls of radius
-    ``radius * (1 + sqrt(3) / 2)`` around the representatives hold every wanted point (marked in
-    an (N,) bool array, ``chunk`` balls at a time); the exact test keeps the points whose nearest
-    query point is within ``radius``.
-    """
-    from scipy.spatial import cKDTree
-
-    query = np.asarray(query, dtype=np.float64)
-    if len(query) == 0:
-        return np.zeros(0, np.int64)
-    cell = radius / 2.0
-    keys = np.floor((query - query.min(axis=0)) / cell).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    reps = query[np.sort(first)]
-    mark = np.zeros(len(points), bool)
-    for start in range(0, len(reps), chunk):
-        for lst in tree.query_ball_point(reps[start:start + chunk], r=radius * (1.0 + np.sqrt(3.0) / 2.0)):
-            mark[lst] = True
-    cand = np.flatnonzero(mark)
-    del mark
-    d, _ = cKDTree(query).query(points[cand], distance_upper_bound=radius * (1.0 + 1e-9) + 1e-300)
-    return cand[d <= radius]
-
-
-def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing) -> _Grid | None:
+def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None) -> _Grid | None:
     idx = near_indices(cloud_tree, cloud.points, inst_pts, margin)
     patch = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
     uv_inst = patch.to_2d(inst_pts)
@@ -196,6 +167,10 @@ def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing) -> _Gri
     d, _ = cKDTree(uv_inst).query(uv, distance_upper_bound=margin)
     flat = np.flatnonzero(np.isfinite(d))
     pts, nrm = patch.to_3d(uv[flat])
+    if cover is not None and len(pts):  # every cell must read only points of the neighbourhood
+        reach, _ = cover[0].query(pts, distance_upper_bound=cover[1])
+        if not np.all(np.isfinite(reach)):
+            return _UNCOVERED
     dist, nn = cloud_tree.query(pts, k=4, distance_upper_bound=3.0 * spacing)
     ok = np.isfinite(dist[:, 0]) & (dist[:, 0] <= 2.0 * spacing)
     flat, pts, nrm, nn, dist = flat[ok], pts[ok], nrm[ok], nn[ok], dist[ok]
@@ -247,11 +222,14 @@ def _width_spread(grid: _Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
     return (float(np.std(means)) if len(means) >= 2 else 0.0), len(means), seen_by
 
 
-def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float):
+def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float, cover=None):
     from damagemap.fusion import vote
 
     cell = params.grid_cell(spacing)
-    grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing)
+    grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing,
+                         cover=cover)
+    if grid is _UNCOVERED:
+        return _UNCOVERED
     if grid is None or len(grid.flat) == 0:
         return None
     cell = grid.cell
@@ -325,10 +303,23 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
     spacing = float(cloud.spacing_m)
     instances = find_instances(cloud.points, prob, radius=params.cluster_radius(spacing),
                                seed=params.seed_threshold, low=params.low_threshold)
-    tree = cKDTree(cloud.points)
+    # only the candidates' neighbourhood is read (memory O(crack points), not O(cloud)); a grid
+    # that would reach beyond it is measured again on the whole cloud (exact either way)
+    cand = cloud.points[prob >= params.low_threshold]
+    radius = neighbourhood_radius(params, spacing)
+    near = near_candidates(cloud.points, cand, radius)
+    sub = DenseCloud(points=cloud.points[near], normals=cloud.normals[near], colors=cloud.colors[near],
+                     spacing_m=spacing, support=cloud.support[near])
+    tree = cKDTree(sub.points)
+    cover = (cKDTree(cand), radius - 3.0 * spacing)
+    full_tree, uncovered = None, 0
     found = []
     for i, inst in enumerate(instances):
-        out = _measure_instance(inst, cloud, votes, views, tree, params, spacing)
+        out = _measure_instance(np.searchsorted(near, inst), sub, votes, views, tree, params, spacing, cover=cover)
+        if out is _UNCOVERED:
+            uncovered += 1
+            full_tree = cKDTree(cloud.points) if full_tree is None else full_tree
+            out = _measure_instance(inst, cloud, votes, views, full_tree, params, spacing)
         if out is not None:
             found.append((inst, *out))
         if progress is not None:
@@ -343,7 +334,7 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
             continue
         point_id[inst] = crack.id
         cracks.append(crack)
-    return CrackSet(cracks, point_id)
+    return CrackSet(cracks, point_id, uncovered=uncovered)
 
 
 def _duplicate_of(crack: Crack, kept: list[Crack], *, tol: float) -> int | None:
