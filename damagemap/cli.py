@@ -300,6 +300,14 @@ def segment_cmd(
                f"({len(written) / max(dt, 1e-9):.2f} images/s) -> {written[0].parent}")
 
 
+def _float_pair(text: str, option: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"expected LO,HI (two numbers), got {text!r}", param_hint=option) from None
+    return lo, hi
+
+
 @app.command("segment-train")
 def segment_train_cmd(
     data: Path = typer.Argument(..., help="Labelled folder with images/ and masks/ (e.g. CrackForest)."),
@@ -315,6 +323,7 @@ def segment_train_cmd(
     batch: int = typer.Option(8), crop: int = typer.Option(128, help="Training window in px (multiple of 16)."),
     lr: float = typer.Option(2e-3), threads: int = typer.Option(2), seed: int = typer.Option(0),
     synth_fraction: float = typer.Option(0.5, "--synth-fraction", help="Share of synthesised samples."),
+    pair_scale: str = typer.Option("0.6,1.4", "--pair-scale", help="Rescale range LO,HI of the real labelled windows (1,1: the labels' own pixel grid)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
     device: str = typer.Option("cpu"),
@@ -335,7 +344,8 @@ def segment_train_cmd(
                       steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
-                      tversky_alpha=tversky_alpha)
+                      tversky_alpha=tversky_alpha,
+                      pair_scale=_float_pair(pair_scale, "--pair-scale"))
     with Progress() as bar:
         task = bar.add_task("segment-train", total=epochs * steps)
         history = train_strnet(data, out, config=cfg, log=bar.console.print,

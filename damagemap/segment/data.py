@@ -224,6 +224,8 @@ class Sampler:
     toy: list = field(default_factory=list)  # [(image uint8, label bool, (N, 2) edge points)]
     toy_fraction: float = 0.0   # share of toy-scene windows (taken before the other two kinds)
     toy_edge: float = 0.4       # share of toy windows centred on an edge, not on a crack
+    pair_scale: tuple = (0.6, 1.4)  # rescale range of the real labelled windows ((1, 1): the labels'
+                                    # own pixel grid, so hand-drawn borders are learnt where they were drawn)
 
     def __post_init__(self):
         self.rng = np.random.default_rng(self.seed)
@@ -249,7 +251,7 @@ class Sampler:
             img, lab = self._toy_sample(rng)
         elif not self.backgrounds or not self.crops or rng.random() >= self.synth_fraction:
             img, lab = self.pairs[rng.integers(len(self.pairs))]
-            img, lab = random_window(img, lab, rng, size=self.size)
+            img, lab = random_window(img, lab, rng, size=self.size, scale=tuple(self.pair_scale))
         else:
             bg = self.backgrounds[rng.integers(len(self.backgrounds))]
             img, _ = random_window(bg, None, rng, size=self.size, scale=(0.7, 1.5))

@@ -27,8 +27,11 @@ def _near(mask: np.ndarray, tol_px: float) -> np.ndarray:
     return dist <= tol_px
 
 
-def counts(pred: np.ndarray, true: np.ndarray, *, tol_px: float = 2.0) -> dict[str, int]:
-    """Pixel counts of one image for strict and tolerant metrics (bool masks, same shape)."""
+def counts(pred: np.ndarray, true: np.ndarray, *, tol_px: float = 2.0,
+           near_true: np.ndarray | None = None) -> dict[str, int]:
+    """Pixel counts of one image for strict and tolerant metrics (bool masks, same shape).
+
+    ``near_true``: ``_near(true, tol_px)`` when already computed (a threshold sweep reuses it)."""
     pred, true = np.asarray(pred, bool), np.asarray(true, bool)
     if pred.shape != true.shape:
         raise ValueError(f"prediction {pred.shape} and truth {true.shape} differ in shape")
@@ -37,7 +40,8 @@ def counts(pred: np.ndarray, true: np.ndarray, *, tol_px: float = 2.0) -> dict[s
     fn = int(np.count_nonzero(~pred & true))
     tn = int(pred.size - tp - fp - fn)
     return {"tp": tp, "fp": fp, "fn": fn, "tn": tn,
-            "tp_p": int(np.count_nonzero(pred & _near(true, tol_px))), "n_p": tp + fp,
+            "tp_p": int(np.count_nonzero(pred & (_near(true, tol_px) if near_true is None else near_true))),
+            "n_p": tp + fp,
             "tp_t": int(np.count_nonzero(true & _near(pred, tol_px))), "n_t": tp + fn}
 
 

@@ -36,6 +36,7 @@ class TrainConfig:
     lr: float = 2e-3                  # peak AdamW learning rate (cosine decay to 2 % after warm-up)
     weight_decay: float = 1e-4
     synth_fraction: float = 0.5       # share of synthesised samples
+    pair_scale: tuple[float, float] = (0.6, 1.4)  # rescale range of the real labelled windows
     bce_weight: float = 0.5           # BCE term added to focal-Tversky
     tversky_alpha: float = 0.7        # focal-Tversky weight of misses (false alarms: 1 - alpha); 0.5 = no
                                       # bias towards wide masks (thin toy cracks then keep their width)
@@ -66,7 +67,8 @@ def _build_sampler(data: Path, cfg: TrainConfig):
         seeds = sorted(int(v) for v in D.parse_stems(cfg.toy_pairs))
         toy = [(i, l, D.edge_points(i, l)) for i, l in render_toy_pairs(seeds)]
     return D.Sampler(pairs, backgrounds, crops, size=cfg.crop, synth_fraction=cfg.synth_fraction,
-                     seed=cfg.seed + 1, toy=toy, toy_fraction=cfg.toy_fraction if toy else 0.0), \
+                     seed=cfg.seed + 1, toy=toy, toy_fraction=cfg.toy_fraction if toy else 0.0,
+                     pair_scale=tuple(cfg.pair_scale)), \
         len(pairs) + len(toy), len(backgrounds), len(crops)
 
 
@@ -151,6 +153,8 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     cfg = config or TrainConfig()
     if cfg.crop % STRIDE:
         raise ValueError(f"crop must be a multiple of {STRIDE}, got {cfg.crop}")
+    if len(cfg.pair_scale) != 2 or not 0 < cfg.pair_scale[0] <= cfg.pair_scale[1]:
+        raise ValueError(f"pair_scale must be (lo, hi) with 0 < lo <= hi, got {cfg.pair_scale}")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     out, state_path = Path(out), Path(str(out) + ".state")
@@ -231,7 +235,7 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     from damagemap.scene import read_image, read_probability_png
     from damagemap.segment import data as D
     from damagemap.segment.infer import as_rgb, fuse_batchnorm, predict_strnet
-    from damagemap.segment.metrics import add, counts, scores
+    from damagemap.segment.metrics import _near, add, counts, scores
     from damagemap.segment.weights import load_model, save_weights, weights_meta
 
     model = load_model(weights)
@@ -245,9 +249,9 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     totals = {name: {t: {} for t in thresholds} for name in sets}
     for name, pairs in sets.items():
         for img, true in pairs:
-            prob = predict_strnet(fast, as_rgb(img))
+            prob, near = predict_strnet(fast, as_rgb(img)), _near(true, 2.0)
             for t in thresholds:
-                totals[name][t] = add(totals[name][t], counts(prob >= t, true))
+                totals[name][t] = add(totals[name][t], counts(prob >= t, true, near_true=near))
     score = {t: sum(scores(tot[t]).f1 + scores(tot[t]).f1_tol for tot in totals.values()) for t in thresholds}
     best = float(max(score, key=score.get))
     meta = weights_meta(weights)
