@@ -483,7 +483,8 @@ def bench_trade_cmd(
 def main(argv: Optional[list[str]] = None) -> None:
     """Entry point of the ``damagemap`` console script."""
     try:
-        app(args=argv, standalone_mode=False)
+        # non-standalone: typer returns the status of typer.Exit and of Ctrl-C (130) instead of exiting
+        status = app(args=argv, standalone_mode=False)
     except InputError as err:
         print(f"damagemap: error: {err}", file=sys.stderr)
         sys.exit(2)
@@ -493,13 +494,16 @@ def main(argv: Optional[list[str]] = None) -> None:
         print("damagemap: aborted", file=sys.stderr)
         sys.exit(130)
     except Exception as err:  # click usage errors come here in non-standalone mode
-        import click
+        try:
+            from typer._click.exceptions import ClickException  # typer >= 0.2x carries its own click
+        except ImportError:
+            from click import ClickException
 
-        if isinstance(err, click.ClickException):
+        if isinstance(err, ClickException):
             err.show()
             sys.exit(2)
         raise
-    sys.exit(0)
+    sys.exit(status if isinstance(status, int) else 0)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,145 @@
+"""damagemap.cli_support: the CLI's help order, option parsing, progress bars, summaries and exit statuses."""
+
+from __future__ import annotations
+
+import io
+from types import SimpleNamespace
+
+import pytest
+import typer
+from rich.console import Console
+from typer.testing import CliRunner
+
+from damagemap.cli_support import (check_choice, count_bars, echo_extract, echo_mesh, float_pair, key_values,
+                                   pipeline_order, run_app, stage_bars, task_bar)
+from damagemap.errors import InputError
+
+
+def _console() -> Console:
+    return Console(file=io.StringIO(), force_terminal=False, width=100, record=True)
+
+
+def test_pipeline_order_lists_named_verbs_first_then_the_rest_as_defined():
+    app = typer.Typer(cls=pipeline_order(("b", "a")))
+    for name in ("z", "a", "y", "b"):
+        app.command(name)(lambda: None)
+    out = CliRunner().invoke(app, ["--help"], env={"COLUMNS": "100"}).output
+    listed = [line.split()[1] for line in out.splitlines() if line.startswith("│ ") and len(line.split()) > 1
+              and line.split()[1] in "abyz"]
+    assert listed == ["b", "a", "z", "y"]
+
+
+def test_option_parsers():
+    assert float_pair("0.6,1.4", "--pair-scale") == (0.6, 1.4)
+    with pytest.raises(typer.BadParameter, match="expected LO,HI"):
+        float_pair("0.6", "--pair-scale")
+    assert check_choice("draft", ("draft", "standard"), "--quality") == "draft"
+    with pytest.raises(InputError, match="--quality must be one of draft, standard, got 'x'"):
+        check_choice("x", ("draft", "standard"), "--quality")
+    assert key_values(["a=1", " b = x=y "], "--set") == {"a": "1", "b": "x=y"}
+    with pytest.raises(InputError, match="--set 'c': expected FIELD=VALUE"):
+        key_values(["a=1", "c"], "--set")
+
+
+def test_task_bar_counts_steps_and_sets():
+    with task_bar("mesh", 5, console=_console()) as bar:
+        for stage in ("read", "normals", "poisson"):
+            bar.step(stage)
+        assert (bar.task.completed, bar.task.total, bar.task.description) == (3, 5, "poisson")
+    con = _console()
+    with task_bar("trade", None, transient=False, columns="count", unit=" runs", console=con) as bar:
+        bar.set(3, 8)
+        bar.advance(2)
+        assert (bar.task.completed, bar.task.total) == (5, 8)
+    text = con.export_text()
+    assert "trade" in text and "5/8 runs" in text
+    with pytest.raises(ValueError, match="unknown columns"):
+        with task_bar("x", 1, columns="fancy"):
+            pass
+
+
+def test_count_and_stage_bars_draw_one_bar_per_stage():
+    con = _console()
+    with count_bars(console=con) as progress:
+        progress("features", 0, 12)
+        progress("features", 12, 12)
+        progress("matching", 1, 1)
+    text = con.export_text()
+    assert "features" in text and "12/12" in text and "matching" in text and "1/1" in text
+    con = _console()
+    with stage_bars(console=con) as progress:
+        progress("fuse", 0.5)
+        progress("measure", 2.0)  # clamped to 100 %
+    text = con.export_text()
+    assert "fuse" in text and "50.0 %" in text and "measure" in text and "100.0 %" in text
+
+
+def test_summaries_print_mm_for_metric_scenes(capsys):
+    crack = {"id": 0, "length_m": 0.4159, "mean_width_m": 0.00716, "max_width_m": 0.00905, "width_class": ">0.4 mm"}
+    echo_extract(SimpleNamespace(units="m", n_points=72472, n_crack_points=723, cracks=[crack]), "ex")
+    echo_extract(SimpleNamespace(units="", n_points=10, n_crack_points=1, cracks=[crack]), "ex")
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "72,472 points, 723 crack points, 1 cracks -> ex"
+    assert out[1] == "  crack 0: length 415.9 mm, mean width 7.16 mm, max 9.05 mm, class >0.4 mm"
+    assert out[3] == "  crack 0: length 0.4 scene units, mean width 0.01 scene units, max 0.01 scene units, class >0.4 mm"
+    res = SimpleNamespace(units="m", n_vertices=4002, n_faces=8000, depth=7, spacing=0.009136, normals_estimated=False,
+                          faces_low_support=0, faces_small_components=0, two_manifold=True, boundary_edges=0,
+                          area=1.058, crack_area=0.0122151, crack_area_thresholded=0.0121758)
+    echo_mesh(res, "mesh.ply")
+    assert capsys.readouterr().out.splitlines()[2] == (
+        "area 1.058 m²; crack area 12215.1 mm² (probability-weighted), 12175.8 mm² (crack_prob >= 0.5)")
+
+
+def _app() -> typer.Typer:
+    app = typer.Typer()
+
+    @app.command("ok")
+    def ok() -> None:
+        typer.echo("fine")
+
+    @app.command("bad")
+    def bad(path: str) -> None:
+        raise InputError("not a cloud", path)
+
+    @app.command("stop")
+    def stop() -> None:
+        raise typer.Exit(3)
+
+    @app.command("boom")
+    def boom() -> None:
+        raise ValueError("a bug")
+
+    return app
+
+
+@pytest.mark.parametrize("argv, status, stderr", [
+    (["ok"], 0, ""),
+    (["bad", "x.ply"], 2, "damagemap: error: x.ply: not a cloud\n"),
+    (["stop"], 3, ""),
+])
+def test_run_app_exit_statuses(argv, status, stderr, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        run_app(_app(), argv)
+    assert exit_.value.code == status
+    assert capsys.readouterr().err == stderr
+
+
+def test_run_app_lets_bugs_through():
+    with pytest.raises(ValueError, match="a bug"):
+        run_app(_app(), ["boom"])
+
+
+@pytest.mark.parametrize("argv, message", [(["bad"], "Missing argument 'path'"), (["nope"], "No such command 'nope'")])
+def test_run_app_usage_errors_exit_2_without_a_traceback(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        run_app(_app(), argv)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and message in err and "Traceback" not in err
+
+
+def test_damagemap_main_usage_error_exits_2(capsys):
+    from damagemap.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["mesh"])
+    assert exit_.value.code == 2 and "Missing argument 'cloud'" in capsys.readouterr().err
