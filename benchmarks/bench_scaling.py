@@ -68,32 +68,41 @@ def run_bins(args, run, runs) -> list[str]:
     wall = scene_for(args.work, "0.5 mm/px", wall_args, None)
     fixed = baseline_mb(FIXED)
     run("bins", "wall 0.5 mm/px, in memory", {"stride": 1, "masks": "truth"}, scene=wall)
-    run("bins", f"wall 0.5 mm/px, cap {args.bins_cap_mb:g} MB", {"stride": 1, "masks": "truth",
-                                                               "_params": {"max_memory_mb": args.bins_cap_mb}}, scene=wall)
-    a, b = runs[-2], runs[-1]
-    pa, pb = read_ply(Path(a["out"]) / "cloud.ply"), read_ply(Path(b["out"]) / "cloud.ply")
-    oa, ob = np.lexsort(pa["points"].T[::-1]), np.lexsort(pb["points"].T[::-1])
-    same = np.array_equal(pa["points"][oa], pb["points"][ob]) and all(
-        np.array_equal(v[oa], pb["scalars"][k][ob]) for k, v in pa["scalars"].items())
+    a = runs[-1]
+    pa = read_ply(Path(a["out"]) / "cloud.ply")
+    oa = np.lexsort(pa["points"].T[::-1])
     ca = json.loads((Path(a["out"]) / "cracks.json").read_text())["cracks"]
-    cb = json.loads((Path(b["out"]) / "cracks.json").read_text())["cracks"]
-    sb = json.loads((Path(b["out"]) / "summary.json").read_text()).get("spatial_bins", {})
-    return [f"fixed cost (imports + the skeleton kernel's JIT): {fixed:.0f} MB.",
-            f"bins: in memory peak {a['maxrss_mb']:.0f} MB ({a['maxrss_mb'] - fixed:.0f} above fixed); under a "
-            f"{args.bins_cap_mb:g} MB cap {b['maxrss_mb']:.0f} MB ({b['maxrss_mb'] - fixed:.0f} above fixed: cap "
-            f"{'respected' if b['maxrss_mb'] - fixed <= args.bins_cap_mb else 'EXCEEDED'}), {sb.get('bins')} bins, "
-            f"estimated {sb.get('estimated_points', 0) / 1e6:.2f} M points, measure read "
-            f"{sb.get('neighbourhood_points', 0) / 1e6:.2f} M; CPU {b['extract_cpu_s'] / a['extract_cpu_s']:.2f}x; "
-            f"cloud.ply points and scalars bitwise equal up to order: {'yes' if same else 'NO'}; cracks.json "
-            f"cracks equal: {'yes' if ca == cb else 'NO'} ({len(ca)} cracks)."]
+    notes = [f"fixed cost (imports + the skeleton kernel's JIT): {fixed:.0f} MB; in memory peak {a['maxrss_mb']:.0f} MB"
+             f" ({a['maxrss_mb'] - fixed:.0f} above fixed), per stage {_stages(a)}."]
+    for cap in args.bins_cap_mb:
+        run("bins", f"wall 0.5 mm/px, cap {cap:g} MB", {"stride": 1, "masks": "truth",
+                                                      "_params": {"max_memory_mb": cap}}, scene=wall)
+        b = runs[-1]
+        pb = read_ply(Path(b["out"]) / "cloud.ply")
+        ob = np.lexsort(pb["points"].T[::-1])
+        same = np.array_equal(pa["points"][oa], pb["points"][ob]) and all(
+            np.array_equal(v[oa], pb["scalars"][k][ob]) for k, v in pa["scalars"].items())
+        cb = json.loads((Path(b["out"]) / "cracks.json").read_text())["cracks"]
+        sb = json.loads((Path(b["out"]) / "summary.json").read_text()).get("spatial_bins", {})
+        notes.append(f"cap {cap:g} MB: peak {b['maxrss_mb']:.0f} MB ({b['maxrss_mb'] - fixed:.0f} above fixed: cap "
+                     f"{'respected' if b['maxrss_mb'] - fixed <= cap else 'EXCEEDED'}), per stage {_stages(b)}; "
+                     f"{sb.get('bins')} bins, estimated {sb.get('estimated_points', 0) / 1e6:.2f} M points, measure "
+                     f"read {sb.get('neighbourhood_points', 0) / 1e6:.2f} M; CPU {b['extract_cpu_s'] / a['extract_cpu_s']:.2f}x"
+                     f" the in-memory run; cloud.ply points and scalars bitwise equal up to order: "
+                     f"{'yes' if same else 'NO'}; cracks.json cracks equal: {'yes' if ca == cb else 'NO'} ({len(ca)}).")
+    return notes
 
+
+def _stages(r: dict) -> str:
+    """Peak RSS (MB) at the end of each stage (VmHWM when the next stage starts)."""
+    return ", ".join(f"{k.split(' in ')[0]} {v:.0f}" for k, v in r.get("rss_after_stage_mb", {}).items())
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--views", type=int, nargs="*", default=[12, 25, 50, 100, 200])
     ap.add_argument("--cap-mb", type=float, default=20.0)
     ap.add_argument("--series", nargs="*", default=["views", "points", "stream", "bins"])
-    ap.add_argument("--bins-cap-mb", type=float, default=400.0)
+    ap.add_argument("--bins-cap-mb", type=float, nargs="*", default=[400.0, 800.0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_extremes"))
     ap.add_argument("--md", type=Path)
     ap.add_argument("--png", type=Path)

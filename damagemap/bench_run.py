@@ -52,8 +52,17 @@ def run_trade(*, seeds: list[int], settings: list[dict], work: Path, kind: str =
             elif no_run:
                 skipped.append(f"{setting['name']} seed {seed}")
             else:
-                rows.append(_run_one(work, kind, seed, scene_args, setting["name"], full, params, key, tol_mm,
-                                     scene_for, masks_for, field_for, run_child, evaluate_run))
+                try:
+                    rows.append(_run_one(work, kind, seed, scene_args, setting["name"], full, params, key, tol_mm,
+                                         scene_for, masks_for, field_for, run_child, evaluate_run))
+                except RuntimeError as err:  # a child failed (e.g. a field too short-trained to give depth)
+                    reason = str(err).strip().splitlines()[-1][:160]
+                    skipped.append(f"{setting['name']} seed {seed} (failed: {reason})")
+                    if log:
+                        log(f"{setting['name']:<28} seed {seed}: FAILED: {reason}")
+                    if progress:
+                        progress(count, total)
+                    continue
                 with open(done_path, "a") as fh:
                     fh.write(json.dumps(rows[-1], default=float) + "\n")
                 r = rows[-1]
@@ -102,7 +111,7 @@ def write_outputs(out: Path, result: dict, *, command: str) -> dict[str, Path]:
           f"Scenes: {sc['kind']} x seeds {result['seeds']}, {sc['views']} views at {sc['size'][0]}x{sc['size'][1]},"
           f" IoU tolerance {sc['tol_mm']:g} mm. Medians over the scenes (found and false: sums).", "", table(summary), ""]
     if result["skipped"]:
-        md.append(f"Not run (budget or --no-run): {', '.join(result['skipped'])}.\n")
+        md.append(f"Not run (budget, --no-run or failed): {', '.join(result['skipped'])}.\n")
     files = {"md": out / "trade.md", "csv": out / "trade.csv", "json": out / "trade.json", "png": out / "trade.png"}
     write_text(files["md"], "\n".join(md))
     buf = io.StringIO()

@@ -473,7 +473,7 @@ def bench_trade_cmd(
     best = min(result["summary"], key=lambda s: s["cpu_s"], default=None)
     typer.echo(f"{len(result['summary'])} settings x {scenes} scene(s), {len(result['rows'])} runs"
                + (f"; cheapest: {best['label']} {best['cpu_s']:.1f} CPU s, IoU {best['iou']:.3f}" if best else "")
-               + (f"; not run (budget): {len(result['skipped'])}" if result["skipped"] else "")
+               + (f"; not run (budget) or failed: {len(result['skipped'])}" if result["skipped"] else "")
                + f" -> {', '.join(str(f) for f in files.values())}")
 
 

@@ -83,8 +83,8 @@ def _load_views(scene, masks: Path, depth: Path, params: ExtractParams):
     from damagemap.fusion import load_views
     from damagemap.fusion.stream import stream_views, view_chunk_for
 
-    if params.max_memory_mb is not None:
-        chunk = view_chunk_for([f.camera for f in scene.frames], params.max_memory_mb)
+    if params.max_memory_mb is not None:  # half the cap for images, half for points (see extract_bins)
+        chunk = view_chunk_for([f.camera for f in scene.frames], 0.5 * params.max_memory_mb)
         if chunk < len(scene.frames):
             return stream_views(scene, masks_dir=masks, depth_dir=depth, view_chunk=chunk)
     return load_views(scene, masks_dir=masks, depth_dir=depth)

@@ -138,8 +138,9 @@ class BinnedCloud:
     def n_points(self) -> int:
         return int(sum(self.sizes))
 
-    def load(self, k: int, name: str, mmap: bool = True) -> np.ndarray:
-        return np.load(self.folder / f"bin{k:05d}_{name}.npy", mmap_mode="r" if mmap else None)
+    def load(self, k: int, name: str) -> np.ndarray:
+        """One field of bin ``k``, read into memory (a memmap's pages would count in the RSS)."""
+        return np.load(self.folder / f"bin{k:05d}_{name}.npy")
 
     def iter_bins(self) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
         for k in range(len(self.sizes)):
@@ -209,12 +210,13 @@ def _merge_bin(folder: Path, k: int, voxel_m: float, offset: np.ndarray, batch: 
 
     grid = _VoxelGrid(voxel_m, batch=batch)
     files = [folder / f"samples{k:05d}.{name}" for name, _, _ in SAMPLE_FILES]
-    if files[0].exists():
-        arrays = [np.memmap(f, dtype=dtype, mode="r").reshape(-1, width)
-                  for f, (_, dtype, width) in zip(files, SAMPLE_FILES)]
-        for start in range(0, len(arrays[0]), batch):
-            grid.add(*(np.array(a[start:start + batch]) for a in arrays))
-        del arrays
+    if files[0].exists():  # plain reads, not memmaps: mapped pages would count in the process's RSS
+        n = files[0].stat().st_size // (8 * 3)
+        with open(files[0], "rb") as f0, open(files[1], "rb") as f1, open(files[2], "rb") as f2:
+            for start in range(0, n, batch):
+                k = min(batch, n - start)
+                grid.add(*(np.fromfile(fh, dtype=dtype, count=k * width).reshape(k, width)
+                           for fh, (_, dtype, width) in zip((f0, f1, f2), SAMPLE_FILES)))
         for f in files:
             f.unlink()
     return cloud_of(grid, offset), grid.keys
