@@ -72,6 +72,8 @@ def extract_cmd(
     quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
                                 "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
     max_memory_mb: Optional[float] = typer.Option(None, help="Memory cap (MB): above it views stream from disk, and a cloud over half of it is fused, voted and written in spatial bins (same outputs)."),
+    consensus: str = typer.Option("none", help="Make the views' depth agree before fusing: none | filter | tsdf | "
+                                  "filter+tsdf (docs/benchmarks/consensus.md; meant for a field's depth, --run)."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract
@@ -80,7 +82,7 @@ def extract_cmd(
     if quality not in PRESETS:
         raise InputError(f"--quality must be one of {', '.join(PRESETS)}, got {quality!r}")
     params = extract_params(quality, voxel_m=None if voxel_mm is None else voxel_mm / 1000.0,
-                            max_memory_mb=max_memory_mb)
+                            max_memory_mb=max_memory_mb, consensus=consensus)
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
                       progress=progress)
@@ -281,6 +283,7 @@ def segment_cmd(
     workers: int = typer.Option(1, help="Images segmented at once, one torch thread each (e.g. one per core)."),
     bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
+    upscale: float = typer.Option(1.0, "--upscale", help="Predict at this many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest; ~2.3x slower)."),
 ) -> None:
     """Crack probability per pixel (STRNet) for every image: OUT/<image stem>.png."""
     import time
@@ -293,7 +296,7 @@ def segment_cmd(
     with Progress(transient=True) as bar:
         task = bar.add_task(f"segment ({method})", total=n)
         written = segment_folder(input, out, bits=bits, weights=weights, method=method, tta=tta, batch=batch,
-                                 tile=tile, device=device, workers=workers,
+                                 tile=tile, device=device, workers=workers, upscale=upscale,
                                  progress=lambda k: bar.update(task, advance=k))
     dt = time.perf_counter() - t0
     typer.echo(f"{len(written)} masks ({method}{', TTA' if tta else ''}) in {dt:.1f} s "
@@ -330,14 +333,17 @@ def segment_train_cmd(
     calibrate: bool = typer.Option(True, "--calibrate/--no-calibrate",
                                    help="Afterwards fit the decision threshold on the training images (stored in OUT)."),
     calibrate_only: bool = typer.Option(False, "--calibrate-only", help="Only calibrate the existing OUT."),
+    calibrate_upscale: list[float] = typer.Option([], "--calibrate-upscale", help="Also fit the threshold of `segment --upscale S` for this S (repeatable)."),
 ) -> None:
     """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
     from rich.progress import Progress
 
-    from damagemap.segment.train import TrainConfig, calibrate_threshold, train_strnet
+    from damagemap.segment.train import TrainConfig, calibrate_threshold, calibrate_upscale_threshold, train_strnet
 
     if calibrate_only:
         calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
+        for s in calibrate_upscale:
+            calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
         return
 
     cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
@@ -353,6 +359,8 @@ def segment_train_cmd(
     typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
     if calibrate:
         calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
+        for s in calibrate_upscale:
+            calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
 
 
 @app.command("segment-eval")

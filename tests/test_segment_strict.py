@@ -74,3 +74,101 @@ def test_cli_pair_scale_must_be_two_numbers(tmp_path):
                                  "--pair-scale", "one"])
     assert r.exit_code == 2
     assert "--pair-scale" in r.output and not (tmp_path / "w.pt").exists()
+
+
+# ---- upscaled inference ---------------------------------------------------------------------------
+
+def _crack(h: int = 40, w: int = 56, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    img = rng.normal(0.6, 0.03, (h, w)).clip(0, 1)
+    yy, xx = np.mgrid[:h, :w]
+    truth = np.abs(yy - 0.4 * xx - 8) < 1.5
+    img[truth] = 0.25
+    return np.repeat(img[..., None], 3, axis=2).astype(np.float32), truth
+
+
+@pytest.fixture(scope="module")
+def net():
+    import torch
+
+    from damagemap.segment.model import STRNet
+
+    torch.manual_seed(0)
+    m = STRNet().eval()
+    m.logit_bias, m.upscale_bias = 0.0, {}
+    return m
+
+
+def test_upscaled_prediction_is_the_area_mean_of_the_bigger_map(net):
+    import cv2
+
+    from damagemap.segment.infer import predict_strnet
+
+    rgb, _ = _crack()
+    got = predict_strnet(net, rgb, upscale=2.0)
+    big = cv2.resize(rgb, (112, 80), interpolation=cv2.INTER_CUBIC).clip(0, 1)
+    ref = predict_strnet(net, big).reshape(40, 2, 56, 2).mean(axis=(1, 3))  # x2 area = 2x2 block mean
+    assert got.shape == (40, 56) and got.dtype == np.float32
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    np.testing.assert_array_equal(predict_strnet(net, rgb, upscale=1.0), predict_strnet(net, rgb))
+
+
+@settings(max_examples=20, deadline=None)
+@given(t=st.floats(0.05, 0.95))
+def test_the_upscale_bias_moves_the_cut_to_one_half(net, t):
+    from damagemap.segment.infer import _predict_upscaled, predict_strnet
+
+    rgb, _ = _crack(seed=1)
+    raw = _predict_upscaled(net, rgb, 1.5, bias=0.0)
+    net.upscale_bias = {"1.5": float(np.log(t / (1 - t)))}
+    try:
+        shifted = predict_strnet(net, rgb, upscale=1.5)
+    finally:
+        net.upscale_bias = {}
+    margin = np.abs(raw - t) > 1e-4   # float rounding right at the cut
+    np.testing.assert_array_equal((shifted >= 0.5)[margin], (raw >= t)[margin])
+
+
+def test_calibrate_upscale_stores_a_threshold_that_loads(tmp_path):
+    from PIL import Image
+
+    from damagemap.segment.model import STRNet
+    from damagemap.segment.train import calibrate_upscale_threshold
+    from damagemap.segment.weights import load_model, save_weights, weights_meta
+
+    (tmp_path / "d" / "images").mkdir(parents=True)
+    (tmp_path / "d" / "masks").mkdir()
+    for i in range(2):
+        rgb, truth = _crack(seed=i)
+        Image.fromarray((rgb * 255).astype(np.uint8)).save(tmp_path / "d" / "images" / f"{i:03d}.png")
+        Image.fromarray(truth.astype(np.uint8) * 255).save(tmp_path / "d" / "masks" / f"{i:03d}.png")
+    w = tmp_path / "w.pt"
+    save_weights(STRNet(), w, meta={"logit_bias": 0.3})
+    t = calibrate_upscale_threshold(w, tmp_path / "d", upscale=1.5, thresholds=[0.3, 0.5, 0.7], log=None)
+    assert t in (0.3, 0.5, 0.7)
+    meta = weights_meta(w)
+    assert meta["logit_bias"] == 0.3                       # the 1x calibration is kept
+    assert load_model(w).upscale_bias == {"1.5": pytest.approx(np.log(t / (1 - t)))}
+
+
+def test_bad_upscale_is_an_input_error():
+    from damagemap.errors import InputError
+    from damagemap.segment import segment_images
+
+    with pytest.raises(InputError, match="upscale"):
+        segment_images([np.zeros((32, 32, 3), np.uint8)], upscale=10.0)
+
+
+def test_cli_segment_upscale_writes_full_size_masks(tmp_path):
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from damagemap.cli import app
+    from damagemap.scene import read_probability_png
+
+    (tmp_path / "in").mkdir()
+    rgb, _ = _crack(36, 50)
+    Image.fromarray((rgb * 255).astype(np.uint8)).save(tmp_path / "in" / "a.png")
+    r = CliRunner().invoke(app, ["segment", str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--upscale", "1.5"])
+    assert r.exit_code == 0, r.output
+    assert read_probability_png(tmp_path / "out" / "a.png").shape == (36, 50)

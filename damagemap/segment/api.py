@@ -37,9 +37,13 @@ def _model(weights, device: str):
 
 def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: bool = False,
                    method: Method = "strnet", device: str = "cpu", batch: int = 4, tile: int = 512,
-                   overlap: int = 64, threads: int | None = None, workers: int = 1,
+                   overlap: int = 64, threads: int | None = None, workers: int = 1, upscale: float = 1.0,
                    progress: Callable[[int], None] | None = None) -> list[np.ndarray]:
     """Crack probability maps for ``images``; ``progress(1)`` is called after each image.
+
+    ``upscale`` (STRNet only): predict at that many times the image size and average back, with the
+    threshold fitted for it (:mod:`damagemap.segment.infer`); 1.5 suits images whose cracks are 1-4
+    px wide, like CrackForest's 480x320 (docs/segment.md), at ~2.3x the time.
 
     ``workers`` > 1 runs that many images at once, each on one torch thread (throughput on a
     multi-core CPU: one image per core avoids the intra-op threads' synchronisation); the result
@@ -49,6 +53,8 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
 
     if method not in ("strnet", "classical"):
         raise InputError(f"unknown method {method!r}; expected 'strnet' or 'classical'")
+    if not 0.25 <= float(upscale) <= 4.0:
+        raise InputError(f"upscale must be within 0.25..4, got {upscale}")
     if threads:
         import torch
 
@@ -59,7 +65,8 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
         i, image = item
         rgb = as_rgb(image, name=str(image) if isinstance(image, (str, Path)) else f"image {i}")
         if method == "strnet":
-            return predict_strnet(model, rgb, tile=tile, overlap=overlap, batch=batch, tta=tta, device=device)
+            return predict_strnet(model, rgb, tile=tile, overlap=overlap, batch=batch, tta=tta, device=device,
+                                  upscale=upscale)
         from damagemap.segment.classical import classical_probability
 
         return classical_probability(rgb)

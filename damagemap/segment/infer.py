@@ -10,6 +10,14 @@ Tiling: images larger than ``tile`` are cut into ``tile`` x ``tile`` windows ove
 falling towards the window's inner edges) and the weighted mean is taken, so memory is bounded by
 ``batch`` windows whatever the image size. TTA averages the probabilities of the 8 dihedral
 transforms (4 rotations x optional horizontal flip), each mapped back.
+
+Upscaled input (``upscale`` = s > 1): the image is resized by s (bicubic) and predicted at that
+size (tiled as above), and the map is area-averaged back to (H, W). For images whose cracks are
+only 1-4 px wide (CrackForest at 480x320) this places the borders better (strict F1 on
+CrackForest: docs/benchmarks/segment.md). The net's probabilities at s differ from those at 1x,
+so the decision threshold fitted for s on training images (weights meta ``upscale_bias``,
+:func:`damagemap.segment.train.calibrate_upscale`) is applied as a logit shift after the
+averaging: 0.5 stays the cut. Costs about s^2 the time.
 """
 
 from __future__ import annotations
@@ -101,9 +109,14 @@ def _forward(model, windows: list[np.ndarray], *, tta: bool, device: str) -> lis
 
 
 def predict_strnet(model, rgb: np.ndarray, *, tile: int = 512, overlap: int = 64, batch: int = 4,
-                   tta: bool = False, device: str = "cpu") -> np.ndarray:
-    """(H, W) float32 probability for an (H, W, 3) float RGB image (tiled when larger than ``tile``)."""
+                   tta: bool = False, device: str = "cpu", upscale: float = 1.0) -> np.ndarray:
+    """(H, W) float32 probability for an (H, W, 3) float RGB image (tiled when larger than ``tile``;
+    predicted at ``upscale`` x the size and averaged back when ``upscale`` != 1)."""
     from damagemap.segment.model import STRIDE
+
+    if upscale != 1.0:
+        return _predict_upscaled(model, rgb, upscale, tile=tile, overlap=overlap, batch=batch, tta=tta,
+                                 device=device)
 
     if tile % STRIDE or tile < 2 * STRIDE or not 0 <= overlap < tile // 2:
         raise ValueError(f"tile must be a multiple of {STRIDE} (>= {2 * STRIDE}) and 0 <= overlap < tile/2")
@@ -128,6 +141,28 @@ def predict_strnet(model, rgb: np.ndarray, *, tile: int = 512, overlap: int = 64
             acc[y:y + th, x:x + tw] += p * wgt
             wsum[y:y + th, x:x + tw] += wgt
     return (acc / np.maximum(wsum, 1e-6))[:H, :W]
+
+
+def upscale_bias(model, upscale: float) -> float:
+    """The logit shift fitted for ``upscale`` (``model.upscale_bias`` from the weights meta; 0 if none)."""
+    table = getattr(model, "upscale_bias", None) or {}
+    return float(table.get(f"{float(upscale):g}", 0.0))
+
+
+def _predict_upscaled(model, rgb: np.ndarray, upscale: float, *, bias: float | None = None, **kw) -> np.ndarray:
+    import cv2
+
+    if not 0.25 <= upscale <= 4.0:
+        raise ValueError(f"upscale must be within 0.25..4, got {upscale}")
+    H, W = rgb.shape[:2]
+    size = (max(1, round(W * upscale)), max(1, round(H * upscale)))
+    big = np.clip(cv2.resize(rgb, size, interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
+    prob = cv2.resize(predict_strnet(model, big, **kw), (W, H), interpolation=cv2.INTER_AREA)
+    b = upscale_bias(model, upscale) if bias is None else bias
+    if b:
+        p = np.clip(prob, 1e-7, 1 - 1e-7)
+        prob = 1.0 / (1.0 + np.exp(b - np.log(p / (1 - p))))
+    return prob.astype(np.float32)
 
 
 def fuse_batchnorm(model):

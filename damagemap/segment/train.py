@@ -266,6 +266,44 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     return best
 
 
+def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscale: float, stems: str | None = None,
+                                thresholds=None, log: Callable[[str], None] | None = print) -> float:
+    """Fit the cut of ``predict_strnet(..., upscale=upscale)`` on the *training* images ``data``/``stems``.
+
+    The upscaled maps (calibrated probabilities of :func:`calibrate_threshold`, area-averaged back)
+    are thresholded at each t; the t maximising strict F1 + 2-px F1 is stored as
+    ``meta["upscale_bias"]["<upscale>"] = logit(t)``, so that 0.5 is the cut at that upscale too.
+    Only ``data`` is used (the option is for images like it: cracks a few pixels wide). Returns t.
+    """
+    import numpy as np
+    import torch
+
+    from damagemap.scene import read_image, read_probability_png
+    from damagemap.segment import data as D
+    from damagemap.segment.infer import _predict_upscaled, as_rgb, fuse_batchnorm
+    from damagemap.segment.metrics import _near, add, counts, scores
+    from damagemap.segment.weights import load_model, save_weights, weights_meta
+
+    model = load_model(weights)
+    fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
+    thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.1, 0.901, 0.02)]
+    totals = {t: {} for t in thresholds}
+    for image, mask in D.list_pairs(data, stems=D.parse_stems(stems)):
+        true = read_probability_png(mask) > 0.5
+        prob, near = _predict_upscaled(fast, as_rgb(read_image(image)), upscale, bias=0.0), _near(true, 2.0)
+        for t in thresholds:
+            totals[t] = add(totals[t], counts(prob >= t, true, near_true=near))
+    best = float(max(thresholds, key=lambda t: scores(totals[t]).f1 + scores(totals[t]).f1_tol))
+    meta = weights_meta(weights)
+    meta.setdefault("upscale_bias", {})[f"{float(upscale):g}"] = float(np.log(best / (1 - best)))
+    meta.setdefault("upscale_calibrated_on", {})[f"{float(upscale):g}"] = f"{data} {stems or 'all'}"
+    save_weights(model, weights, meta=meta)
+    if log:
+        sc = scores(totals[best])
+        log(f"upscale {upscale:g}: threshold {best:.2f}: F1 {sc.f1:.3f}, F1@2px {sc.f1_tol:.3f} (training images) -> {weights}")
+    return best
+
+
 def init_matching(model, path: str | Path) -> int:
     """Copy every tensor of the weights file ``path`` whose name and shape match ``model``'s (a
     warm start across architecture changes); returns how many were copied."""

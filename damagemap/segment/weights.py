@@ -57,6 +57,7 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
         first = str(err).splitlines()[0]
         raise InputError(f"weights do not fit this STRNet ({first})", path) from None
     model.logit_bias = float(blob.get("meta", {}).get("logit_bias", 0.0))  # see train.calibrate_threshold
+    model.upscale_bias = {str(k): float(v) for k, v in blob.get("meta", {}).get("upscale_bias", {}).items()}
     return model.eval().to(device)
 
 
