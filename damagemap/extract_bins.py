@@ -32,7 +32,7 @@ import numpy as np
 def binned_plan(views, params, *, stride: int, progress=None):
     """The bin plan for ``params.max_memory_mb`` (None when the cloud fits in half the cap, or when
     the depths were replaced in memory -- consensus depth -- since bins re-read the views from disk)."""
-    if getattr(params, "consensus", False):
+    if getattr(params, "consensus", None) not in (None, False, "none"):
         return None
     from damagemap.fusion.bins import BYTES_PER_POINT, plan_bins
     from damagemap.fusion.points import default_voxel
