@@ -70,7 +70,7 @@ class FieldConfig:
     proposal_max_res_1: int = 64
     proposal_max_res_2: int = 128
     proposal_hidden: int = 16
-    background: str = "learned"  # "learned" | "black" | "white"
+    background: str = "learned"  # "learned" | "black" | "white" | "last_sample" | "random" (model.BACKGROUNDS)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -111,7 +111,7 @@ _NERFACTO = dict(iters=30000, rays_per_batch=4096, levels=16, log2_table=19, bas
                  hidden=64, layers=1, hidden_color=64, layers_color=2, appearance_dim=32,
                  proposal_samples_1=256, proposal_samples_2=96, nerf_samples=48, proposal_levels=5,
                  proposal_log2_table=17, proposal_max_res_1=128, proposal_max_res_2=256, contract=True,
-                 spacing="piecewise")
+                 spacing="piecewise", near=0.05, far=1000.0, background="last_sample")
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": dict(iters=1500, rays_per_batch=2048, levels=8, log2_table=16, max_res=512, hidden=32,
                  hidden_color=32, proposal_samples_1=48, proposal_samples_2=24, nerf_samples=12,
@@ -140,6 +140,7 @@ def preset_config(name: str) -> FieldConfig:
 #: expected-depth error; docs/benchmarks/field.md, "Levers").
 AUTO_MAX_RES = 512
 AUTO_NEAR_FRACTION = 0.8
+AUTO_FAR_UNBOUNDED = 1000.0  # normalised units: nerfacto's far plane, the contracted shell at infinity
 
 
 def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple[float, float],
@@ -153,7 +154,12 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
       surfaces, over the grid's span (4 units contracted, 2 bounded), capped at ``AUTO_MAX_RES``.
     - sample counts grow with the depth range (log-scaled, within CPU limits); proposal samples
       2.5x and 1.25x the NeRF samples (they are most of the grid lookups).
-    - unbounded: ``near`` at ``AUTO_NEAR_FRACTION`` of the nearest surface distance.
+    - unbounded: ``near`` at ``AUTO_NEAR_FRACTION`` of the nearest surface distance, ``far`` at
+      1000 (nerfacto's: the contracted shell at infinity, one environment shared by every camera)
+      and the ``last_sample`` background (nerfacto's). A learned constant background colour took
+      the ground's mean colour and left the ground transparent, the sky became a shell at each
+      camera's own ``far`` (1.5x the farthest surface): held-out views saw ground-coloured
+      background through the sky (docs/benchmarks/field.md, third session).
     - appearance embedding only when exposure varies between images.
     """
     near, far = depth_range_field
@@ -169,8 +175,8 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
         # no sample closer than 0.8x the nearest surface: the room in front of each camera is where
         # per-view "screens" (floaters) memorise its pixels (0.5x: 20 % depth error, 0.8x: 17 %)
         near=float(near) if bounded else max(0.02, float(near) * AUTO_NEAR_FRACTION),
-        # unbounded: no sample beyond 1.5x the farthest surface seen; the sky is the background
-        # colour. A far shell (far = 1000) explains the views early in training and leaves no depth.
-        far=float(far) if bounded else 1.5 * float(far),
+        far=float(far) if bounded else AUTO_FAR_UNBOUNDED,
     )
+    if not bounded:
+        changes["background"] = "last_sample"
     return dataclasses.replace(cfg, **changes)

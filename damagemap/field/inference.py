@@ -5,7 +5,9 @@
   float32 in [0, 1], accumulation (H, W), and z-depth (H, W) in scene units (expected depth along
   the unit ray, converted with ``z = t * (d · optical axis)``), plus the median depth's z.
 - :func:`render_depth_maps` is what ``extract --run`` calls: z-depth with NaN where accumulation
-  < ``min_accumulation`` or where expected and median depth disagree (a ray that saw two surfaces).
+  < ``min_accumulation``, where expected and median depth disagree (a ray that saw two surfaces),
+  and, for contracted fields, where the point lies outside the field's region ``[-1, 1]^3`` (the
+  background: sky and far ground, which the contracted grid resolves too coarsely to measure).
 - :func:`render` writes ``<frame stem>.png`` (and ``<frame stem>.npy`` z-depth) for the frames of a
   transforms.json, all at once (a failure leaves the output folder as it was).
 """
@@ -102,6 +104,15 @@ def consistent_depth(rendered: dict[str, np.ndarray], camera: Camera, *, min_acc
     return np.where(ok, z, np.nan).astype(np.float32)
 
 
+def outside_region(z: np.ndarray, camera: Camera, frame: FieldFrame) -> np.ndarray:
+    """(H, W) bool: pixels whose z-depth ``z`` (scene units) back-projects outside ``[-1, 1]^3`` of the field frame."""
+    out = np.zeros(z.shape, dtype=bool)
+    pts, rc = camera.depth_to_points(z)
+    if len(pts):
+        out[rc[:, 0], rc[:, 1]] = np.abs(frame.points_to_field(pts)).max(axis=1) > 1.0
+    return out
+
+
 def upsample_depth(z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Bilinear resize of a z-depth map with NaN holes to ``shape`` (H, W); a pixel stays NaN unless
     all four source pixels it interpolates are finite (no depth is invented across an edge)."""
@@ -119,8 +130,9 @@ def upsample_depth(z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 4096,
                       min_accumulation: float = 0.5, scale: float = 1.0,
                       progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """(H, W) float32 z-depth in scene units and frame (NaN where accumulation < ``min_accumulation``
-    or the depth is inconsistent) and (H, W) float32 accumulation, per camera.
+    """(H, W) float32 z-depth in scene units and frame (NaN where accumulation < ``min_accumulation``,
+    the depth is inconsistent or, contracted, outside the field's region) and (H, W) float32
+    accumulation, per camera.
 
     ``scale`` < 1 renders each camera at that fraction of its size (``scale**2`` of the rays) and
     resizes the depth bilinearly (:func:`upsample_depth`) and the accumulation to the camera's size.
@@ -136,6 +148,8 @@ def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cp
         small = cam if scale == 1.0 else cam.scaled(scale)
         rendered = render_camera(run, small, chunk=chunk, depth_only=True)
         z = consistent_depth(rendered, small, min_accumulation=min_accumulation)
+        if run.cfg.contract:  # with far = 1000 the sky is density at the contracted shell: no surface
+            z[outside_region(z, small, run.frame)] = np.nan
         acc = rendered["accumulation"].astype(np.float32)
         if small is not cam:
             z = upsample_depth(z, (cam.height, cam.width))

@@ -27,6 +27,12 @@ def ray_box(origins: torch.Tensor, dirs: torch.Tensor, half: float = 1.0) -> tup
     return torch.minimum(t0, t1).amax(dim=-1), torch.maximum(t0, t1).amin(dim=-1)
 
 
+#: ``learned``: one RGB for every ray; ``black``/``white``: fixed; ``last_sample`` (nerfstudio's nerfacto
+#: default): the colour of each ray's last sample takes the transmittance left at ``far``; ``random``: a
+#: random colour per ray in training (so training rays must become opaque), ``last_sample`` at inference.
+BACKGROUNDS = ("learned", "black", "white", "last_sample", "random")
+
+
 class FieldModel(nn.Module):
     def __init__(self, cfg: FieldConfig, num_images: int):
         super().__init__()
@@ -41,11 +47,16 @@ class FieldModel(nn.Module):
                                    geo_features=cfg.geo_features, appearance_dim=cfg.appearance_dim,
                                    num_images=max(1, num_images), attention=cfg.attention, heads=cfg.heads,
                                    sh_degree=cfg.sh_degree)
-        if cfg.background not in ("learned", "black", "white"):
-            raise ValueError(f"unknown background {cfg.background!r} (expected learned, black or white)")
+        if cfg.background not in BACKGROUNDS:
+            raise ValueError(f"unknown background {cfg.background!r} (expected one of {', '.join(BACKGROUNDS)})")
         self.background_logit = nn.Parameter(torch.zeros(3), requires_grad=cfg.background == "learned")
 
-    def background(self) -> torch.Tensor:
+    def background(self, rgb: torch.Tensor | None = None, *, training: bool = False) -> torch.Tensor:
+        """``(3,)`` or, for ``last_sample`` / ``random``, ``(R, 3)`` from the samples' colours ``rgb`` (R, S, 3)."""
+        if self.cfg.background == "random" and training:
+            return torch.rand(rgb.shape[0], 3, device=rgb.device, dtype=rgb.dtype)
+        if self.cfg.background in ("last_sample", "random"):
+            return rgb[:, -1, :]
         if self.cfg.background == "learned":
             return torch.sigmoid(self.background_logit)
         return torch.full((3,), 1.0 if self.cfg.background == "white" else 0.0, device=self.background_logit.device)
@@ -97,5 +108,5 @@ class FieldModel(nn.Module):
         out = {"accumulation": acc, "depth": depth, "median_depth": median, "bins": bins, "weights": weights,
                "proposal_bins": prop_bins, "proposal_weights": prop_weights}
         if rgb is not None:
-            out["rgb"] = render_rgb(weights, rgb, self.background())
+            out["rgb"] = render_rgb(weights, rgb, self.background(rgb, training=training))
         return out
