@@ -308,8 +308,9 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
     cand = cloud.points[prob >= params.low_threshold]
     radius = neighbourhood_radius(params, spacing)
     near = near_candidates(cloud.points, cand, radius)
-    sub = DenseCloud(points=cloud.points[near], normals=cloud.normals[near], colors=cloud.colors[near],
-                     spacing_m=spacing, support=cloud.support[near])
+    sub = cloud if len(near) == n else DenseCloud(points=cloud.points[near], normals=cloud.normals[near],
+                                                  colors=cloud.colors[near], spacing_m=spacing,
+                                                  support=cloud.support[near])
     tree = cKDTree(sub.points)
     cover = (cKDTree(cand), radius - 3.0 * spacing)
     full_tree, uncovered = None, 0
