@@ -7,6 +7,11 @@ Subcommands (each prints a table; results go to docs/benchmarks/consensus.md):
            true depth (overall, >5 % in front / behind, at crack pixels) and between views.
   extract  ``extract`` with the true masks on given depth maps (``--depth``) or a field run
            (``--run``), without and with ``consensus``, scored against gt.json.
+  diagnose per-view vs common error of a folder of field depth maps against the true depth: each
+           view's own bias, the field surface's offset along the true normal at the same surface
+           point seen from two views (their correlation = the common share), at crack pixels.
+  grid     which stage loses a crack: each true crack's measurement grid built from one extract's
+           cloud (e.g. the TRUE-depth one), voted with another set of depth maps, traced (lengths).
   noise    the scene's TRUE depth with synthetic per-view errors (a per-view scale error plus a
            smooth per-view field, both relative), fused or not, then extract: the mechanism alone.
 
@@ -184,9 +189,119 @@ def noise_cmd(args) -> None:
         print(_score(args.scene, out, label, wall, cpu, r), flush=True)
 
 
+def diagnose_cmd(args) -> None:
+    from damagemap.fusion.points import grid_normals
+    from damagemap.scene import load_scene
+
+    scene = load_scene(args.scene)
+    cams = [f.camera for f in scene.frames]
+    zt, crack = _truth(scene)
+    zf = [np.load(Path(args.depth) / f"{f.name}.npy") for f in scene.frames]
+    biases = []
+    for t, f in zip(zt, zf):
+        ok = np.isfinite(t) & (t > 0) & np.isfinite(f)
+        rel = (f[ok] - t[ok]) / t[ok]
+        biases.append(np.median(rel[np.abs(rel) <= 0.05]))
+    b = np.array(biases)
+    normals = []
+    for cam, t in zip(cams, zt):
+        pts, pix = cam.depth_to_points(np.where(np.isfinite(t), t, 0))
+        g = np.full((cam.height, cam.width, 3), np.nan)
+        g[pix[:, 0], pix[:, 1]] = pts
+        normals.append(grid_normals(g, cam.center))
+
+    def offset(j, x):  # normal offset (m) of view j's field surface at true point x; NaN if j does not see x
+        cam = cams[j]
+        uv, z = cam.project(x)
+        c, r = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        ok = (z > 0) & (c >= 0) & (r >= 0) & (c < cam.width) & (r < cam.height)
+        out, on_crack = np.full(len(x), np.nan), np.zeros(len(x), bool)
+        rr, cc = r[ok], c[ok]
+        t, f = zt[j][rr, cc], zf[j][rr, cc]
+        ray = x[ok] - cam.center
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        cos_n = np.abs(np.einsum("ij,ij->i", ray, normals[j][rr, cc]))
+        seen = np.abs(t - z[ok]) < 0.01 * z[ok]
+        out[np.nonzero(ok)[0]] = np.where(seen, (f - t) / (ray @ cam.optical_axis) * cos_n, np.nan)
+        on_crack[np.nonzero(ok)[0]] = crack[j][rr, cc]
+        return out, on_crack
+
+    si_all, sj_all, crack_all = [], [], []
+    for i, cam in enumerate(cams):
+        x, _ = cam.depth_to_points(np.where(np.isfinite(zt[i]), zt[i], 0), stride=args.stride)
+        si, ci = offset(i, x)
+        for j in range(len(cams)):
+            if j != i:
+                sj, _ = offset(j, x)
+                ok = np.isfinite(si) & np.isfinite(sj) & (np.abs(si) < 0.05) & (np.abs(sj) < 0.05)
+                si_all.append(si[ok]); sj_all.append(sj[ok]); crack_all.append(ci[ok])
+    si, sj, cr = (np.concatenate(a) for a in (si_all, sj_all, crack_all))
+    print(f"scene {args.scene}; field maps {args.depth}; {_load()}")
+    print(f"per-view bias (median rel error of |err| <= 5 % pixels): median {100 * np.median(b):+.2f} %, std {100 * b.std():.2f} %, "
+          f"range {100 * b.min():+.2f} .. {100 * b.max():+.2f} %")
+    print("| surface points | pairs | median offset mm | median abs offset mm | median abs (s_i - s_j) mm | corr(s_i, s_j) "
+          "| common var mm^2 | per-view var mm^2 |\n|---|---|---|---|---|---|---|---|")
+    for label, m in (("all", np.ones(len(si), bool)), ("crack pixels", cr), ("not crack", ~cr)):
+        a, c = si[m], sj[m]
+        print(f"| {label} | {m.sum():,} | {1e3 * np.median(a):+.2f} | {1e3 * np.median(np.abs(a)):.2f} | "
+              f"{1e3 * np.median(np.abs(a - c)):.2f} | {np.corrcoef(a, c)[0, 1]:.3f} | {1e6 * np.cov(a, c)[0, 1]:.1f} | "
+              f"{0.5e6 * np.var(a - c):.1f} |")
+
+
+def grid_cmd(args) -> None:
+    import json
+
+    from scipy.spatial import cKDTree
+
+    from damagemap.export.ply import read_ply
+    from damagemap.fusion import load_views, vote
+    from damagemap.fusion.points import DenseCloud
+    from damagemap.measure.cracks import _surface_grid, _view_gsd, find_instances
+    from damagemap.measure.params import MeasureParams
+    from damagemap.measure.trace2d import trace_cracks
+    from damagemap.scene import load_scene
+
+    scene = load_scene(args.scene)
+    d = read_ply(Path(args.cloud) / "cloud.ply")
+    spacing = json.loads((Path(args.cloud) / "summary.json").read_text())["spacing_m"]
+    cloud = DenseCloud(d["points"], d["normals"].astype(np.float32), d["colors"], spacing,
+                       d["scalars"]["support"].astype(np.int32))
+    prob = d["scalars"]["crack_prob"].astype(np.float64)
+    p = MeasureParams()
+    tree = cKDTree(cloud.points)
+    insts = find_instances(cloud.points, prob, radius=p.cluster_radius(spacing), seed=p.seed_threshold, low=p.low_threshold)
+    views = {v: load_views(scene, masks_dir=scene.root / "masks", depth_dir=Path(v), with_colors=False) for v in args.vote}
+    print(f"scene {args.scene}; grids from the cloud of {args.cloud}; voted with {', '.join(args.vote)}; {_load()}")
+    print("| true crack | true length mm | " + " | ".join(f"traces mm ({Path(v).name})" for v in args.vote) + " |")
+    print("|---|---|" + "---|" * len(args.vote))
+    for k, c in enumerate(json.loads((scene.root / "gt.json").read_text())["cracks"]):
+        poly = np.asarray(c["polyline"])
+        inst = max(insts, key=lambda ins: np.sum(cKDTree(cloud.points[ins]).query(poly)[0] < 0.005))
+        grid = _surface_grid(cloud.points[inst], tree, cloud, cell=p.grid_cell(spacing), margin=p.margin(spacing),
+                             spacing=spacing)
+        cells = []
+        for v in args.vote:
+            res = vote(grid.points, grid.normals, views[v])
+            gsd = _view_gsd(views[v], cloud.points[inst].mean(axis=0))
+            blur = float(np.sqrt(gsd ** 2 / 4.0 + grid.cell ** 2 / 6.0) / grid.cell)
+            traces = trace_cracks(grid.image(res.prob), seed_threshold=p.seed_threshold, low_threshold=p.low_threshold,
+                                  spur_length_factor=p.spur_length_factor, smooth_sigma=p.smooth_sigma_cells,
+                                  blur_sigma=blur, min_length=p.min_length_m / grid.cell)
+            cells.append(", ".join(str(round(t.length * grid.cell * 1e3)) for t in traces[:4]) or "-")
+        print(f"| {k} | {1e3 * c['length_m']:.0f} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
+    dg = sub.add_parser("diagnose")
+    dg.add_argument("--scene", required=True)
+    dg.add_argument("--depth", required=True, help="folder of <frame stem>.npy field z-depth maps")
+    dg.add_argument("--stride", type=int, default=6)
+    gr = sub.add_parser("grid")
+    gr.add_argument("--scene", required=True)
+    gr.add_argument("--cloud", required=True, help="an extract output folder (cloud.ply, summary.json)")
+    gr.add_argument("--vote", nargs="+", required=True, help="depth-map folders to vote the grids with")
     for name in ("maps", "extract", "noise"):
         p = sub.add_parser(name)
         p.add_argument("--scene", required=True)
@@ -214,7 +329,7 @@ def main() -> None:
     n.add_argument("--smooth", type=float, default=0.005)
     n.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    {"maps": maps_cmd, "extract": extract_cmd, "noise": noise_cmd}[args.cmd](args)
+    {"maps": maps_cmd, "extract": extract_cmd, "noise": noise_cmd, "diagnose": diagnose_cmd, "grid": grid_cmd}[args.cmd](args)
 
 
 if __name__ == "__main__":
