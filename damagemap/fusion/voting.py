@@ -332,6 +332,25 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
     return acc.result(per_view, order=order)
 
 
+def iter_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
+                  depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
+                  chunk: int = DEFAULT_CHUNK):
+    """Yield ``(view, point, prob, weight)`` per view that sees any of ``points``, views ascending:
+    the entries of :func:`vote`'s ``keep_per_view`` record for that view (``point`` int64 indices
+    into ``points``, ascending chunk by chunk in Morton order), the same values bitwise (same
+    chunks, same kernel), in memory O(N) for one view instead of O(N x views) for the record."""
+    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
+    points, normals, order = _prepare(points, normals, chunk, True)
+    with single_blas_thread():
+        for v in range(len(views)):
+            parts = [(pos if order is None else order[pos], p, w) for _, pos, p, w in
+                     _iter_samples(points, normals, views, order, chunk=chunk, cull=True, view_ids=range(v, v + 1),
+                                   **opts)]
+            if parts and sum(len(x[0]) for x in parts):
+                yield (v, np.concatenate([x[0] for x in parts]).astype(np.int64),
+                       np.concatenate([x[1] for x in parts]), np.concatenate([x[2] for x in parts]))
+
+
 def vote_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
                   depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
                   chunk: int = DEFAULT_CHUNK) -> tuple[np.ndarray, np.ndarray]:

@@ -203,12 +203,11 @@ def _width_spread(grid: _Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
     lookup[grid.flat] = np.arange(len(grid.flat))
     vertex_idx = lookup[vertex_flat]
     means, seen_by = [], 0
-    for v in np.unique(per_view.view):
-        sel = per_view.view == v
+    for _v, point, prob, _w in per_view:  # one view at a time (fusion.voting.iter_per_view)
         vals = np.zeros(len(grid.flat))
-        vals[per_view.point[sel]] = per_view.prob[sel]
+        vals[point] = prob
         saw = np.zeros(len(grid.flat), bool)
-        saw[per_view.point[sel]] = True
+        saw[point] = True
         vis = (vertex_idx >= 0) & saw[np.maximum(vertex_idx, 0)]
         if vis.sum() == 0:
             continue
@@ -224,6 +223,7 @@ def _width_spread(grid: _Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
 
 def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float, cover=None):
     from damagemap.fusion import vote
+    from damagemap.fusion.voting import iter_per_view
 
     cell = params.grid_cell(spacing)
     grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing,
@@ -233,7 +233,7 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     if grid is None or len(grid.flat) == 0:
         return None
     cell = grid.cell
-    res = vote(grid.points, grid.normals, views, keep_per_view=True)
+    res = vote(grid.points, grid.normals, views)
     img = grid.image(res.prob)
     gsd = _view_gsd(views, cloud.points[inst].mean(axis=0))
     gsd = gsd if np.isfinite(gsd) else spacing
@@ -251,7 +251,7 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
             best, best_hits = tr, hits
     if best is None or best_hits < 0.2 * len(rc):
         return None
-    std_cells, n_used, n_views = _width_spread(grid, best, res.per_view)
+    std_cells, n_used, n_views = _width_spread(grid, best, iter_per_view(grid.points, grid.normals, views))
     return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views
 
 
