@@ -43,8 +43,9 @@ class ExtractParams:
     max_memory_mb: float | None = None  # memory cap: images above it stream from disk; a cloud above half of it
     # is fused, voted and written in spatial bins (damagemap.extract_bins), the same outputs
     # depth maps made to agree between views before fusing (damagemap.fusion.consensus): "none", "filter"
-    # (multi-view consistency), "tsdf" (one fused surface ray-cast into every view) or "filter+tsdf"
-    consensus: str = "none"
+    # (multi-view consistency), "tsdf" (one fused surface ray-cast into every view), "filter+tsdf", or
+    # "auto" = tsdf for a field's depth (--run), none for given maps
+    consensus: str = "auto"
     consensus_voxel_m: float | None = None  # TSDF voxel (m); None = 2 x the median ground sampling distance
     consensus_trunc_rel: float = 0.04  # TSDF truncation distance as a fraction of the median depth
     consensus_tol_rel: float = 0.01  # filter: views agree when within this fraction of the depth
@@ -138,13 +139,14 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
                                              min_accumulation=params.min_accumulation, scale=params.field_depth_scale,
                                              progress=report_count("render depth"))
             views.depths = depths
-    if params.consensus != "none":
-        from damagemap.fusion.consensus import apply_consensus
+    from damagemap.fusion.consensus import apply_consensus, resolve_method
 
+    consensus = resolve_method(params.consensus, from_field=run_dir is not None)
+    if consensus != "none":
         if not isinstance(views.depths, list):
             raise InputError("consensus depth needs the views in memory (drop --max-memory-mb)", scene.root)
         with _timed(timings, "consensus", log):
-            views.depths = apply_consensus(views.depths, views.cameras, method=params.consensus,
+            views.depths = apply_consensus(views.depths, views.cameras, method=consensus,
                                            voxel_m=params.consensus_voxel_m, trunc_rel=params.consensus_trunc_rel,
                                            tol_rel=params.consensus_tol_rel, progress=report("consensus"))
     if run_dir is None and params.max_memory_mb is not None:  # a cloud larger than half the cap: spatial bins
@@ -168,7 +170,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
 
     units = scene.units
     settings = {"extract": asdict(params), "measure": asdict(measure_params),
-                "depth_source": "field" if run_dir else "depth maps", "run": str(run_dir) if run_dir else None,
+                "depth_source": "field" if run_dir else "depth maps", "consensus": consensus, "run": str(run_dir) if run_dir else None,
                 "masks": str(masks)}
     comments = [f"damagemap extract; units: {units}; frame: scene ({scene.root.name})"]
     scalars = {"crack_prob": votes.prob, "views": votes.views, "crack_id": crack_id,

@@ -202,3 +202,13 @@ def test_extract_cli_consensus_option(tiny_pier, tmp_path, capsys):
     assert info.value.code == 2
     assert "consensus method must be one of" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_auto_method_is_tsdf_for_a_field_only():
+    from damagemap.fusion.consensus import resolve_method
+
+    assert resolve_method("auto", from_field=True) == "tsdf"
+    assert resolve_method("auto", from_field=False) == "none"
+    assert resolve_method("filter", from_field=True) == "filter"
+    with pytest.raises(InputError, match="consensus method"):
+        resolve_method("median", from_field=True)

@@ -1,10 +1,16 @@
-"""Consensus surface: every view's depth fused into one TSDF surface, ray-cast back into every view.
+"""Consensus depth: the views' depth maps made to agree before they are fused and voted.
 
-Why: a field's rendered depth is off in each view in its own way (docs/benchmarks/consensus.md:
-on an unseen pier the field surfaces of two views at the same point differ by ~20 mm, more than a
-crack is wide), so points back-projected from one view land at the wrong pixels of the others
-and voting splits cracks. Depth maps ray-cast from one fused surface agree between views by
-construction, and averaging V noisy surfaces shrinks each view's own error.
+Why: when each view's depth is off in its own way, points back-projected from one view land at
+the wrong pixels of the others and voting scatters a crack. Depth maps ray-cast from one fused
+surface agree between views by construction, and averaging V surfaces shrinks each view's own
+error. Measured (docs/benchmarks/consensus.md): with 1.5 % per-view errors on the true depth of an
+unseen pier, extract goes from 12 false cracks / 20.5 % length error to 0 / 1.1 %; on a trained
+field's depth, whose error is mostly shared by the views, it helps less (length error 75.5 -> 48.7 %
+and 42.0 -> 15.7 % on two fields); ``ExtractParams.consensus="auto"`` uses it for a field's depth only.
+
+- :func:`consensus_depths`: TSDF of all views, meshed and ray-cast into every view;
+- :func:`filter_consistent`: multi-view consistency filter (keeps a pixel that other views confirm);
+- :func:`apply_consensus`: what ``extract`` calls, ``method`` none | filter | tsdf | filter+tsdf.
 
 Contract of :func:`consensus_depths`:
 
@@ -274,14 +280,23 @@ def filter_consistent(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *
 METHODS = ("none", "filter", "tsdf", "filter+tsdf")
 
 
+def resolve_method(method: str, *, from_field: bool) -> str:
+    """``"auto"`` -> ``"tsdf"`` for a field's rendered depth (measured better on both fields tried,
+    docs/benchmarks/consensus.md), ``"none"`` for given depth maps; any other name is checked."""
+    if method == "auto":
+        return "tsdf" if from_field else "none"
+    if method not in METHODS:
+        raise InputError(f"consensus method must be one of auto, {', '.join(METHODS)}, got {method!r}")
+    return method
+
+
 def apply_consensus(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *, method: str,
                     voxel_m: float | None = None, trunc_rel: float = 0.04, tol_rel: float = 0.01,
                     progress: Callable[[float], None] | None = None) -> list[np.ndarray]:
     """What ``extract`` calls: ``method`` "none" (the maps unchanged), "filter"
     (:func:`filter_consistent`), "tsdf" (:func:`consensus_depths`) or "filter+tsdf" (the filtered
     maps fused). Same shapes and units as the input."""
-    if method not in METHODS:
-        raise InputError(f"consensus method must be one of {', '.join(METHODS)}, got {method!r}")
+    method = resolve_method(method, from_field=False)
     out = [np.asarray(z, np.float32) for z in depths]
     if "filter" in method:
         out = filter_consistent(out, cameras, tol_rel=tol_rel)
