@@ -72,8 +72,8 @@ def extract_cmd(
     quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
                                 "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
     max_memory_mb: Optional[float] = typer.Option(None, help="Memory cap (MB): above it views stream from disk, and a cloud over half of it is fused, voted and written in spatial bins (same outputs)."),
-    consensus: str = typer.Option("none", help="Make the views' depth agree before fusing: none | filter | tsdf | "
-                                  "filter+tsdf (docs/benchmarks/consensus.md; meant for a field's depth, --run)."),
+    consensus: str = typer.Option("auto", help="Make the views' depth agree before fusing: auto (tsdf with --run, "
+                                  "else none) | none | filter | tsdf | filter+tsdf (docs/benchmarks/consensus.md)."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract
