@@ -32,8 +32,12 @@ import numpy as np
 def binned_plan(views, params, *, stride: int, progress=None):
     """The bin plan for ``params.max_memory_mb`` (None when the cloud fits in half the cap, or when
     the depths were replaced in memory -- consensus depth -- since bins re-read the views from disk)."""
-    if getattr(params, "consensus", None) not in (None, False, "none"):
-        return None
+    method = getattr(params, "consensus", "none")
+    if method not in (None, False, "none"):
+        from damagemap.fusion.consensus import resolve_method
+
+        if resolve_method(method, from_field=False) != "none":  # extract's bins run on given depth maps only
+            return None
     from damagemap.fusion.bins import BYTES_PER_POINT, plan_bins
     from damagemap.fusion.points import default_voxel
 
