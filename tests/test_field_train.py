@@ -231,7 +231,7 @@ def test_auto_preset_sizes_from_the_scene(tmp_path):
     cfg2, stats2 = resolve_config(scene, _load_images(scene), preset="auto", iters=None, overrides={"nerf_samples": "20"})
     assert stats2.source == "cameras" and cfg2.contract and cfg2.nerf_samples == 20
     # unbounded: no samples closer than 0.8x the nearest surface (floaters in front of the cameras),
-    # a grid no finer than AUTO_MAX_RES, proposal samples 2.5x / 1.25x the (auto) NeRF samples
+    # a grid no finer than AUTO_MAX_RES, proposal samples 2x / 1x the (auto) NeRF samples
     from damagemap.field.config import AUTO_MAX_RES, AUTO_NEAR_FRACTION
 
     assert cfg2.near == pytest.approx(max(0.02, AUTO_NEAR_FRACTION * stats2.depth_range_field[0]))

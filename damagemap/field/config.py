@@ -153,7 +153,8 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
     - finest grid resolution: two cells per ground-sampling distance ``gsd_field`` at the
       surfaces, over the grid's span (4 units contracted, 2 bounded), capped at ``AUTO_MAX_RES``.
     - sample counts grow with the depth range (log-scaled, within CPU limits); proposal samples
-      2.5x and 1.25x the NeRF samples (they are most of the grid lookups).
+      2x and 1x the NeRF samples (they are most of the grid lookups): 24->12->12 on the toy pier,
+      where it equals 35->18->14 in held-out PSNR at equal steps for 25 % less CPU (third session).
     - unbounded: ``near`` at ``AUTO_NEAR_FRACTION`` of the nearest surface distance, ``far`` at
       1000 (nerfacto's: the contracted shell at infinity, one environment shared by every camera)
       and the ``last_sample`` background (nerfacto's). A learned constant background colour took
@@ -166,10 +167,10 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
     span = 2.0 if bounded else 4.0
     max_res = int(min(AUTO_MAX_RES, max(128, 2.0 * span / max(gsd_field, 1e-9))))
     depth_octaves = math.log2(max(far / max(near, 1e-6), 2.0))
-    nerf = int(min(24, max(12, 8 + 2 * depth_octaves)))
+    nerf = int(min(24, max(12, 6 + 2 * depth_octaves)))
     changes: dict[str, Any] = dict(
         preset="auto", max_res=max_res, nerf_samples=nerf,
-        proposal_samples_1=int(min(64, round(2.5 * nerf))), proposal_samples_2=int(min(32, round(1.25 * nerf))),
+        proposal_samples_1=int(min(64, round(2.0 * nerf))), proposal_samples_2=int(min(32, round(1.0 * nerf))),
         appearance_dim=16 if exposure_varies else 0,
         contract=not bounded, spacing="uniform" if bounded else "piecewise",
         # no sample closer than 0.8x the nearest surface: the room in front of each camera is where
