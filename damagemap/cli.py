@@ -7,14 +7,15 @@ Heavy imports happen inside the verbs so ``damagemap --help`` stays fast.
 
 from __future__ import annotations
 
-import contextlib
-import sys
 from pathlib import Path
 from typing import Optional
 
 import typer
-import typer.core
 
+from damagemap.cli_support import (check_choice, count_bars, echo_extract, echo_mesh, echo_segment_eval, echo_synth,
+                                   echo_train, key_values, pipeline_order, run_app, task_bar)
+from damagemap.cli_support import float_pair as _float_pair  # noqa: F401  (verbs may use it)
+from damagemap.cli_support import stage_bars as _stage_bars
 from damagemap.errors import InputError
 
 # `damagemap --help` lists the verbs in pipeline order (photos -> poses -> field -> masks -> cracks ->
@@ -23,37 +24,13 @@ VERB_ORDER = ("demo", "synth", "sfm", "import-cameras", "train", "render", "segm
               "segment-eval", "extract", "mesh", "report", "view")
 
 
-class _PipelineOrder(typer.core.TyperGroup):
-    def list_commands(self, ctx):
-        names = list(self.commands)
-        rank = {name: i for i, name in enumerate(VERB_ORDER)}
-        return sorted(names, key=lambda n: (rank.get(n, len(VERB_ORDER)), names.index(n)))
-
-
-app = typer.Typer(cls=_PipelineOrder, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(cls=pipeline_order(VERB_ORDER), add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Photos of a concrete structure -> a 3D map of its cracks, measured in millimetres.")
 
 
 @app.callback()
 def _root() -> None:
     """damagemap: synth, extract, demo and the other stages (see each verb's --help)."""
-
-
-@contextlib.contextmanager
-def _stage_bars():
-    """Yield ``progress(stage, fraction)`` that draws one rich progress bar per stage (on stderr)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    tasks: dict[str, int] = {}
-    with Progress(TextColumn("{task.description:<14}"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
-                  TimeElapsedColumn(), console=Console(stderr=True), transient=False) as bars:
-        def progress(stage: str, fraction: float) -> None:
-            if stage not in tasks:
-                tasks[stage] = bars.add_task(stage, total=1.0)
-            bars.update(tasks[stage], completed=min(1.0, fraction))
-
-        yield progress
 
 
 # ---- verbs ------------------------------------------------------------------------------------
@@ -79,19 +56,13 @@ def extract_cmd(
     from damagemap.extract import extract
     from damagemap.quality import PRESETS, extract_params
 
-    if quality not in PRESETS:
-        raise InputError(f"--quality must be one of {', '.join(PRESETS)}, got {quality!r}")
+    check_choice(quality, PRESETS, "--quality")
     params = extract_params(quality, voxel_m=None if voxel_mm is None else voxel_mm / 1000.0,
                             max_memory_mb=max_memory_mb, consensus=consensus)
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
                       progress=progress)
-    k = 1000.0 if res.units == "m" else 1.0
-    unit = "mm" if res.units == "m" else "scene units"
-    typer.echo(f"{res.n_points:,} points, {res.n_crack_points:,} crack points, {len(res.cracks)} cracks -> {out}")
-    for c in res.cracks:
-        typer.echo(f"  crack {c['id']}: length {c['length_m'] * k:.1f} {unit}, mean width {c['mean_width_m'] * k:.2f}"
-                   f" {unit}, max {c['max_width_m'] * k:.2f} {unit}, class {c['width_class']}")
+    echo_extract(res, out)
 
 
 @app.command("demo")
@@ -109,8 +80,7 @@ def demo_cmd(
     from damagemap.demo import demo
     from damagemap.quality import PRESETS
 
-    if quality not in PRESETS:
-        raise InputError(f"--quality must be one of {', '.join(PRESETS)}, got {quality!r}")
+    check_choice(quality, PRESETS, "--quality")
     if masks not in ("strnet", "truth"):
         raise InputError(f"--masks must be 'strnet' or 'truth', got {masks!r}")
     if depth not in ("truth", "field"):
@@ -150,8 +120,6 @@ def sfm_cmd(
     seed: int = typer.Option(0, help="Random seed of the mapper."),
 ) -> None:
     """Camera poses from photos (pycolmap SfM), metric scale from ArUco markers."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
 
     if matcher not in ("auto", "exhaustive", "sequential") or mapper not in ("auto", "incremental", "global"):
@@ -159,15 +127,7 @@ def sfm_cmd(
     opts = SfmOptions(intrinsics=parse_intrinsics(intrinsics) if intrinsics else None, camera_model=camera_model,
                       matcher=matcher, mapper=mapper, num_threads=threads, marker_size_m=marker_size,  # type: ignore[arg-type]
                       marker_dict=marker_dict, marker_up=marker_up, seed=seed)
-    with Progress(TextColumn("{task.description:<18}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeElapsedColumn(), transient=False) as bar:
-        tasks: dict[str, int] = {}
-
-        def progress(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                tasks[stage] = bar.add_task(stage, total=total)
-            bar.update(tasks[stage], completed=done, total=total)
-
+    with count_bars() as progress:
         result = sfm(images, out, options=opts, progress=progress)
     typer.echo(result.summary())
     typer.echo(f"scene -> {out / 'transforms.json'}")
@@ -183,23 +143,12 @@ def mesh_cmd(
     support: float = typer.Option(2.0, help="Drop faces farther than this many cloud spacings from every point."),
 ) -> None:
     """Screened Poisson mesh, cleaned, with crack probability and crack id on its vertices."""
-    from rich.progress import Progress
-
     from damagemap.export.mesh import make_mesh
 
-    with Progress(transient=True) as bar:
-        task = bar.add_task("mesh", total=5)
+    with task_bar("mesh", 5) as bar:
         res = make_mesh(cloud, out, depth=depth, face_budget=face_budget, smooth=smooth, support_factor=support,
-                        progress=lambda stage: bar.update(task, advance=1, description=stage))
-    u = res.units
-    a = 1e6 if u == "m" else 1.0
-    au = "mm²" if u == "m" else f"{u}²"
-    typer.echo(f"{res.n_vertices:,} vertices, {res.n_faces:,} faces (Poisson depth {res.depth}, spacing "
-               f"{res.spacing:.4g} {u}{', normals estimated' if res.normals_estimated else ''}) -> {out}")
-    typer.echo(f"removed {res.faces_low_support:,} low-support and {res.faces_small_components:,} small-component faces;"
-               f" two-manifold: {res.two_manifold}, boundary edges: {res.boundary_edges}")
-    typer.echo(f"area {res.area:.4g} {u}²; crack area {res.crack_area * a:.1f} {au} (probability-weighted), "
-               f"{res.crack_area_thresholded * a:.1f} {au} (crack_prob >= 0.5)")
+                        progress=bar.step)
+    echo_mesh(res, out)
 
 
 @app.command("view")
@@ -231,8 +180,6 @@ def synth_cmd(
     import json
     import time
 
-    from rich.progress import Progress
-
     from damagemap.synth import make_scene
 
     try:
@@ -240,16 +187,11 @@ def synth_cmd(
     except ValueError:
         raise InputError(f"--size must look like 480x360, got {size!r}") from None
     t0 = time.perf_counter()
-    with Progress(transient=True) as bar:
-        task = bar.add_task(f"synth {scene}", total=views + test_views)
+    with task_bar(f"synth {scene}", views + test_views) as bar:
         make_scene(out, kind=scene, seed=seed, views=views, size=(w, h), test_views=test_views, gsd_m=gsd_mm / 1000.0,
-                   markers=markers, progress=lambda k: bar.update(task, advance=k))
-    gt = json.loads((out / "gt.json").read_text(encoding="utf-8"))
-    typer.echo(f"{scene}: {views} views + {test_views} test views at {w}x{h}, {gsd_mm:g} mm/px, "
-               f"{len(gt['markers'])} markers, {time.perf_counter() - t0:.1f} s -> {out}")
-    for c in gt["cracks"]:
-        typer.echo(f"  crack {c['id']}: {c['orientation']:<10} length {c['length_m'] * 1000:6.0f} mm, width mean "
-                   f"{c['mean_width_m'] * 1000:4.1f} max {c['max_width_m'] * 1000:4.1f} mm, faces {','.join(c['faces'])}")
+                   markers=markers, progress=bar.advance)
+    echo_synth(json.loads((out / "gt.json").read_text(encoding="utf-8")), scene=scene, views=views,
+               test_views=test_views, size=(w, h), gsd_mm=gsd_mm, seconds=time.perf_counter() - t0, out=out)
 
 
 @app.command("report")
@@ -260,14 +202,10 @@ def report_cmd(
     pdf: bool = typer.Option(False, "--pdf", help="Also print report.pdf with headless chromium."),
 ) -> None:
     """Self-contained report.html: scene summary, crack table, renders, width profiles, histogram."""
-    from rich.progress import Progress
-
     from damagemap.export.report import write_report
 
-    with Progress(transient=True) as bar:
-        task = bar.add_task("report", total=6)
-        path = write_report(out, code=code, exposure=exposure, pdf=pdf,
-                            progress=lambda stage: bar.update(task, advance=1, description=stage))
+    with task_bar("report", 6) as bar:
+        path = write_report(out, code=code, exposure=exposure, pdf=pdf, progress=bar.step)
     typer.echo(f"report -> {path}" + (f" and {path.with_suffix('.pdf')}" if pdf else ""))
 
 
@@ -288,27 +226,16 @@ def segment_cmd(
     """Crack probability per pixel (STRNet) for every image: OUT/<image stem>.png."""
     import time
 
-    from rich.progress import Progress
-
     from damagemap.segment.api import list_images, segment_folder
 
     n, t0 = len(list_images(input)), time.perf_counter()
-    with Progress(transient=True) as bar:
-        task = bar.add_task(f"segment ({method})", total=n)
+    with task_bar(f"segment ({method})", n) as bar:
         written = segment_folder(input, out, bits=bits, weights=weights, method=method, tta=tta, batch=batch,
                                  tile=tile, device=device, workers=workers, upscale=upscale,
-                                 progress=lambda k: bar.update(task, advance=k))
+                                 progress=bar.advance)
     dt = time.perf_counter() - t0
     typer.echo(f"{len(written)} masks ({method}{', TTA' if tta else ''}) in {dt:.1f} s "
                f"({len(written) / max(dt, 1e-9):.2f} images/s) -> {written[0].parent}")
-
-
-def _float_pair(text: str, option: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise typer.BadParameter(f"expected LO,HI (two numbers), got {text!r}", param_hint=option) from None
-    return lo, hi
 
 
 @app.command("segment-train")
@@ -336,8 +263,6 @@ def segment_train_cmd(
     calibrate_upscale: list[float] = typer.Option([], "--calibrate-upscale", help="Also fit the threshold of `segment --upscale S` for this S (repeatable)."),
 ) -> None:
     """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
-    from rich.progress import Progress
-
     from damagemap.segment.train import TrainConfig, calibrate_threshold, calibrate_upscale_threshold, train_strnet
 
     if calibrate_only:
@@ -352,10 +277,8 @@ def segment_train_cmd(
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
                       tversky_alpha=tversky_alpha,
                       pair_scale=_float_pair(pair_scale, "--pair-scale"))
-    with Progress() as bar:
-        task = bar.add_task("segment-train", total=epochs * steps)
-        history = train_strnet(data, out, config=cfg, log=bar.console.print,
-                               progress=lambda k: bar.update(task, advance=k))
+    with task_bar("segment-train", epochs * steps, transient=False) as bar:
+        history = train_strnet(data, out, config=cfg, log=bar.print, progress=bar.advance)
     typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
     if calibrate:
         calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
@@ -375,16 +298,7 @@ def segment_eval_cmd(
     from damagemap.segment.api import segment_eval
 
     r = segment_eval(pred, true, threshold=threshold, tol_px=tol)
-    head = f"{'image':<16}{'P':>7}{'R':>7}{'F1':>7}{'mIoU':>7}{'P@tol':>7}{'R@tol':>7}{'F1@tol':>8}"
-    row = lambda n, s: (f"{n:<16}{s.precision:7.3f}{s.recall:7.3f}{s.f1:7.3f}{s.miou:7.3f}"  # noqa: E731
-                        f"{s.precision_tol:7.3f}{s.recall_tol:7.3f}{s.f1_tol:8.3f}")
-    typer.echo(head)
-    if per_image:
-        for n, s in zip(r["names"], r["per_image"]):
-            typer.echo(row(n, s))
-    typer.echo(row(f"overall ({len(r['names'])})", r["overall"]))
-    typer.echo(f"threshold {threshold:g}, tolerance {tol:g} px; best threshold {r['best_threshold']:g} "
-               f"(F1 {r['best_f1']:.3f}), best for tolerant F1 {r['best_threshold_tol']:g} (F1@tol {r['best_f1_tol']:.3f})")
+    echo_segment_eval(r, threshold=threshold, tol=tol, per_image=per_image)
 
 
 @app.command("train")
@@ -398,29 +312,15 @@ def train_cmd(
     set_: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set nerf_samples=24."),
 ) -> None:
     """Train the ABM-Nerfacto radiance field on a scene (progress: rays/s, loss, PSNR)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     from damagemap.field import train
 
-    overrides = {}
-    for item in set_:
-        if "=" not in item:
-            raise InputError(f"--set {item!r}: expected FIELD=VALUE")
-        key, value = item.split("=", 1)
-        overrides[key.strip()] = value.strip()
-    with Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TextColumn("{task.fields[info]}"), TimeElapsedColumn()) as bar:
-        task = bar.add_task("train", total=None, info="")
+    overrides = key_values(set_, "--set")
+    with task_bar("train", None, transient=False, columns="count", info="") as bar:
         def progress(step, total, info):
-            bar.update(task, completed=step, total=total,
-                       info=f"{info['rays_per_s']:,.0f} rays/s  loss {info['loss']:.4f}  PSNR {info['psnr']:.2f} dB")
+            bar.set(step, total, info=f"{info['rays_per_s']:,.0f} rays/s  loss {info['loss']:.4f}  PSNR {info['psnr']:.2f} dB")
         metrics = train(scene, out, preset=preset, iters=iters, device=device, resume=resume,
                         overrides=overrides, progress=progress)
-    msg = f"{metrics['step']} steps in {metrics['train_time_s']:.0f} s ({metrics['rays_per_s']:,.0f} rays/s)"
-    if "eval" in metrics:
-        e = metrics["eval"]
-        msg += f"; held-out PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f} on {e['views']} views"
-    typer.echo(f"{msg} -> {out}")
+    echo_train(metrics, out)
 
 
 @app.command("render")
@@ -432,14 +332,11 @@ def render_cmd(
     device: str = typer.Option("cpu", help="cpu or cuda."),
 ) -> None:
     """Render RGB (and z-depth in scene units) of a trained field for any cameras."""
-    from rich.progress import Progress
-
     from damagemap.field import render
 
-    with Progress() as bar:
-        task = bar.add_task("render", total=None)
+    with task_bar("render", None, transient=False) as bar:
         written = render(run, cameras, out, depth=depth, device=device,
-                         progress=lambda k, n: bar.update(task, completed=k, total=n))
+                         progress=bar.set)
     typer.echo(f"{len(written)} files -> {out}")
 
 
@@ -463,17 +360,13 @@ def bench_trade_cmd(
                               help="Cache of scenes, masks, fields and finished runs (resumes)."),
 ) -> None:
     """Measure the speed/accuracy trade on toy scenes: a table and a Pareto plot of error against CPU time."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     from damagemap.bench import run_trade, settings_from, write_outputs
 
     chosen = settings_from(settings)
-    with Progress(TextColumn("trade"), BarColumn(), TextColumn("{task.completed}/{task.total} runs"),
-                  TimeElapsedColumn()) as bar:
-        task = bar.add_task("trade", total=None)
+    with task_bar("trade", None, transient=False, columns="count", unit=" runs") as bar:
         result = run_trade(seeds=list(range(seed0, seed0 + scenes)), settings=chosen, work=work, kind=kind,
                            views=views, size=size, budget_s=budget, tol_mm=tol_mm,
-                           progress=lambda done, total: bar.update(task, completed=done, total=total))
+                           progress=bar.set)
     command = (f"damagemap bench trade --scenes {scenes} --seed0 {seed0} --settings {settings} --kind {kind} --views "
                f"{views} --size {size[0]} {size[1]} --tol-mm {tol_mm:g} --out {out}"
                + (f" --budget {budget:g}" if budget is not None else ""))
@@ -489,29 +382,8 @@ def bench_trade_cmd(
 
 
 def main(argv: Optional[list[str]] = None) -> None:
-    """Entry point of the ``damagemap`` console script."""
-    try:
-        # non-standalone: typer returns the status of typer.Exit and of Ctrl-C (130) instead of exiting
-        status = app(args=argv, standalone_mode=False)
-    except InputError as err:
-        print(f"damagemap: error: {err}", file=sys.stderr)
-        sys.exit(2)
-    except typer.Exit as err:
-        sys.exit(err.exit_code)
-    except typer.Abort:
-        print("damagemap: aborted", file=sys.stderr)
-        sys.exit(130)
-    except Exception as err:  # click usage errors come here in non-standalone mode
-        try:
-            from typer._click.exceptions import ClickException  # typer >= 0.2x carries its own click
-        except ImportError:
-            from click import ClickException
-
-        if isinstance(err, ClickException):
-            err.show()
-            sys.exit(2)
-        raise
-    sys.exit(status if isinstance(status, int) else 0)
+    """Entry point of the ``damagemap`` console script (exit statuses: :func:`cli_support.run_app`)."""
+    run_app(app, argv)
 
 
 if __name__ == "__main__":

@@ -184,6 +184,15 @@ def echo_synth(gt: dict, *, scene: str, views: int, test_views: int, size: tuple
                    f"{c['mean_width_m'] * 1000:4.1f} max {c['max_width_m'] * 1000:4.1f} mm, faces {','.join(c['faces'])}")
 
 
+def echo_train(metrics: dict, out) -> None:
+    """The summary of ``damagemap train``: steps, time, rays/s, and the held-out scores when there are test views."""
+    msg = f"{metrics['step']} steps in {metrics['train_time_s']:.0f} s ({metrics['rays_per_s']:,.0f} rays/s)"
+    if "eval" in metrics:
+        e = metrics["eval"]
+        msg += f"; held-out PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f} on {e['views']} views"
+    typer.echo(f"{msg} -> {out}")
+
+
 def echo_segment_eval(r: dict, *, threshold: float, tol: float, per_image: bool) -> None:
     """The table of ``damagemap segment-eval``: one row per image (optional), the overall row, the best thresholds."""
     head = f"{'image':<16}{'P':>7}{'R':>7}{'F1':>7}{'mIoU':>7}{'P@tol':>7}{'R@tol':>7}{'F1@tol':>8}"

@@ -10,8 +10,8 @@ import typer
 from rich.console import Console
 from typer.testing import CliRunner
 
-from damagemap.cli_support import (check_choice, count_bars, echo_extract, echo_mesh, float_pair, key_values,
-                                   pipeline_order, run_app, stage_bars, task_bar)
+from damagemap.cli_support import (check_choice, count_bars, echo_extract, echo_mesh, echo_train, float_pair,
+                                   key_values, pipeline_order, run_app, stage_bars, task_bar)
 from damagemap.errors import InputError
 
 
@@ -88,6 +88,11 @@ def test_summaries_print_mm_for_metric_scenes(capsys):
     echo_mesh(res, "mesh.ply")
     assert capsys.readouterr().out.splitlines()[2] == (
         "area 1.058 m²; crack area 12215.1 mm² (probability-weighted), 12175.8 mm² (crack_prob >= 0.5)")
+    echo_train({"step": 2000, "train_time_s": 612.4, "rays_per_s": 10503.2}, "run")
+    echo_train({"step": 5, "train_time_s": 1.0, "rays_per_s": 99.0, "eval": {"psnr": 22.91, "ssim": 0.8123, "views": 5}}, "r")
+    assert capsys.readouterr().out.splitlines() == [
+        "2000 steps in 612 s (10,503 rays/s) -> run",
+        "5 steps in 1 s (99 rays/s); held-out PSNR 22.91 dB, SSIM 0.812 on 5 views -> r"]
 
 
 def _app() -> typer.Typer:
