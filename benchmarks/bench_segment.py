@@ -172,6 +172,8 @@ def ablation(rounds: int = 5) -> None:
 def rows(imgs, trues, a, *, tta: bool) -> None:
     if "strnet" in a.methods:
         accuracy("STRNet", imgs, trues, weights=a.weights)
+    for m in (m for m in a.methods.split(",") if m.startswith("up")):  # e.g. up1.5: --upscale 1.5
+        accuracy(f"STRNet, input x{float(m[2:]):g}", imgs, trues, weights=a.weights, upscale=float(m[2:]))
     if tta:
         sub, subt = imgs[::a.tta_every], trues[::a.tta_every]
         if a.tta_every > 1:
@@ -189,7 +191,7 @@ def main() -> None:
     ap.add_argument("--stems", default="081-118")
     ap.add_argument("--toy-seeds", default="100-101")
     ap.add_argument("--toy-cache", default=None, help="keep the rendered toy scenes here (reused when present)")
-    ap.add_argument("--methods", default="strnet,tta,classical", help="rows to run: strnet, tta, classical")
+    ap.add_argument("--methods", default="strnet,tta,classical", help="rows to run: strnet, tta, classical, upS (input upscaled S x, e.g. up1.5)")
     ap.add_argument("--tta-toy", action="store_true", help="also run TTA on the toy scenes (8x the time)")
     ap.add_argument("--tta-every", type=int, default=1,
                     help="TTA rows on every N-th image only (with a plain STRNet row on the same subset)")

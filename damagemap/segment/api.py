@@ -43,7 +43,7 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
 
     ``upscale`` (STRNet only): predict at that many times the image size and average back, with the
     threshold fitted for it (:mod:`damagemap.segment.infer`); 1.5 suits images whose cracks are 1-4
-    px wide, like CrackForest's 480x320 (docs/segment.md), at ~2.3x the time.
+    px wide, like CrackForest's 480x320 (docs/segment.md), at ~3x the CPU time.
 
     ``workers`` > 1 runs that many images at once, each on one torch thread (throughput on a
     multi-core CPU: one image per core avoids the intra-op threads' synchronisation); the result

@@ -17,7 +17,7 @@ only 1-4 px wide (CrackForest at 480x320) this places the borders better (strict
 CrackForest: docs/benchmarks/segment.md). The net's probabilities at s differ from those at 1x,
 so the decision threshold fitted for s on training images (weights meta ``upscale_bias``,
 :func:`damagemap.segment.train.calibrate_upscale`) is applied as a logit shift after the
-averaging: 0.5 stays the cut. Costs about s^2 the time.
+averaging: 0.5 stays the cut. Costs about s^2 the network time (x1.5: 3.3x the CPU per 480x320 image, resizing included).
 """
 
 from __future__ import annotations
