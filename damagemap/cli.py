@@ -49,11 +49,16 @@ def extract_cmd(
     quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
                                 "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
     max_memory_mb: Optional[float] = typer.Option(None, help="Memory cap (MB): above it views stream from disk, and a cloud over half of it is fused, voted and written in spatial bins (same outputs)."),
-    consensus: str = typer.Option("auto", help="Make the views' depth agree before fusing: auto (tsdf with --run, "
-                                  "else none) | none | filter | tsdf | filter+tsdf (docs/benchmarks/consensus.md)."),
+    consensus: str = typer.Option("auto", help="Make the views' depth agree before fusing: auto (= none, "
+                                  "measured best with the plane sweep) | none | filter | tsdf | filter+tsdf "
+                                  "(docs/benchmarks/consensus.md)."),
+    sweep_rel: Optional[float] = typer.Option(None, help="Move each crack's measurement plane along its normal, within "
+                                              "this fraction of the camera distance, to where the views' masks agree "
+                                              "(0 = off) [default: 0.03 with --run, else off]."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract
+    from damagemap.measure import MeasureParams
     from damagemap.quality import PRESETS, extract_params
 
     check_choice(quality, PRESETS, "--quality")
@@ -61,7 +66,7 @@ def extract_cmd(
                             max_memory_mb=max_memory_mb, consensus=consensus)
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
-                      progress=progress)
+                      measure_params=MeasureParams(sweep_rel=sweep_rel), progress=progress)
     echo_extract(res, out)
 
 

@@ -44,7 +44,7 @@ class ExtractParams:
     # is fused, voted and written in spatial bins (damagemap.extract_bins), the same outputs
     # depth maps made to agree between views before fusing (damagemap.fusion.consensus): "none", "filter"
     # (multi-view consistency), "tsdf" (one fused surface ray-cast into every view), "filter+tsdf", or
-    # "auto" = tsdf for a field's depth (--run), none for given maps
+    # "auto" = none (with the plane sweep of measure/sweep.py the field's own maps measure better)
     consensus: str = "auto"
     consensus_voxel_m: float | None = None  # TSDF voxel (m); None = 2 x the median ground sampling distance
     consensus_trunc_rel: float = 0.04  # TSDF truncation distance as a fraction of the median depth
@@ -109,7 +109,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
     from damagemap.measure import MeasureParams, measure_cracks
     from damagemap.scene import load_scene
 
-    measure_params = measure_params or MeasureParams()
+    measure_params = (measure_params or MeasureParams()).resolved(from_field=run_dir is not None)
 
     def report(stage: str):
         return None if progress is None else (lambda fraction: progress(stage, float(fraction)))

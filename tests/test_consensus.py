@@ -204,10 +204,10 @@ def test_extract_cli_consensus_option(tiny_pier, tmp_path, capsys):
     assert not (tmp_path / "bad").exists()
 
 
-def test_auto_method_is_tsdf_for_a_field_only():
+def test_auto_method_is_none_with_the_plane_sweep():
     from damagemap.fusion.consensus import resolve_method
 
-    assert resolve_method("auto", from_field=True) == "tsdf"
+    assert resolve_method("auto", from_field=True) == "none"  # the sweep does better (consensus.md, section 6)
     assert resolve_method("auto", from_field=False) == "none"
     assert resolve_method("filter", from_field=True) == "filter"
     with pytest.raises(InputError, match="consensus method"):

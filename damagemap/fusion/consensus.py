@@ -281,10 +281,13 @@ METHODS = ("none", "filter", "tsdf", "filter+tsdf")
 
 
 def resolve_method(method: str, *, from_field: bool) -> str:
-    """``"auto"`` -> ``"tsdf"`` for a field's rendered depth (measured better on both fields tried,
-    docs/benchmarks/consensus.md), ``"none"`` for given depth maps; any other name is checked."""
+    """``"auto"`` -> ``"none"``; any other name is checked. The TSDF (``"tsdf"``) was better for a
+    field's depth until measurement swept its planes to where the views' masks agree
+    (measure/sweep.py); with the sweep, the field's own maps measure lengths better than their TSDF
+    (pier 20: 5.3 % against 49 %, docs/benchmarks/consensus.md, section 6). ``from_field`` is kept
+    so that the rule can depend on the depth source again."""
     if method == "auto":
-        return "tsdf" if from_field else "none"
+        return "none"
     if method not in METHODS:
         raise InputError(f"consensus method must be one of auto, {', '.join(METHODS)}, got {method!r}")
     return method

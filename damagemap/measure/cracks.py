@@ -149,9 +149,11 @@ class _Grid:
 _UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neighbourhood
 
 
-def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None) -> _Grid | None:
+def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None, refine=None) -> _Grid | None:
     idx = near_indices(cloud_tree, cloud.points, inst_pts, margin)
     patch = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
+    if refine is not None:  # e.g. the plane sweep: the patch moved to where the views agree
+        patch = refine(patch)
     uv_inst = patch.to_2d(inst_pts)
     lo = uv_inst.min(axis=0) - margin
     hi = uv_inst.max(axis=0) + margin
@@ -226,8 +228,14 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     from damagemap.fusion.voting import iter_per_view
 
     cell = params.grid_cell(spacing)
+    refine = None
+    if params.sweep_rel:  # None (auto, undecided) or 0: off
+        from damagemap.measure.sweep import sweep_patch
+
+        def refine(patch):
+            return sweep_patch(patch, cloud.points[inst], views, spacing=spacing, rel_range=params.sweep_rel)[0]
     grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing,
-                         cover=cover)
+                         cover=cover, refine=refine)
     if grid is _UNCOVERED:
         return _UNCOVERED
     if grid is None or len(grid.flat) == 0:

@@ -8,7 +8,11 @@ DESIGN.md) are named by their bounds in millimetres: ``"<=0.1 mm"``, ``"0.1-0.2 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+
+#: auto sweep range for field depth: its surfaces sit ~2 % of the depth off (docs/benchmarks/consensus.md)
+FIELD_SWEEP_REL = 0.03
 
 
 @dataclass(frozen=True)
@@ -25,6 +29,16 @@ class MeasureParams:
     margin_m: float | None = None  #: grid reaches this far (m) from the instance's points; None: max(20 mm, 8 x spacing)
     max_width_window_m: float = 0.005  #: the width profile is averaged over this arc (m) before taking its max
     width_thresholds_mm: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)  #: width-class bounds (mm), increasing
+    #: sweep a crack's plane along its normal over +- this fraction of the camera distance, to where
+    #: the views' masks agree (measure/sweep.py); 0 = off; None = auto: ``FIELD_SWEEP_REL`` when the
+    #: depth comes from a field (``extract --run``), else off (exact or given depth needs none)
+    sweep_rel: float | None = None
+
+    def resolved(self, *, from_field: bool) -> "MeasureParams":
+        """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""
+        if self.sweep_rel is not None:
+            return self
+        return dataclasses.replace(self, sweep_rel=FIELD_SWEEP_REL if from_field else 0.0)
 
     def cluster_radius(self, spacing_m: float) -> float:
         return float(self.cluster_radius_m) if self.cluster_radius_m else 3.0 * spacing_m

@@ -13,7 +13,9 @@ maps 3-D points to 2-D surface coordinates ``(u, v)`` (metres) and back:
 
 Facets come from the normals of the crack points and the cloud points around them: if they split
 into two clusters more than ``min_angle_deg`` apart, each with at least ``min_share`` of the
-points and ``min_count`` points (a crack may reach only a few millimetres over an edge), two planes are fitted (PCA of each cluster's well-aligned points), else one.
+points and ``min_count`` points (a crack may reach only a few millimetres over an edge), two planes are fitted (PCA of each cluster's well-aligned points), else one. Two planes fitted
+less than ``min_angle_deg`` apart are one face: noisy normals (a radiance field's) can split a
+flat face's normals into two clusters.
 """
 
 from __future__ import annotations
@@ -137,6 +139,9 @@ def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarr
     if angle < min_angle_deg or share.min() < min_share or min(int(a.sum()) for a in aligned) < min_count:
         return _single(points, hint)
     planes = [_plane(points[aligned[k]], centres[k]) for k in range(2)]
+    fitted = math.degrees(math.acos(float(np.clip(planes[0][1] @ planes[1][1], -1.0, 1.0))))
+    if fitted < min_angle_deg:  # noisy normals split into two clusters, but the planes are one face
+        return _single(points, hint)
     patch = _two_facets(planes, points, labels)
     if patch is None:
         return _single(points, hint)

@@ -1,0 +1,150 @@
+"""Plane sweep of a crack's surface patch along its normal: the patch goes where the views agree.
+
+A measurement grid that lies off the true surface shows a crack once per view direction: each
+view's mask projects to its own place on a plane that is not the surface (ghost copies, an "X"
+for two view directions). On the surface the views' masks coincide and the fused probability is
+high in one place. Depth from a radiance field is often off by more than a crack is wide (floaters
+in front of a face pull a least-squares plane off it), so :func:`sweep_patch` does not trust the
+fitted plane's offset: it votes cells near the crack at offsets ``delta`` along the facet normal and
+keeps the offset that maximises
+
+    S(delta) = sum p(delta)^2 / sum p(delta)      over cells near the crack
+
+(p = fused crack probability, :func:`damagemap.fusion.vote`, with a loose depth test; see
+:func:`sweep_score`), coarse to fine. With exact depth the
+fitted plane is already on the surface and the sweep returns an offset near 0.
+
+Units: scene units (metres in a metric scene). ``uv`` are the patch's 2-D surface coordinates.
+Two facets (a crack over an edge) get one offset each; the edge line moves to the moved planes'
+intersection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from damagemap.measure.surface import Patch
+
+#: coarse offsets per side of the sweep; each fine pass tests +-3 steps of a quarter of the last step
+_COARSE_STEPS = 10
+_FINE_STEPS = 4
+_FINE_PASSES = 1
+#: cells voted per offset (evenly subsampled above this)
+_MAX_CELLS = 40_000
+#: depth test of the sweep's votes (fraction of the depth): loose, so that the depth maps' error does not decide
+SWEEP_DEPTH_TOL_REL = 0.1
+
+
+def shifted(patch: Patch, delta: float, delta1: float = 0.0) -> Patch:
+    """``patch`` with facet 0 moved by ``delta`` along its normal and, for two facets, facet 1 by
+    ``delta1`` along its own (scene units): the edge line moves to the new planes' intersection."""
+    if patch.n_facets == 1:
+        return dataclasses.replace(patch, origin=patch.origin + float(delta) * patch.normals[0])
+    n0, n1 = patch.normals
+    d, o = patch.axes[0], patch.origin
+    origin = np.linalg.solve(np.stack([n0, n1, d]), np.array([n0 @ o + delta, n1 @ o + delta1, d @ o]))
+    return dataclasses.replace(patch, origin=origin)
+
+
+def sweep_cells(patch: Patch, crack_points: np.ndarray, *, cell: float, reach: float) -> np.ndarray:
+    """(M, 2) (u, v) cell centres of a ``cell``-spaced grid within ``reach`` of the crack points."""
+    from scipy.spatial import cKDTree
+
+    uv_inst = patch.to_2d(crack_points)
+    lo, hi = uv_inst.min(axis=0) - reach, uv_inst.max(axis=0) + reach
+    nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
+    if nu * nv > 50 * _MAX_CELLS:  # a very long crack: coarser cells keep the sweep cheap
+        cell *= float(np.sqrt(nu * nv / (50 * _MAX_CELLS)))
+        nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
+    uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+    d, _ = cKDTree(uv_inst).query(uv, distance_upper_bound=reach)
+    uv = uv[np.isfinite(d)]
+    if len(uv) > _MAX_CELLS:
+        uv = uv[np.linspace(0, len(uv) - 1, _MAX_CELLS).astype(int)]
+    return uv
+
+
+def sweep_score(patch: Patch, uv: np.ndarray, views) -> float:
+    """S = sum p^2 / sum p over the cells ``uv`` of ``patch`` (0 when no cell has crack).
+
+    p is voted with a loose depth test (``SWEEP_DEPTH_TOL_REL``), so the same views vote at every
+    offset whatever the depth maps' own error: sum p is then the views' mean crack area (nearly
+    constant), and the ratio is largest where the views' masks coincide. Dividing by sum p also
+    removes the growth of the crack's footprint on a plane farther from the cameras."""
+    from damagemap.fusion import vote
+
+    pts, nrm = patch.to_3d(uv)
+    prob = vote(pts, nrm, views, depth_tol_rel=SWEEP_DEPTH_TOL_REL).prob.astype(np.float64)
+    total = float(prob.sum())
+    return float(np.sum(prob * prob)) / total if total > 0 else 0.0
+
+
+def sweep_offset(candidate, uv: np.ndarray, views, *, half_range: float) -> tuple[float, float, float]:
+    """Best offset (scene units) in ``[-half_range, half_range]``, its score and the score at 0;
+    ``candidate(delta)`` is the patch at offset ``delta``.
+
+    Coarse pass at ``half_range / 10``, then ``_FINE_PASSES`` passes, each at a quarter of the
+    previous step around the best so far (4 % range, 1 m away: 4 mm, then 1 mm).
+    Ties go to the offset nearest 0 (a flat score moves nothing)."""
+    coarse = half_range / _COARSE_STEPS
+    tried: dict[float, float] = {}
+
+    def score(d: float) -> float:
+        d = round(float(d), 12)
+        if d not in tried:
+            tried[d] = sweep_score(candidate(d), uv, views)
+        return tried[d]
+
+    def best_of(offsets) -> float:
+        return max(offsets, key=lambda d: (score(d), -abs(d)))
+
+    best = best_of(np.arange(-_COARSE_STEPS, _COARSE_STEPS + 1) * coarse)
+    step = coarse
+    for _ in range(_FINE_PASSES):
+        step /= _FINE_STEPS
+        best = best_of(best + np.arange(-_FINE_STEPS + 1, _FINE_STEPS) * step)
+    return float(best), score(best), score(0.0)
+
+
+def sweep_patch(patch: Patch, crack_points: np.ndarray, views, *, spacing: float,
+                rel_range: float) -> tuple[Patch, tuple[float, ...]]:
+    """``patch`` moved along its normal(s) to where the views' crack masks agree, and the offsets.
+
+    The range is ``rel_range`` of the median camera distance (z-depth) of the crack's centre, at
+    least 4 cloud spacings; the cells are ``spacing`` apart within 4 spacings of ``crack_points``
+    (N, 3). Two facets are swept one after the other, each over its own cells (facet 0, then
+    facet 1 with facet 0 in place). An empty crack, one no view sees, or a facet whose best offset
+    scores no better than 0 keeps offset 0."""
+    crack_points = np.asarray(crack_points, dtype=np.float64)
+    zero = (0.0,) * patch.n_facets
+    if len(crack_points) == 0 or rel_range <= 0:
+        return patch, zero
+    centre = crack_points.mean(axis=0)
+    z = []
+    for cam in views.cameras:
+        uv, zc = cam.project(centre[None, :])
+        if zc[0] > 0 and 0 <= uv[0, 0] < cam.width and 0 <= uv[0, 1] < cam.height:
+            z.append(float(zc[0]))
+    if not z:
+        return patch, zero
+    half_range = max(4.0 * spacing, rel_range * float(np.median(z)))
+    uv = sweep_cells(patch, crack_points, cell=spacing, reach=4.0 * spacing)
+    offsets = [0.0] * patch.n_facets
+    for k in range(patch.n_facets):
+        cells = uv[patch.facet_of(uv) == k]
+        if len(cells) == 0:
+            continue
+
+        def candidate(d, k=k):
+            o = list(offsets)
+            o[k] = d
+            return shifted(patch, *o)
+
+        delta, best, at_zero = sweep_offset(candidate, cells, views, half_range=half_range)
+        if best > at_zero:  # else no offset sees the crack better than the fitted plane
+            offsets[k] = delta
+    return shifted(patch, *offsets), tuple(offsets)
+
