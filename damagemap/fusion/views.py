@@ -70,6 +70,17 @@ class ViewSet:
         return float(np.median(values)) if values else float("nan")
 
 
+def seen_from(cameras, point: np.ndarray) -> list[tuple[Camera, float]]:
+    """``(camera, z-depth)`` of every camera whose image frame holds the (3,) ``point`` in front of
+    it (no occlusion test: a centre-of-crack check for scales such as GSD and depth range)."""
+    out = []
+    for cam in cameras:
+        uv, z = cam.project(np.asarray(point, dtype=np.float64)[None, :])
+        if z[0] > 0 and 0 <= uv[0, 0] < cam.width and 0 <= uv[0, 1] < cam.height:
+            out.append((cam, float(z[0])))
+    return out
+
+
 def _as_probability(prob) -> np.ndarray:
     """float32 in [0, 1]; NaN becomes 0 (a new array only when something had to change)."""
     prob = np.asarray(prob, dtype=np.float32)

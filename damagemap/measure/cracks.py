@@ -38,7 +38,7 @@ import numpy as np
 from damagemap.fusion.points import DenseCloud
 from damagemap.measure.near import near_candidates, near_indices, neighbourhood_radius
 from damagemap.measure.params import MeasureParams, width_class
-from damagemap.measure.surface import Patch, fit_patch, orientation_deg
+from damagemap.measure.surface import Patch, cells_near, fit_patch, orientation_deg
 from damagemap.measure.trace2d import _STEP, Trace2D, cross_widths, tangents_of, trace_cracks
 
 
@@ -154,21 +154,11 @@ def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=N
     patch = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
     if refine is not None:  # e.g. the plane sweep: the patch moved to where the views agree
         patch = refine(patch)
-    uv_inst = patch.to_2d(inst_pts)
-    lo = uv_inst.min(axis=0) - margin
-    hi = uv_inst.max(axis=0) + margin
-    nu, nv = (np.ceil((hi - lo) / cell).astype(int) + 1)
-    if nu * nv > _MAX_CELLS:  # a very long crack: coarsen its grid rather than drop it
-        cell *= float(np.sqrt(nu * nv / _MAX_CELLS))
-        warnings.warn(f"crack grid coarsened to {cell * 1e3:.2f} mm cells (crack extent {hi - lo} m)", stacklevel=3)
-        nu, nv = (np.ceil((hi - lo) / cell).astype(int) + 1)
-    from scipy.spatial import cKDTree
-
-    uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
-    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
-    d, _ = cKDTree(uv_inst).query(uv, distance_upper_bound=margin)
-    flat = np.flatnonzero(np.isfinite(d))
-    pts, nrm = patch.to_3d(uv[flat])
+    asked = cell
+    lo, cell, shape, flat, uv = cells_near(patch.to_2d(inst_pts), cell=cell, reach=margin, max_cells=_MAX_CELLS)
+    if cell > asked:
+        warnings.warn(f"crack grid coarsened to {cell * 1e3:.2f} mm cells (crack grid {shape[1]} x {shape[0]})", stacklevel=3)
+    pts, nrm = patch.to_3d(uv)
     if cover is not None and len(pts):  # every cell must read only points of the neighbourhood
         reach, _ = cover[0].query(pts, distance_upper_bound=cover[1])
         if not np.all(np.isfinite(reach)):
@@ -181,15 +171,13 @@ def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=N
     offs = np.einsum("mkj,mj->mk", cloud.points[safe] - pts[:, None, :], nrm)
     offset = np.sum(np.where(valid, offs, 0.0), axis=1) / np.maximum(valid.sum(axis=1), 1)
     pts = pts + np.clip(offset, -2 * spacing, 2 * spacing)[:, None] * nrm
-    return _Grid(patch, cell, lo, (int(nv), int(nu)), flat, pts, nrm)
+    return _Grid(patch, cell, lo, shape, flat, pts, nrm)
 
 
 def _view_gsd(views, centre: np.ndarray) -> float:
-    gsd = []
-    for cam in views.cameras:
-        uv, z = cam.project(centre[None, :])
-        if z[0] > 0 and 0 <= uv[0, 0] < cam.width and 0 <= uv[0, 1] < cam.height:
-            gsd.append(float(cam.ground_sampling_distance(z)[0]))
+    from damagemap.fusion.views import seen_from
+
+    gsd = [float(cam.ground_sampling_distance(np.array([z]))[0]) for cam, z in seen_from(views.cameras, centre)]
     return float(np.median(gsd)) if gsd else float("nan")
 
 

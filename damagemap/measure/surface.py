@@ -171,6 +171,30 @@ def _two_facets(planes, points, labels) -> Patch | None:
     return Patch(origin=origin, axes=np.stack([d, v0]), normals=np.stack([n0, n1]), v_axis1=v1)
 
 
+def cells_near(uv_points: np.ndarray, *, cell: float, reach: float, max_cells: int):
+    """The cells of a ``cell``-spaced (u, v) grid over the bounding box of (N, 2) ``uv_points``
+    (grown by ``reach``) whose centre lies within ``reach`` of a point.
+
+    Returns ``(lo, cell, (nv, nu), flat, uv)``: the (u, v) of cell [0, 0], the cell size (larger
+    than asked when the box holds more than ``max_cells`` cells: a very long crack is coarsened,
+    not dropped), the grid shape (rows along v), the (M,) flat indices of the kept cells and their
+    (M, 2) centres."""
+    from scipy.spatial import cKDTree
+
+    uv_points = np.asarray(uv_points, dtype=np.float64)
+    lo = uv_points.min(axis=0) - reach
+    hi = uv_points.max(axis=0) + reach
+    nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
+    if nu * nv > max_cells:
+        cell *= float(np.sqrt(nu * nv / max_cells))
+        nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
+    uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+    d, _ = cKDTree(uv_points).query(uv, distance_upper_bound=reach)
+    flat = np.flatnonzero(np.isfinite(d))
+    return lo, cell, (int(nv), int(nu)), flat, uv[flat]
+
+
 def orientation_deg(direction: np.ndarray, normal: np.ndarray) -> float:
     """Angle in [0, 180) of a 3-D ``direction`` in the plane of ``normal`` from horizontal
     (world +z is up); a horizontal facet measures from world +x."""

@@ -25,7 +25,7 @@ import dataclasses
 
 import numpy as np
 
-from damagemap.measure.surface import Patch
+from damagemap.measure.surface import Patch, cells_near
 
 #: coarse offsets per side of the sweep; each fine pass tests +-3 steps of a quarter of the last step
 _COARSE_STEPS = 10
@@ -49,19 +49,9 @@ def shifted(patch: Patch, delta: float, delta1: float = 0.0) -> Patch:
 
 
 def sweep_cells(patch: Patch, crack_points: np.ndarray, *, cell: float, reach: float) -> np.ndarray:
-    """(M, 2) (u, v) cell centres of a ``cell``-spaced grid within ``reach`` of the crack points."""
-    from scipy.spatial import cKDTree
-
-    uv_inst = patch.to_2d(crack_points)
-    lo, hi = uv_inst.min(axis=0) - reach, uv_inst.max(axis=0) + reach
-    nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
-    if nu * nv > 50 * _MAX_CELLS:  # a very long crack: coarser cells keep the sweep cheap
-        cell *= float(np.sqrt(nu * nv / (50 * _MAX_CELLS)))
-        nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
-    uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
-    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
-    d, _ = cKDTree(uv_inst).query(uv, distance_upper_bound=reach)
-    uv = uv[np.isfinite(d)]
+    """(M, 2) (u, v) cell centres of a ``cell``-spaced grid within ``reach`` of the crack points
+    (at most ``_MAX_CELLS``, evenly subsampled)."""
+    uv = cells_near(patch.to_2d(crack_points), cell=cell, reach=reach, max_cells=50 * _MAX_CELLS)[4]
     if len(uv) > _MAX_CELLS:
         uv = uv[np.linspace(0, len(uv) - 1, _MAX_CELLS).astype(int)]
     return uv
@@ -122,12 +112,9 @@ def sweep_patch(patch: Patch, crack_points: np.ndarray, views, *, spacing: float
     zero = (0.0,) * patch.n_facets
     if len(crack_points) == 0 or rel_range <= 0:
         return patch, zero
-    centre = crack_points.mean(axis=0)
-    z = []
-    for cam in views.cameras:
-        uv, zc = cam.project(centre[None, :])
-        if zc[0] > 0 and 0 <= uv[0, 0] < cam.width and 0 <= uv[0, 1] < cam.height:
-            z.append(float(zc[0]))
+    from damagemap.fusion.views import seen_from
+
+    z = [zc for _cam, zc in seen_from(views.cameras, crack_points.mean(axis=0))]
     if not z:
         return patch, zero
     half_range = max(4.0 * spacing, rel_range * float(np.median(z)))
