@@ -76,7 +76,7 @@ def demo_cmd(
     scene: str = typer.Option("pier", help="Toy scene kind: pier or wall."),
     seed: int = typer.Option(0, help="Random seed of the toy scene."),
     masks: str = typer.Option("strnet", help="Crack masks to fuse: strnet (shipped weights) or truth (the scene's exact masks)."),
-    depth: str = typer.Option("truth", help="Depth to fuse: truth (the scene's exact depth maps) or field (train ABM-Nerfacto, render depth)."),
+    depth: str = typer.Option("field", help="Depth to fuse: field (train ABM-Nerfacto, render its depth: the whole pipeline) or truth (the scene's exact depth maps: no training)."),
     train_seconds: float = typer.Option(240.0, help="Wall-clock budget for training the field (--depth field)."),
     quality: str = typer.Option("standard", help="draft | standard | survey: density, views used and STRNet TTA "
                                 "(docs/benchmarks/trade.md)."),

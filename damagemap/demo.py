@@ -5,9 +5,9 @@ Stages: synth (box pier, 35 views at 480x360, ~2 mm/px) -> segment (shipped STRN
 of measured vs true length and width per crack. Which inputs ``extract`` fuses is explicit:
 
 - ``masks``: "strnet" (default) or "truth" (the scene's exact crack-coverage masks);
-- ``depth``: "truth" (default: the scene's exact depth maps) or "field" (train the field within
-  ``train_seconds`` and fuse its rendered depth). The field's depth is not yet accurate enough on
-  the toy pier (see docs/benchmarks.md), so it is not the default.
+- ``depth``: "field" (default: train the ABM-Nerfacto field within ``train_seconds`` of wall
+  clock and fuse its rendered depth, the whole pipeline) or "truth" (the scene's exact depth
+  maps: no training, a few times faster, and the reference the field is judged against).
 
 ``quality`` ("draft" | "standard" | "survey", :mod:`damagemap.quality`) sets extract's point
 density and the views used (only those are segmented) and whether STRNet runs with test-time
@@ -31,7 +31,7 @@ FIELD_DEPTH_SCALE = 0.5  # depth="field": render the field's depth at this fract
 
 
 def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35, size: tuple[int, int] = (480, 360),
-         masks: MaskSource = "strnet", depth: DepthSource = "truth", train_seconds: float = 240.0,
+         masks: MaskSource = "strnet", depth: DepthSource = "field", train_seconds: float = 240.0,
          quality: str = "standard", log: Log = print) -> dict:
     """Run the demo into ``out`` and return the evaluation (also written to ``out/evaluation.json``)."""
     from damagemap.atomic import write_json

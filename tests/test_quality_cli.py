@@ -44,7 +44,7 @@ def test_demo_draft_segments_only_the_views_it_uses(tmp_path, monkeypatch):
     from damagemap.demo import demo
 
     monkeypatch.setitem(quality.PRESETS, "draft", {**quality.PRESETS["draft"], "max_views": 4})
-    res = demo(tmp_path, views=10, size=(240, 180), masks="strnet", quality="draft", log=lambda s: None)
+    res = demo(tmp_path, views=10, size=(240, 180), masks="strnet", depth="truth", quality="draft", log=lambda s: None)
     assert res["quality"] == "draft"
     assert len(list((tmp_path / "masks_strnet").glob("*.png"))) == 4
     summary = json.loads((tmp_path / "extract" / "summary.json").read_text())
