@@ -261,6 +261,7 @@ def segment_train_cmd(
     pair_scale: str = typer.Option("0.6,1.4", "--pair-scale", help="Rescale range LO,HI of the real labelled windows (1,1: the labels' own pixel grid)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
+    fullres: int = typer.Option(0, "--fullres", help="Add STRNet's full-resolution residual refiner with this many channels (0: none)."),
     device: str = typer.Option("cpu"),
     calibrate: bool = typer.Option(True, "--calibrate/--no-calibrate",
                                    help="Afterwards fit the decision threshold on the training images (stored in OUT)."),
@@ -280,7 +281,7 @@ def segment_train_cmd(
                       steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
-                      tversky_alpha=tversky_alpha,
+                      tversky_alpha=tversky_alpha, fullres=fullres,
                       pair_scale=_float_pair(pair_scale, "--pair-scale"))
     with task_bar("segment-train", epochs * steps, transient=False) as bar:
         history = train_strnet(data, out, config=cfg, log=bar.print, progress=bar.advance)

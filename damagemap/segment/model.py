@@ -24,6 +24,11 @@ departure and its measured gain):
   -> 1 logit at full resolution (sub-pixel output).
 
 About 2 M parameters: :func:`count_parameters` reports the exact count.
+
+Option ``STRNet(fullres=C)`` (C > 0; default 0 = the network above, unchanged): a residual refiner at
+full resolution after the head: conv 3x3 on [normalised RGB, head logit] (4 -> C channels), H-swish,
+conv 3x3 (C -> 1), added to the head logit; the last conv starts at zero, so a warm start computes
+the same logits. Weight files record C as ``meta["fullres"]`` (:mod:`damagemap.segment.weights`).
 """
 
 from __future__ import annotations
@@ -65,8 +70,9 @@ COARSE = 72   # coarse-upsampling width at 1/4 resolution (pixel-shuffled to COA
 class STRNet(nn.Module):
     """STRNet: (B, 3, H, W) RGB 0..1 -> (B, 1, H, W) crack logits; H, W multiples of STRIDE."""
 
-    def __init__(self):
+    def __init__(self, *, fullres: int = 0):
         super().__init__()
+        self.fullres = int(fullres)
         self.register_buffer("mean", torch.tensor(MEAN).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
         self.stem = nn.Sequential(_conv_bn(12, TRUNK, 3), HSwish())     # 1/2 resolution
@@ -78,10 +84,16 @@ class STRNet(nn.Module):
             _conv_bn(48 + TRUNK, 48 + TRUNK, 3, groups=48 + TRUNK), HSwish(),
             _conv_bn(48 + TRUNK, COARSE, 1), HSwish(), nn.PixelShuffle(2))
         self.head = nn.Sequential(nn.Conv2d(TRUNK + COARSE // 4, 4, 3, padding=1), nn.PixelShuffle(2))
+        if self.fullres > 0:  # optional full-resolution residual refiner (module docstring)
+            self.refine = nn.Sequential(nn.Conv2d(4, self.fullres, 3, padding=1), HSwish(),
+                                        nn.Conv2d(self.fullres, 1, 3, padding=1))
+            nn.init.zeros_(self.refine[2].weight)
+            nn.init.zeros_(self.refine[2].bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] % STRIDE or x.shape[3] % STRIDE:
             raise ValueError(f"STRNet expects (B, 3, H, W) with H, W multiples of {STRIDE}; got {tuple(x.shape)}")
+        rgb = x
         x = (F.pixel_unshuffle(x, 2) - self.mean) / self.std
         stem = self.stem(x)
         y, skips = stem, {}
@@ -92,7 +104,11 @@ class STRNet(nn.Module):
         y = self.att1(y)
         y = self.att2(torch.cat([y, skips["eighth"]], dim=1))
         coarse = self.coarse(torch.cat([y, skips["quarter"]], dim=1))
-        return self.head(torch.cat([stem, coarse], dim=1))
+        logit = self.head(torch.cat([stem, coarse], dim=1))
+        if self.fullres <= 0:
+            return logit
+        feats = torch.cat([(rgb - MEAN[0]) / STD[0], logit], dim=1)  # MEAN, STD equal per channel
+        return logit + self.refine(feats)
 
 
 def count_parameters(model: nn.Module) -> int:

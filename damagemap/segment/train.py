@@ -46,6 +46,7 @@ class TrainConfig:
     device: str = "cpu"
     resume: bool = False              # continue from ``out``.state when it exists
     init: str | None = None           # warm start from these weights (tensors of the same name and shape)
+    fullres: int = 0                  # STRNet(fullres=C): full-resolution residual refiner of C channels (0 = none)
     max_minutes: float | None = None  # wall-clock budget: the lr follows max(step, time) progress, and the
                                       # run ends after the epoch that crosses it (annealed either way)
 
@@ -159,7 +160,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     torch.manual_seed(cfg.seed)
     out, state_path = Path(out), Path(str(out) + ".state")
     sampler, n_pairs, n_bg, n_crops = _build_sampler(Path(data), cfg)
-    model = STRNet()
+    model = STRNet(fullres=cfg.fullres) if cfg.fullres else STRNet()
     if cfg.init:
         n_init = init_matching(model, cfg.init)
         if log:
@@ -206,6 +207,8 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
         history.append(sum(losses) / len(losses))
         meta = {"epoch": epoch + 1, "steps": (epoch + 1) * cfg.steps_per_epoch, "loss": history[-1],
                 "data": str(data), "config": asdict(cfg), "parameters": count_parameters(model)}
+        if cfg.fullres:
+            meta["fullres"] = int(cfg.fullres)  # weights.load_model builds STRNet(fullres=C) from it
         meta["elapsed_s"] = round(time.time() - t_start, 1)
         meta["lr_last"] = float(opt.param_groups[0]["lr"])
         save_weights(ema if cfg.ema else model, out, meta=meta)

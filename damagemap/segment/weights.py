@@ -1,7 +1,8 @@
 """STRNet weight files: ``{"format": "damagemap-strnet/1", "state_dict": {name: fp16 tensor},
 "meta": {...}}`` written with ``torch.save`` and read with ``torch.load(weights_only=True)`` (no
 pickled code runs). ``meta["logit_bias"]`` (set by calibration on training images) is attached
-to the loaded model as ``model.logit_bias`` and subtracted from its logits at inference. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
+to the loaded model as ``model.logit_bias`` and subtracted from its logits at inference. ``meta["fullres"]`` (absent = 0) builds ``STRNet(fullres=C)``, the optional full-resolution
+refiner. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
 command in docs/segment.md); nothing is downloaded.
 """
 
@@ -49,7 +50,8 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
         from damagemap.segment.legacy import STRNetV1 as STRNet  # noqa: N813
     else:
         from damagemap.segment.model import STRNet
-    model = STRNet()
+    fullres = int(blob.get("meta", {}).get("fullres", 0)) if blob["format"] == FORMAT else 0
+    model = STRNet(fullres=fullres) if fullres else STRNet()
     sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     try:
         model.load_state_dict(sd, strict=True)
