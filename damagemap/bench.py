@@ -47,8 +47,16 @@ GRID = [  # what each axis of the trade costs and buys; the rest at the default
     {"stride": 1, "max_views": 12, "masks": "strnet"},
     {"stride": 1, "masks": "classical"},
 ]
-#: a field row: the hook for trained-field depth (its accuracy is another stage's work in progress)
+#: the field hook of session 3 (``--settings field-hook``): on the tiny test scene its short field
+#: gives no depth, and the trade reports the row as failed (trade.md, "Failed runs")
 FIELD_ROW = {"stride": 2, "masks": "truth", "depth": "field", "field_preset": "auto", "field_iters": 300}
+#: field rows (``--settings field``) for the 480x360 pier: ``auto`` at a few step counts (the wall-clock
+#: cap of ``auto`` is off, so the steps are exact), true and STRNet masks, depth rendered at half size
+#: (as ``demo --depth field``); the true-depth references of the same scenes close the list
+FIELD_ITERS = (500, 1000, 2000)
+FIELD_ROWS = [{"stride": 1, "masks": m, "depth": "field", "field_preset": "auto", "field_iters": n,
+               "_params": {"field_depth_scale": 0.5}} for n in FIELD_ITERS for m in ("truth", "strnet")] + [
+    {"stride": 1, "masks": "truth"}, {"stride": 1, "masks": "strnet"}]
 
 
 # ---- child processes ---------------------------------------------------------------------------
@@ -84,25 +92,42 @@ def child_segment(scene: str, method: str, out: str, max_views: str = "all") -> 
 
 
 def child_train(scene: str, out: str, preset: str, iters: str) -> dict:
-    """Train a field (one thread); wall and CPU s, held-out PSNR when the trainer reports it."""
+    """Train a field (one thread) for exactly ``iters`` steps (no wall-clock cap); wall and CPU s of
+    the training loop, then of the held-out evaluation (PSNR, SSIM, depth error when the scene has
+    a ``test/`` folder)."""
     import torch
 
     from damagemap.field import train
 
     torch.set_num_threads(1)
     t0, c0 = time.perf_counter(), time.process_time()
-    metrics = train(scene, out, preset=preset, iters=int(iters))
-    return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-            "psnr": (metrics.get("eval") or {}).get("psnr", metrics.get("psnr"))}
+    at_end = {}
+
+    def progress(step, total, info):  # the last call comes right after the last step
+        if step >= total:
+            at_end.update(wall=time.perf_counter() - t0, cpu=time.process_time() - c0)
+
+    metrics = train(scene, out, preset=preset, iters=int(iters), overrides={"max_time_s": 0}, progress=progress)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    ev = metrics.get("eval") or {}
+    return {"wall_s": at_end.get("wall", wall), "cpu_s": at_end.get("cpu", cpu), "steps": metrics["step"],
+            "eval_wall_s": wall - at_end.get("wall", wall), "eval_cpu_s": cpu - at_end.get("cpu", cpu),
+            "psnr": ev.get("psnr"), "ssim": ev.get("ssim"), "depth_rel_err": ev.get("median_depth_rel_err"),
+            "eval_views": ev.get("views", 0)}
 
 
-def child_extract(scene: str, masks: str, out: str, setting: str, run: str = "") -> dict:
-    """Run extract once with ``setting`` (JSON; ``_params`` = extra ExtractParams fields)."""
+def child_extract(scene: str, masks: str, out: str, setting: str, run: str = "", rendered: str = "") -> dict:
+    """Run extract once with ``setting`` (JSON; ``_params`` = extra ExtractParams fields); with ``run``
+    and ``rendered`` (a :func:`damagemap.bench_field.child_render` file) the field's depth is read from that file."""
     from damagemap.extract import extract
     from damagemap.quality import extract_params
 
     setting = json.loads(setting)
     overrides = setting.pop("_params", {})
+    if run and rendered:
+        from damagemap.bench_field import use_rendered
+
+        use_rendered(rendered)
     params = extract_params({k: v for k, v in setting.items() if k != "name"}, **overrides)
     peaks, stages = {}, []
 
@@ -131,14 +156,16 @@ def run_child(*args: str) -> dict:
 
 
 # ---- inputs of a run (cached under work) ---------------------------------------------------------
-def scene_for(work: Path, kind: str, seed: int, scene_args: dict) -> Path:
+def scene_for(work: Path, kind: str, seed: int, scene_args: dict, test_views: int = 0) -> Path:
+    """The toy scene of ``seed`` (cached); ``test_views`` > 0 adds held-out views (``test/``, for the
+    field's PSNR; the training views are the same with or without them)."""
     from damagemap.synth import make_scene
 
     tag = "" if scene_args == {"views": 35, "size": (480, 360)} else "_" + "_".join(
         f"{k}{'x'.join(map(str, v)) if isinstance(v, (tuple, list)) else v}" for k, v in sorted(scene_args.items()))
     path = work / "scenes" / f"{kind}{seed}{tag}"
-    if not (path / "gt.json").exists():
-        make_scene(path, kind=kind, seed=seed, test_views=0, **scene_args)
+    if not (path / "gt.json").exists() or (test_views and not (path / "test" / "transforms.json").exists()):
+        make_scene(path, kind=kind, seed=seed, test_views=test_views, **scene_args)
     return path
 
 
@@ -209,7 +236,10 @@ def summarise(rows: list[dict]) -> list[dict]:
                     "found": sum(r["found"] for r in rs), "n_true": sum(r["n_true"] for r in rs),
                     "false": sum(r["false"] for r in rs), "len_err_pct": med("len_err_pct"),
                     "width_err_mm": med("width_err_mm"), "worst_len_err_pct": max(r["len_err_pct"] for r in rs),
-                    "worst_width_err_mm": max(r["width_err_mm"] for r in rs), "load": med("load")})
+                    "worst_width_err_mm": max(r["width_err_mm"] for r in rs), "load": med("load"),
+                    **({"train_cpu_s": med("train_cpu_s"), "render_cpu_s": med("render_cpu_s"),
+                        "psnr": float(np.median([r.get("field_psnr") or np.nan for r in rs]))}
+                       if rs[0]["setting"].get("depth") == "field" else {})})
     return out
 
 
@@ -234,13 +264,18 @@ def _cells(s: dict) -> list[str]:
     return cells
 
 
-def table(summary: list[dict]) -> str:
+def table(summary: list[dict], failed: list[dict] = ()) -> str:
+    """Markdown table of the summary rows; each failed run (``run_trade``'s ``failed``) is a row too."""
+    from damagemap.bench_field import failed_rows
+
     lines = ["| " + " | ".join(h for h, _, _ in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    return "\n".join(lines + ["| " + " | ".join(_cells(s)) + " |" for s in summary])
+    return "\n".join(lines + ["| " + " | ".join(_cells(s)) + " |" for s in summary]
+                     + failed_rows(list(failed), len(COLUMNS)))
 
 
 def plot(summary: list[dict], path: Path) -> None:
-    """Error against CPU s per scene (log), four panels; one Pareto front for true masks, one for made."""
+    """Error against CPU s per scene (log), four panels; one Pareto front for true masks, one for made.
+    Field-depth rows are triangles; with any of them a fifth panel gives their held-out PSNR."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -251,10 +286,11 @@ def plot(summary: list[dict], path: Path) -> None:
               ("median |length error| %", np.array([s["len_err_pct"] for s in summary])),
               ("median |mean-width error| mm", np.array([s["width_err_mm"] for s in summary])),
               ("false cracks per scene", np.array([s["false"] / s["scenes"] for s in summary]))]
-    fig, axes = plt.subplots(1, 4, figsize=(21, 5))
+    field = np.array([s["setting"].get("depth") == "field" for s in summary])
+    fig, axes = plt.subplots(1, 4 + field.any(), figsize=(21 + 5 * field.any(), 5))
     colors = {"truth": "tab:green", "strnet": "tab:blue", "strnet_tta": "tab:purple", "classical": "tab:orange"}
     oracle = np.array([s["setting"].get("masks") == "truth" for s in summary])
-    for ax, (title, err) in zip(axes, panels):
+    for ax, (title, err) in zip(axes[:4], panels):
         for s, x, y in zip(summary, t, err):
             marker = "^" if s["setting"].get("depth") == "field" else "o"
             ax.scatter(x, y, c=colors.get(s["setting"].get("masks", "strnet"), "k"), s=30, marker=marker)
@@ -270,7 +306,20 @@ def plot(summary: list[dict], path: Path) -> None:
         ax.set_xlabel("CPU s per scene (extract + segmentation of the views used + field training)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
+    if field.any():
+        ax = axes[4]
+        for s, x in zip(summary, t):
+            if s["setting"].get("depth") == "field":
+                ax.scatter(x, s.get("psnr", np.nan), c=colors.get(s["setting"]["masks"], "k"), s=30, marker="^")
+                ax.annotate(f"{s['setting']['field_iters']} it", (x, s.get("psnr", np.nan)), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")
+        ax.axhline(26.0, color="grey", ls=":", lw=1)
+        ax.set_xscale("log")
+        ax.set_xlabel("CPU s per scene (field rows)")
+        ax.set_title("held-out PSNR dB of the field (median over scenes; 26 dB dotted)")
+        ax.grid(alpha=0.3)
     axes[0].legend(handles=[plt.Line2D([], [], marker="o", ls="", color=c, label=f"masks {m}") for m, c in colors.items()]
+                   + [plt.Line2D([], [], marker="^", ls="", color="k", label="field depth")] * bool(field.any())
                    + [plt.Line2D([], [], ls="--", color="g", label="front, true masks"),
                       plt.Line2D([], [], ls="--", color="b", label="front, made masks")], fontsize=7)
     fig.tight_layout()
@@ -279,14 +328,15 @@ def plot(summary: list[dict], path: Path) -> None:
 
 
 def settings_from(arg: str | list) -> list[dict]:
-    """``grid`` | ``strnet`` (the grid's STRNet rows) | ``presets`` | ``field`` (one field row) |
+    """``grid`` | ``strnet`` (the grid's STRNet rows) | ``presets`` | ``field`` (:data:`FIELD_ROWS`) |
+    ``field-hook`` (:data:`FIELD_ROW`, for tiny scenes) |
     a JSON file holding a list of settings | a list of settings."""
     from damagemap.quality import PRESETS
 
     if isinstance(arg, list):
         return [dict(s) for s in arg]
     named = {"grid": GRID, "strnet": [s for s in GRID if s.get("masks", "").startswith("strnet")],
-             "presets": [{"name": k, **v} for k, v in PRESETS.items()], "field": [FIELD_ROW]}
+             "presets": [{"name": k, **v} for k, v in PRESETS.items()], "field": FIELD_ROWS, "field-hook": [FIELD_ROW]}
     if arg in named:
         return [dict(s) for s in named[arg]]
     from damagemap.errors import InputError
@@ -295,7 +345,7 @@ def settings_from(arg: str | list) -> list[dict]:
     try:
         return [dict(s) for s in json.loads(path.read_text())]
     except (OSError, ValueError, TypeError) as err:
-        raise InputError(f"settings: expected grid, strnet, presets, field or a JSON list ({err})", path) from None
+        raise InputError(f"settings: expected grid, strnet, presets, field, field-hook or a JSON list ({err})", path) from None
 
 
 from damagemap.bench_run import run_trade, write_outputs  # noqa: E402  (the loop lives next door)
@@ -308,9 +358,12 @@ def main(argv=None) -> None:
     """``python -m damagemap.bench --child VERB ARGS...`` (the trade's child processes)."""
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] != "--child":
-        raise SystemExit("usage: python -m damagemap.bench --child segment|train|extract ARGS (see damagemap bench trade)")
+        raise SystemExit("usage: python -m damagemap.bench --child segment|train|render|extract ARGS (see damagemap bench trade)")
     verb, *rest = argv[1:]
-    fn: dict[str, Callable[..., Any]] = {"segment": child_segment, "train": child_train, "extract": child_extract}
+    from damagemap.bench_field import child_render
+
+    fn: dict[str, Callable[..., Any]] = {"segment": child_segment, "train": child_train, "render": child_render,
+                                         "extract": child_extract}
     print(json.dumps(fn[verb](*rest), default=float))
 
 
