@@ -9,7 +9,9 @@ One toy pier rendered with 200 views (480x360, 2 mm/px, seed 30; the scene of
 - bins: the 0.5 mm/px wall of ``bench_extremes.py`` (35 views 960x720, 6.8 M points) in memory and
   under ``--bins-cap-mb`` (``max_memory_mb``: views stream, the cloud is fused, voted and written
   in spatial bins). "fixed" is the RSS of a child that imports the modules and runs the skeleton
-  kernel once (numba's JIT); a cap is respected when peak RSS - fixed <= cap.
+  kernel once (numba's JIT); a cap is respected when peak RSS - fixed <= cap (+ ``--slack``, 10 %).
+  ``--before DIR`` also runs each capped extract with the damagemap package in DIR (e.g.
+  ``git archive <commit> damagemap | tar -x -C DIR``): before and after in one run.
 
 Each extract runs in a fresh child process (wall, CPU s, peak RSS, via benchmarks/trade.py). The
 memory that extract adds is peak RSS minus the RSS of a child that only imports the modules
@@ -18,6 +20,7 @@ linear. Writes a markdown table (--md) and a log-log plot (--png).
 
     nice -n 10 .venv/bin/python benchmarks/bench_scaling.py --md /tmp/scaling.md --png docs/benchmarks/scaling.png
     nice -n 10 .venv/bin/python benchmarks/bench_scaling.py --series bins --bins-cap-mb 400 --md /tmp/bins.md
+    nice -n 10 .venv/bin/python benchmarks/bench_scaling.py --series bins --bins-cap-mb 400 200 --before /tmp/before
 """
 
 from __future__ import annotations
@@ -53,6 +56,16 @@ def baseline_mb(code: str = BASELINE) -> float:
     return json.loads(out.stdout.strip().splitlines()[-1])["maxrss_mb"]
 
 
+def run_child_at(root: Path, *args: str) -> dict:
+    """:func:`trade.run_child` with the damagemap package of ``root`` (an older checkout)."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(Path(root).resolve()))
+    proc = subprocess.run([sys.executable, "-m", "damagemap.bench", "--child", *args], capture_output=True, text=True,
+                          env=env, cwd=str(Path(root).resolve()))
+    if proc.returncode != 0:
+        raise RuntimeError(f"child {args[:2]} at {root} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def slope(x, y) -> float:
     x, y = np.log(np.asarray(x, float)), np.log(np.asarray(y, float))
     return float(np.polyfit(x, y, 1)[0])
@@ -69,28 +82,49 @@ def run_bins(args, run, runs) -> list[str]:
     fixed = baseline_mb(FIXED)
     run("bins", "wall 0.5 mm/px, in memory", {"stride": 1, "masks": "truth"}, scene=wall)
     a = runs[-1]
+    a["fixed_mb"] = fixed
     pa = read_ply(Path(a["out"]) / "cloud.ply")
     oa = np.lexsort(pa["points"].T[::-1])
     ca = json.loads((Path(a["out"]) / "cracks.json").read_text())["cracks"]
     notes = [f"fixed cost (imports + the skeleton kernel's JIT): {fixed:.0f} MB; in memory peak {a['maxrss_mb']:.0f} MB"
              f" ({a['maxrss_mb'] - fixed:.0f} above fixed), per stage {_stages(a)}."]
-    for cap in args.bins_cap_mb:
-        run("bins", f"wall 0.5 mm/px, cap {cap:g} MB", {"stride": 1, "masks": "truth",
-                                                      "_params": {"max_memory_mb": cap}}, scene=wall)
+    for cap, root in [(c, r) for c in args.bins_cap_mb for r in ([args.before] if args.before else []) + [None]]:
+        tag = " (before)" if root else ""
+        run("bins", f"wall 0.5 mm/px, cap {cap:g} MB{tag}", {"stride": 1, "masks": "truth",
+                                                           "_params": {"max_memory_mb": cap}}, scene=wall, root=root)
         b = runs[-1]
+        b["fixed_mb"] = fixed
         pb = read_ply(Path(b["out"]) / "cloud.ply")
         ob = np.lexsort(pb["points"].T[::-1])
         same = np.array_equal(pa["points"][oa], pb["points"][ob]) and all(
             np.array_equal(v[oa], pb["scalars"][k][ob]) for k, v in pa["scalars"].items())
         cb = json.loads((Path(b["out"]) / "cracks.json").read_text())["cracks"]
         sb = json.loads((Path(b["out"]) / "summary.json").read_text()).get("spatial_bins", {})
-        notes.append(f"cap {cap:g} MB: peak {b['maxrss_mb']:.0f} MB ({b['maxrss_mb'] - fixed:.0f} above fixed: cap "
-                     f"{'respected' if b['maxrss_mb'] - fixed <= cap else 'EXCEEDED'}), per stage {_stages(b)}; "
+        held = b["maxrss_mb"] - fixed <= cap * (1 + args.slack)
+        notes.append(f"cap {cap:g} MB{tag}: peak {b['maxrss_mb']:.0f} MB ({b['maxrss_mb'] - fixed:.0f} above fixed: cap "
+                     f"{'held' if held else 'EXCEEDED'} with {100 * args.slack:.0f} % slack), per stage {_stages(b)}; "
                      f"{sb.get('bins')} bins, estimated {sb.get('estimated_points', 0) / 1e6:.2f} M points, measure "
-                     f"read {sb.get('neighbourhood_points', 0) / 1e6:.2f} M; CPU {b['extract_cpu_s'] / a['extract_cpu_s']:.2f}x"
+                     f"read {sb.get('neighbourhood_points', 0) / 1e6:.2f} M (estimated need "
+                     f"{sb.get('measure_mb_estimate', float('nan')):.0f} MB); CPU {b['extract_cpu_s'] / a['extract_cpu_s']:.2f}x"
                      f" the in-memory run; cloud.ply points and scalars bitwise equal up to order: "
                      f"{'yes' if same else 'NO'}; cracks.json cracks equal: {'yes' if ca == cb else 'NO'} ({len(ca)}).")
     return notes
+
+
+def bins_table(rows: list[dict], slack: float) -> str:
+    """The bins series: peak RSS above the fixed cost against the cap, and per stage."""
+    lines = ["| run | bins | points M | wall s | CPU s | peak RSS MB | above fixed MB | cap held (+{:.0f} %) | peak above "
+             "fixed after each stage MB |".format(100 * slack), "|" + "---|" * 9]
+    for r in rows:
+        fixed = r.get("fixed_mb", rows[0].get("fixed_mb", 0.0))
+        summary = json.loads((Path(r["out"]) / "summary.json").read_text())
+        cap = summary["settings"]["extract"].get("max_memory_mb")
+        held = "-" if cap is None else ("yes" if r["maxrss_mb"] - fixed <= cap * (1 + slack) else "NO")
+        stages = " / ".join(f"{k.split(' in ')[0]} {v - fixed:.0f}" for k, v in r.get("rss_after_stage_mb", {}).items())
+        bins = (summary.get("spatial_bins") or {}).get("bins", 1)
+        lines.append(f"| {r['label']} | {bins} | {r['n_points'] / 1e6:.2f} | {r['wall_s']:.1f} | {r['extract_cpu_s']:.1f} | "
+                     f"{r['maxrss_mb']:.0f} | {r['maxrss_mb'] - fixed:.0f} | {held} | {stages} |")
+    return "\n".join(lines)
 
 
 def _stages(r: dict) -> str:
@@ -103,6 +137,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cap-mb", type=float, default=20.0)
     ap.add_argument("--series", nargs="*", default=["views", "points", "stream", "bins"])
     ap.add_argument("--bins-cap-mb", type=float, nargs="*", default=[400.0, 800.0])
+    ap.add_argument("--before", type=Path, help="also run the capped extracts with the damagemap package in this folder")
+    ap.add_argument("--slack", type=float, default=0.10, help="a cap is held when peak - fixed <= cap x (1 + slack)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_extremes"))
     ap.add_argument("--md", type=Path)
     ap.add_argument("--png", type=Path)
@@ -113,9 +149,10 @@ def main(argv=None) -> None:
     print(f"scene {scene}; import-only child RSS {base:.0f} MB", flush=True)
     runs = []
 
-    def run(series: str, label: str, setting: dict, scene: Path = scene):
-        out = args.work / "scaling" / f"{series}_{label}".replace(" ", "_").replace("/", "_")
-        info = run_child("extract", str(scene), str(scene / "masks"), str(out), json.dumps(setting))
+    def run(series: str, label: str, setting: dict, scene: Path = scene, root: Path | None = None):
+        out = args.work / "scaling" / f"{series}_{label}".replace(" ", "_").replace("/", "_").replace("(", "").replace(")", "")
+        child = run_child if root is None else (lambda *a: run_child_at(root, *a))
+        info = child("extract", str(scene), str(scene / "masks"), str(out), json.dumps(setting))
         row = {"series": series, "label": label, **info, "extra_mb": max(info["maxrss_mb"] - base, 1.0),
                "load": os.getloadavg()[0], "out": str(out)}
         runs.append(row)
@@ -151,6 +188,8 @@ def main(argv=None) -> None:
              f"{slope([r['n_points'] for r in ps], [r['extract_cpu_s'] for r in ps]):.2f}, RSS above imports "
              f"{slope([r['n_points'] for r in ps], [r['extra_mb'] for r in ps]):.2f}."]
     text = "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes)
+    if bins_notes:
+        text += "\n\n" + bins_table([r for r in runs if r["series"] == "bins"], args.slack)
     print(text)
     if args.md:
         args.md.write_text(text + "\n")

@@ -132,10 +132,12 @@ class Camera:
         return replace(self, width=w, height=h, fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy)
 
     # ---- pixels <-> normalised image coordinates --------------------------------------
-    def pixel_centers(self, stride: int = 1) -> np.ndarray:
-        """(H', W', 2) pixel-centre coordinates ``(u, v)`` on a grid of every ``stride``-th pixel."""
+    def pixel_centers(self, stride: int = 1, rows: tuple[int, int] | None = None) -> np.ndarray:
+        """(H', W', 2) pixel-centre coordinates ``(u, v)`` on a grid of every ``stride``-th pixel
+        (only image rows ``rows = (r0, r1)``, r0 a multiple of ``stride``, when given)."""
+        r0, r1 = (0, self.height) if rows is None else rows
         u = np.arange(0, self.width, stride, dtype=np.float64) + 0.5
-        v = np.arange(0, self.height, stride, dtype=np.float64) + 0.5
+        v = np.arange(r0, r1, stride, dtype=np.float64) + 0.5
         uu, vv = np.meshgrid(u, v)
         return np.stack([uu, vv], axis=-1)
 
@@ -205,17 +207,21 @@ class Camera:
         xy = pc[:, :2] / safe[:, None]
         return self.normalized_to_pixel(xy), z
 
-    def depth_to_points(self, depth: np.ndarray, *, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def depth_to_points(self, depth: np.ndarray, *, stride: int = 1,
+                        rows: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Back-project an (H, W) z-depth map. Returns world points (M, 3) and their (M, 2) pixel
-        indices ``(row, col)`` for pixels with a finite, positive depth."""
+        indices ``(row, col)`` for pixels with a finite, positive depth. ``rows = (r0, r1)`` (r0 a
+        multiple of ``stride``) back-projects only those image rows, bitwise the same points as
+        the full map's (memory-banded fusion, damagemap.fusion.points)."""
         if depth.shape != (self.height, self.width):
             raise InputError(f"depth map is {depth.shape[1]}x{depth.shape[0]}, image is {self.width}x{self.height}")
-        d = depth[::stride, ::stride]
-        uv = self.pixel_centers(stride)
+        r0, r1 = (0, self.height) if rows is None else rows
+        d = depth[r0:r1:stride, ::stride]
+        uv = self.pixel_centers(stride, rows=(r0, r1))
         ok = np.isfinite(d) & (d > 0)
         origins, dirs = self.rays(uv[ok])
-        rows, cols = np.nonzero(ok)
-        return origins + dirs * d[ok][:, None], np.stack([rows * stride, cols * stride], axis=-1)
+        rows_, cols = np.nonzero(ok)
+        return origins + dirs * d[ok][:, None], np.stack([rows_ * stride + r0, cols * stride], axis=-1)
 
     def ground_sampling_distance(self, z: np.ndarray) -> np.ndarray:
         """Size on a fronto-parallel surface of one pixel at z-depth ``z`` (scene units)."""

@@ -40,8 +40,9 @@ class ExtractParams:
     min_accumulation: float = 0.5  # field depth only: rays less opaque than this give no point
     field_depth_scale: float = 1.0  # field depth only: render depth at this fraction of the image size, resized up
     max_views: int | None = None  # use this many of the scene's views, evenly spaced (None = all; masks needed only for those)
-    max_memory_mb: float | None = None  # memory cap: images above it stream from disk; a cloud above half of it
-    # is fused, voted and written in spatial bins (damagemap.extract_bins), the same outputs
+    max_memory_mb: float | None = None  # memory cap (MB above the imports' fixed cost): views stream from disk,
+    # depth maps are back-projected in row bands, a cloud that does not fit is fused, voted and written in
+    # spatial bins (damagemap.extract_bins, damagemap.fusion.budget), the same outputs
     # depth maps made to agree between views before fusing (damagemap.fusion.consensus): "none", "filter"
     # (multi-view consistency), "tsdf" (one fused surface ray-cast into every view), "filter+tsdf", or
     # "auto" = none (with the plane sweep of measure/sweep.py the field's own maps measure better)
@@ -84,38 +85,17 @@ def select_frames(scene, max_views: int | None):
     return dataclasses.replace(scene, frames=[scene.frames[i] for i in keep])
 
 
-def _load_views(scene, masks: Path, depth: Path, params: ExtractParams):
-    """All views in memory, or -- when they would take more than ``params.max_memory_mb`` --
-    :class:`~damagemap.fusion.stream.StreamedViews` read from disk in chunks that fit."""
-    from damagemap.fusion import load_views
-    from damagemap.fusion.stream import stream_views, view_chunk_for
-
-    if params.max_memory_mb is not None:  # half the cap for images, half for points (see extract_bins)
-        chunk = view_chunk_for([f.camera for f in scene.frames], 0.5 * params.max_memory_mb)
-        if chunk < len(scene.frames):
-            return stream_views(scene, masks_dir=masks, depth_dir=depth, view_chunk=chunk)
-    return load_views(scene, masks_dir=masks, depth_dir=depth)
-
-
 def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path | None = None,
             depth_dir: str | Path | None = None, run_dir: str | Path | None = None,
             params: ExtractParams = ExtractParams(), measure_params: Any = None, device: str = "cpu",
             log: Log | None = None, progress: Progress | None = None) -> ExtractResult:
     """Fuse masks onto a dense cloud, find and measure the cracks, write the outputs to ``out_dir``."""
-    from damagemap.atomic import staged_dir, write_json
-    from damagemap.export.ply import write_ply
-    from damagemap.export.tables import write_cracks_csv, write_cracks_json
-    from damagemap.fusion import load_views, points_from_depth, vote
-    from damagemap.measure import MeasureParams, measure_cracks
+    from damagemap.fusion import load_views
+    from damagemap.fusion.consensus import apply_consensus, resolve_method
+    from damagemap.measure import MeasureParams
     from damagemap.scene import load_scene
 
     measure_params = (measure_params or MeasureParams()).resolved(from_field=run_dir is not None)
-
-    def report(stage: str):
-        return None if progress is None else (lambda fraction: progress(stage, float(fraction)))
-
-    def report_count(stage: str):
-        return None if progress is None else (lambda done, total: progress(stage, done / max(total, 1)))
     timings: dict[str, float] = {}
     scene_dir = Path(scene_dir)
     with _timed(timings, "load", log):
@@ -124,54 +104,75 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
         masks = Path(masks_dir) if masks_dir else scene.root / "masks"
         if not masks.is_dir():
             raise InputError("masks folder not found (give --masks or run `damagemap segment`)", masks)
+        depth = None
         if run_dir is None:
             depth = Path(depth_dir) if depth_dir else scene.root / "depth"
             if not depth.is_dir():
                 raise InputError("depth folder not found (give --depth, or --run with a trained field)", depth)
-            views = _load_views(scene, masks, depth, params)
-        else:
-            views = load_views(scene, masks_dir=masks, depth_dir=None)
+        views = load_views(scene, masks_dir=masks, depth_dir=depth) if params.max_memory_mb is None else None
+    if views is None:  # under a memory cap: views streamed, field depth rendered to disk, spatial bins
+        from damagemap.extract_bins import extract_capped
+
+        return extract_capped(scene, Path(out_dir), masks=masks, depth=depth, run_dir=run_dir, params=params,
+                              measure_params=measure_params, device=device, timings=timings, log=log,
+                              progress=progress)
     if run_dir is not None:
         from damagemap.field import render_depth_maps
 
         with _timed(timings, "render depth", log):
             depths, _acc = render_depth_maps(Path(run_dir), views.cameras, device=device,
                                              min_accumulation=params.min_accumulation, scale=params.field_depth_scale,
-                                             progress=report_count("render depth"))
+                                             progress=_count_progress(progress, "render depth"))
             views.depths = depths
-    from damagemap.fusion.consensus import apply_consensus, resolve_method
-
     consensus = resolve_method(params.consensus, from_field=run_dir is not None)
     if consensus != "none":
-        if not isinstance(views.depths, list):
-            raise InputError("consensus depth needs the views in memory (drop --max-memory-mb)", scene.root)
         with _timed(timings, "consensus", log):
             views.depths = apply_consensus(views.depths, views.cameras, method=consensus,
                                            voxel_m=params.consensus_voxel_m, trunc_rel=params.consensus_trunc_rel,
-                                           tol_rel=params.consensus_tol_rel, progress=report("consensus"))
-    if run_dir is None and params.max_memory_mb is not None:  # a cloud larger than half the cap: spatial bins
-        from damagemap.extract_bins import binned_plan, extract_binned
+                                           tol_rel=params.consensus_tol_rel, progress=_progress(progress, "consensus"))
+    settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus)
+    return extract_views(scene, views, Path(out_dir), params=params, measure_params=measure_params, settings=settings,
+                         timings=timings, log=log, progress=progress)
 
-        with _timed(timings, "plan bins", log):
-            plan = binned_plan(views, params, stride=params.stride, progress=report("plan bins"))
-        if plan is not None:
-            del views
-            return extract_binned(scene, plan, Path(out_dir), masks=masks, depth=depth, params=params,
-                                  measure_params=measure_params, timings=timings, log=log, progress=progress)
+
+def _progress(progress: Progress | None, stage: str):
+    return None if progress is None else (lambda fraction: progress(stage, float(fraction)))
+
+
+def _count_progress(progress: Progress | None, stage: str):
+    return None if progress is None else (lambda done, total: progress(stage, done / max(total, 1)))
+
+
+def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir, consensus: str) -> dict:
+    """The settings recorded in cracks.json and summary.json."""
+    return {"extract": asdict(params), "measure": asdict(measure_params),
+            "depth_source": "field" if run_dir else "depth maps", "consensus": consensus,
+            "run": str(run_dir) if run_dir else None, "masks": str(masks)}
+
+
+def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure_params, settings: dict,
+                  timings: dict, log: Log | None = None, progress: Progress | None = None,
+                  band_rows: int | None = None) -> ExtractResult:
+    """Dense points, voting, measurement and outputs of views whose depth is ready, the cloud in memory."""
+    from damagemap.atomic import staged_dir, write_json
+    from damagemap.export.ply import write_ply
+    from damagemap.export.tables import write_cracks_csv, write_cracks_json
+    from damagemap.fusion import points_from_depth, vote
+    from damagemap.measure import measure_cracks
+
     with _timed(timings, "dense points", log):
-        cloud = points_from_depth(views, voxel_m=params.voxel_m, stride=params.stride, progress=report("dense points"))
+        cloud = points_from_depth(views, voxel_m=params.voxel_m, stride=params.stride,
+                                  progress=_progress(progress, "dense points"), band_rows=band_rows)
     with _timed(timings, "voting", log):
         votes = vote(cloud.points, cloud.normals, views, depth_tol_rel=params.depth_tol_rel,
-                     depth_tol_px=params.depth_tol_px, min_cos=params.min_cos, progress=report("voting"))
+                     depth_tol_px=params.depth_tol_px, min_cos=params.min_cos, progress=_progress(progress, "voting"))
     with _timed(timings, "measure", log):
-        result = measure_cracks(cloud, votes, views, params=measure_params, progress=report_count("measure"))
+        result = measure_cracks(cloud, votes, views, params=measure_params,
+                                progress=_count_progress(progress, "measure"))
     cracks = [c.to_dict() for c in result.cracks]
     crack_id = np.asarray(result.point_crack_id, dtype=np.int32)
 
     units = scene.units
-    settings = {"extract": asdict(params), "measure": asdict(measure_params),
-                "depth_source": "field" if run_dir else "depth maps", "consensus": consensus, "run": str(run_dir) if run_dir else None,
-                "masks": str(masks)}
     comments = [f"damagemap extract; units: {units}; frame: scene ({scene.root.name})"]
     scalars = {"crack_prob": votes.prob, "views": votes.views, "crack_id": crack_id,
                "confidence": votes.confidence, "prob_spread": votes.spread, "support": cloud.support}

@@ -134,7 +134,7 @@ def write_ply_chunks(path: str | Path, chunks, *, n: int, large: bool, normals: 
                 vertex["red"], vertex["green"], vertex["blue"] = col[:, 0], col[:, 1], col[:, 2]
             for name in scalars or {}:
                 vertex[SCALAR_PREFIX + name] = np.asarray(chunk["scalars"][name])
-            fh.write(vertex.astype(vertex.dtype.newbyteorder("<")).tobytes())
+            vertex.astype(vertex.dtype.newbyteorder("<"), copy=False).tofile(fh)  # no copy of the rows when native
             written += k
         if written != n:
             raise ValueError(f"write_ply_chunks: chunks held {written} points, n = {n}")

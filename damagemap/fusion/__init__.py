@@ -47,11 +47,12 @@ Design note.
   disk when indexed (LRU cache of ``view_chunk`` views) and ``vote`` then visits the views in
   groups of ``view_chunk``: memory O(view_chunk views + N points), results bitwise the in-memory
   ones. ``ExtractParams.max_memory_mb`` switches extract to it when the views would not fit.
-- **Spatial bins** (:mod:`damagemap.fusion.bins`): a cloud larger than half of
+- **Spatial bins** (:mod:`damagemap.fusion.bins`): a cloud that does not fit under
   ``max_memory_mb`` is fused and voted in k-d bins of voxel keys planned from a strided pass;
-  each view is back-projected once and its samples scattered to the bins' files; per bin merge +
-  vote; bitwise the in-memory cloud and vote (``damagemap.extract_bins`` measures on the crack
-  candidates' neighbourhood and streams cloud.ply).
+  each view is back-projected once, in row bands, and its samples scattered to the bins' files;
+  per bin merge + vote; bitwise the in-memory cloud and vote (``damagemap.extract_bins`` measures
+  on the crack candidates' neighbourhood and streams cloud.ply). :mod:`damagemap.fusion.budget`
+  sizes the views cached, the bands, the bins and the written chunks from the cap.
 - **Dense points**: depth samples seen at a grazing angle (``cos < min_cos``, 0.1) are dropped
   before merging; rendered "flying pixels" between a foreground and a background get such
   normals. Voxels are merged in batches (memory O(voxels + one batch)).

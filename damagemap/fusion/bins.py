@@ -23,9 +23,12 @@ A voxel is keyed by ``floor(p_local / voxel_m)`` (3 ints), as in the in-memory m
    the in-memory cloud's order restricted to them -- so the measure stage sees exactly the points
    it would read from the whole cloud, and its result is the in-memory one.
 
-Memory: one bin (``max_points`` x :data:`BYTES_PER_POINT`) + one view's back-projection
-temporaries + the views the caller caches + the neighbourhood; not the scene. Disk: 39 bytes a
-depth sample while scattering, ~71 bytes a point after.
+Memory: one bin (``max_points`` x :data:`damagemap.fusion.budget.BYTES_PER_POINT`) + one band of a view's
+back-projection (``band_rows`` rows, :func:`~damagemap.fusion.points.iter_view_samples`) + the
+views the caller caches; then the neighbourhood (gathered one bin and one field at a time);
+cloud.ply is read back ``rows`` at a time (:meth:`BinnedCloud.iter_rows`). Not the scene.
+:mod:`damagemap.fusion.budget` sizes all of these from a memory cap. Disk: 39 bytes a depth
+sample while scattering, ~71 bytes a point after.
 """
 
 from __future__ import annotations
@@ -40,9 +43,6 @@ import numpy as np
 
 from damagemap.fusion.points import DenseCloud, local_offset
 from damagemap.fusion.views import ViewSet
-
-#: bytes a point costs through dense merge and vote in memory (measured: docs/benchmarks/scaling.md)
-BYTES_PER_POINT = 215
 FIELDS = {"points": np.float64, "normals": np.float32, "colors": np.uint8, "support": np.int32,
           "keys": np.int32, "prob": np.float32, "views": np.int32, "weight": np.float32,
           "confidence": np.float32, "spread": np.float32}
@@ -142,64 +142,96 @@ class BinnedCloud:
         """One field of bin ``k``, read into memory (a memmap's pages would count in the RSS)."""
         return np.load(self.folder / f"bin{k:05d}_{name}.npy")
 
+    def load_rows(self, k: int, name: str, start: int, stop: int) -> np.ndarray:
+        """Rows ``start:stop`` of one field of bin ``k``, read from its file (not the whole field)."""
+        fmt = np.lib.format
+        with open(self.folder / f"bin{k:05d}_{name}.npy", "rb") as fh:
+            major, _ = fmt.read_magic(fh)
+            shape, _, dtype = (fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0)(fh)
+            width = int(np.prod(shape[1:], dtype=np.int64))
+            start, stop = max(0, int(start)), min(int(shape[0]), int(stop))
+            fh.seek(start * width * dtype.itemsize, 1)
+            count = max(stop - start, 0) * width
+            return np.fromfile(fh, dtype=dtype, count=count).reshape((max(stop - start, 0),) + tuple(shape[1:]))
+
     def iter_bins(self) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
         for k in range(len(self.sizes)):
             yield k, {name: self.load(k, name) for name in FIELDS}
 
-    def neighbourhood(self, *, low: float, radius: float):
+    def iter_rows(self, names, rows: int) -> Iterator[tuple[int, int, dict[str, np.ndarray]]]:
+        """``(bin, first row, {name: rows})`` over every bin, ``rows`` rows of the fields ``names`` at a time."""
+        rows = max(1, int(rows))
+        for k, size in enumerate(self.sizes):
+            for start in range(0, size, rows):
+                yield k, start, {name: self.load_rows(k, name, start, start + rows) for name in names}
+
+    def neighbourhood(self, *, low: float, radius: float, chunk: int = 1 << 18):
         """``(cloud, votes, bin_of, index_in_bin)`` of the points within ``radius`` of a point with
-        ``prob >= low``, in voxel-key order (the in-memory cloud's order restricted to them)."""
+        ``prob >= low``, in voxel-key order (the in-memory cloud's order restricted to them);
+        ``bin_of`` / ``index_in_bin`` (int32) say where each point is stored. Read one bin and one
+        field at a time (memory: the result, one bin's field, the candidates' KD-tree)."""
         from scipy.spatial import cKDTree
 
         from damagemap.fusion.voting import VoteResult
 
-        cand = [np.asarray(b["points"][np.asarray(b["prob"]) >= low]) for _, b in self.iter_bins()]
+        cand = [self.load(k, "points")[self.load(k, "prob") >= low] for k in range(len(self.sizes))]
         cand = np.concatenate(cand) if cand else np.zeros((0, 3))
-        parts = {name: [] for name in FIELDS}
-        where = []
+        sels = [np.zeros(0, np.int32) for _ in self.sizes]
         if len(cand):
             tree = cKDTree(cand)
-            for k, b in self.iter_bins():
-                d, _ = tree.query(np.asarray(b["points"]), distance_upper_bound=radius * (1.0 + 1e-9))
-                sel = np.flatnonzero(d <= radius)
-                for name in FIELDS:
-                    parts[name].append(np.asarray(b[name][sel]))
-                where.append(np.stack([np.full(len(sel), k), sel], axis=1))
-        cols = {name: (np.concatenate(v) if v else np.zeros((0,) + ((3,) if name in ("points", "normals", "colors",
-                                                                                        "keys") else ()), dtype))
-                for (name, dtype), v in zip(FIELDS.items(), parts.values())}
-        where = np.concatenate(where) if where else np.zeros((0, 2), np.int64)
-        keys = cols["keys"]
+            for k in range(len(self.sizes)):
+                pts = self.load(k, "points")
+                sel = []
+                for start in range(0, len(pts), chunk):
+                    d, _ = tree.query(pts[start:start + chunk], distance_upper_bound=radius * (1.0 + 1e-9))
+                    sel.append(start + np.flatnonzero(d <= radius))
+                sels[k] = np.concatenate(sel).astype(np.int32) if sel else sels[k]
+            del tree, pts
+        del cand
+
+        def gathered(name: str) -> np.ndarray:
+            parts = [self.load(k, name)[sel] for k, sel in enumerate(sels)]
+            if parts:
+                return np.concatenate(parts)
+            return np.zeros((0,) + ((3,) if name in ("points", "normals", "colors", "keys") else ()), FIELDS[name])
+
+        keys = gathered("keys")
         order = np.lexsort((keys[:, 0], keys[:, 1], keys[:, 2])) if len(keys) else np.zeros(0, np.int64)
-        cols = {k: v[order] for k, v in cols.items()}
+        del keys
+        cols = {name: gathered(name)[order] for name in FIELDS if name not in ("keys",)}
+        bin_of = np.concatenate([np.full(len(sel), k, np.int32) for k, sel in enumerate(sels)] or
+                                [np.zeros(0, np.int32)])[order]
+        index_in_bin = np.concatenate(sels or [np.zeros(0, np.int32)])[order]
         cloud = DenseCloud(points=cols["points"], normals=cols["normals"], colors=cols["colors"],
                            spacing_m=self.spacing_m, support=cols["support"])
         votes = VoteResult(prob=cols["prob"], views=cols["views"], weight=cols["weight"],
                            confidence=cols["confidence"], spread=cols["spread"])
-        return cloud, votes, where[order, 0], where[order, 1]
+        return cloud, votes, bin_of, index_in_bin
 
     def remove(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
 
-def _scatter(views: ViewSet, plan: BinPlan, folder: Path, *, stride: int, min_cos: float, progress=None) -> None:
-    """Back-project each view once and append its samples to their bins' files, in view order."""
-    from damagemap.fusion.points import _view_samples
+def _scatter(views: ViewSet, plan: BinPlan, folder: Path, *, stride: int, min_cos: float, band_rows: int | None = None,
+             progress=None) -> None:
+    """Back-project each view once, ``band_rows`` rows at a time, and append its samples to their
+    bins' files, in view order (and row-major pixel order inside a view, whatever the bands)."""
+    from damagemap.fusion.points import iter_view_samples
     from damagemap.fusion.voting import single_blas_thread
 
     offset = local_offset(views)
     with single_blas_thread():
         for i in range(len(views)):
-            pts, nrm, col = _view_samples(views, i, offset, stride, min_cos)
-            bins = plan.assign(np.floor(pts / plan.voxel_m))
-            order = np.argsort(bins, kind="stable")  # pixel order kept inside each bin
-            bounds = np.searchsorted(bins[order], np.arange(len(plan.boxes) + 1))
-            for k in np.flatnonzero(np.diff(bounds)):
-                sel = order[bounds[k]:bounds[k + 1]]
-                for (name, dtype, _), values in zip(SAMPLE_FILES, (pts, nrm, col)):
-                    with open(folder / f"samples{k:05d}.{name}", "ab") as fh:
-                        fh.write(np.ascontiguousarray(values[sel], dtype=dtype).tobytes())
+            for pts, nrm, col in iter_view_samples(views, i, offset, stride, min_cos, band_rows=band_rows):
+                bins = plan.assign(np.floor(pts / plan.voxel_m))
+                order = np.argsort(bins, kind="stable")  # pixel order kept inside each bin
+                bounds = np.searchsorted(bins[order], np.arange(len(plan.boxes) + 1))
+                for k in np.flatnonzero(np.diff(bounds)):
+                    sel = order[bounds[k]:bounds[k + 1]]
+                    for (name, dtype, _), values in zip(SAMPLE_FILES, (pts, nrm, col)):
+                        with open(folder / f"samples{k:05d}.{name}", "ab") as fh:
+                            fh.write(np.ascontiguousarray(values[sel], dtype=dtype).tobytes())
             if progress is not None:
                 progress((i + 1) / len(views))
 
@@ -223,12 +255,13 @@ def _merge_bin(folder: Path, k: int, voxel_m: float, offset: np.ndarray, batch: 
 
 
 def fuse_binned(views: ViewSet, plan: BinPlan, *, stride: int = 1, min_cos: float = 0.1, vote_options: dict | None = None,
-                work_dir: str | Path | None = None, batch: int = 500_000,
+                work_dir: str | Path | None = None, batch: int = 500_000, band_rows: int | None = None,
                 progress: Callable[[str, float], None] | None = None) -> BinnedCloud:
     """Dense points and votes of every bin of ``plan`` (step 2 of the module docstring), written
     to a new folder under ``work_dir`` (a temporary folder when None; :meth:`BinnedCloud.remove`
     deletes it). ``vote_options`` are :func:`~damagemap.fusion.vote`'s keywords; ``batch`` the
-    merge's batch (rows; the result does not depend on it); ``progress(stage, fraction)`` with
+    merge's batch (rows; the result does not depend on it); ``band_rows`` the depth-map rows
+    back-projected at once (None: whole views; nor does it); ``progress(stage, fraction)`` with
     stages "dense points" and "voting"."""
     import time
 
@@ -241,7 +274,7 @@ def fuse_binned(views: ViewSet, plan: BinPlan, *, stride: int = 1, min_cos: floa
     n_bins = len(plan.boxes)
     try:
         t0 = time.perf_counter()
-        _scatter(views, plan, folder, stride=stride, min_cos=min_cos,
+        _scatter(views, plan, folder, stride=stride, min_cos=min_cos, band_rows=band_rows,
                  progress=None if progress is None else (lambda f: progress("dense points", 0.5 * f)))
         timings["dense points"] += time.perf_counter() - t0
         for k in range(n_bins):

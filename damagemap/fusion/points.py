@@ -103,27 +103,55 @@ def _banded_normals(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray, center
     return out
 
 
-def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float):
-    """Back-projected points (m, 3) float64 in the local frame, unit normals (m, 3) float32 and
-    colours (m, 3) uint8 of view i, without the samples seen at a grazing angle."""
+#: peak bytes of temporaries per back-projected pixel of a band (depth_to_points, the band's grid,
+#: its normals, the samples): a band of ``band_rows`` rows and its 2 halo rows costs at most
+#: ``(band_rows + 2) x width x`` this (960-px-wide bands measured at 370 B up to 64 rows, less
+#: above: the normals are taken 64 rows at a time; tracemalloc, tests/test_scale_memory.py)
+BAND_BYTES_PER_PIXEL = 400
+
+
+def iter_view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float, *,
+                      band_rows: int | None = None):
+    """Yield ``(points, normals, colours)`` of view ``i`` (as :func:`_view_samples`) one band of
+    ``band_rows`` strided rows at a time (None: the whole image in one band). Each band is
+    back-projected with one halo row on each side for its normals, so the bands' concatenation is
+    bitwise the whole image's samples, in the same (row-major) order, in memory O(band x width)."""
     cam = views.cameras[i]
     pose = cam.world_from_camera.copy()
     pose[:3, 3] -= offset
     cam = cam.with_pose(pose)
-    pts, pix = cam.depth_to_points(views.depths[i], stride=stride)
-    rows, cols = pix[:, 0] // stride, pix[:, 1] // stride
+    depth = views.depths[i]
+    image = views.colors[i] if views.colors is not None else None
     h, w = -(-cam.height // stride), -(-cam.width // stride)
-    grid = np.full((h, w, 3), np.nan)
-    grid[rows, cols] = pts
-    normals = _banded_normals(grid, rows, cols, cam.center)
-    to_cam = cam.center - pts
-    cos = np.einsum("ij,ij->i", normals, to_cam) / np.linalg.norm(to_cam, axis=1)
-    ok = np.all(np.isfinite(normals), axis=1) & (cos >= min_cos)  # NaN cos fails
-    if views.colors is not None:
-        colors = views.colors[i][pix[ok, 0], pix[ok, 1]]
-    else:
-        colors = np.full((int(ok.sum()), 3), NO_COLOR, np.uint8)
-    return pts[ok], normals[ok].astype(np.float32), colors
+    band = h if band_rows is None else max(1, int(band_rows))
+    for a in range(0, h, band):
+        b = min(a + band, h)
+        top, bottom = max(a - 1, 0), min(b + 1, h)  # strided rows, with the halo rows
+        pts, pix = cam.depth_to_points(depth, stride=stride, rows=(top * stride, min(bottom * stride, cam.height)))
+        rows, cols = pix[:, 0] // stride - top, pix[:, 1] // stride
+        grid = np.full((bottom - top, w, 3), np.nan)
+        grid[rows, cols] = pts
+        if top < a or bottom > b:  # drop the halo rows' samples (their normals belong to the next band)
+            keep = (rows >= a - top) & (rows < b - top)
+            pts, pix, rows, cols = pts[keep], pix[keep], rows[keep], cols[keep]
+        normals = _banded_normals(grid, rows, cols, cam.center)
+        del grid
+        to_cam = cam.center - pts
+        cos = np.einsum("ij,ij->i", normals, to_cam) / np.linalg.norm(to_cam, axis=1)
+        del to_cam
+        ok = np.all(np.isfinite(normals), axis=1) & (cos >= min_cos)  # NaN cos fails
+        if image is not None:
+            colors = image[pix[ok, 0], pix[ok, 1]]
+        else:
+            colors = np.full((int(ok.sum()), 3), NO_COLOR, np.uint8)
+        yield pts[ok], normals[ok].astype(np.float32), colors
+
+
+def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float):
+    """Back-projected points (m, 3) float64 in the local frame, unit normals (m, 3) float32 and
+    colours (m, 3) uint8 of view i, without the samples seen at a grazing angle."""
+    (pts, nrm, col), = iter_view_samples(views, i, offset, stride, min_cos)
+    return pts, nrm, col
 
 
 def _reduce(keys: np.ndarray, pos: np.ndarray, attrs: np.ndarray, counts: np.ndarray):
@@ -218,7 +246,7 @@ def voxel_merge(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, vox
 
 
 def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: int = 1, min_cos: float = 0.1,
-                      progress: Callable[[float], None] | None = None) -> DenseCloud:
+                      progress: Callable[[float], None] | None = None, band_rows: int | None = None) -> DenseCloud:
     """Fuse every view's depth map into one :class:`DenseCloud` (see the module docstring).
 
     ``voxel_m`` defaults to the views' median ground sampling distance times ``stride`` (points
@@ -227,6 +255,8 @@ def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: i
     normal makes ``cos < min_cos`` with the direction to their camera are dropped: grazing depth
     is unreliable, and "flying pixels" between a foreground and a background surface (rendered
     depth blends them) get such normals. ``progress(fraction_done)`` is called after each view.
+    ``band_rows`` back-projects that many (strided) rows of a view at a time (memory O(band x
+    width) instead of O(image); the same cloud, bitwise; None = whole images).
     """
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
@@ -238,7 +268,8 @@ def points_from_depth(views: ViewSet, *, voxel_m: float | None = None, stride: i
     grid = _VoxelGrid(float(voxel_m))
     with single_blas_thread():
         for i in range(len(views)):
-            grid.add(*_view_samples(views, i, offset, stride, min_cos))
+            for samples in iter_view_samples(views, i, offset, stride, min_cos, band_rows=band_rows):
+                grid.add(*samples)
             if progress is not None:
                 progress((i + 1) / len(views))
     return cloud_of(grid, offset)

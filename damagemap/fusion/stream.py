@@ -56,6 +56,15 @@ class _LazyList(Sequence):
             self._cache.popitem(last=False)
         return value
 
+    def set_cache(self, cache: int) -> None:
+        """Hold at most ``cache`` items from now on (the least recently used are dropped)."""
+        self._cap = max(1, int(cache))
+        while len(self._cache) > self._cap:
+            self._cache.popitem(last=False)
+
+    def clear(self) -> None:
+        self._cache.clear()
+
 
 class StreamedViews:
     """A scene's views read on demand (see the module docstring); build with :func:`stream_views`."""
@@ -74,6 +83,18 @@ class StreamedViews:
         return len(self.cameras)
 
     median_gsd = ViewSet.median_gsd  # the same rule, reading each depth map once
+
+    def set_cache(self, view_chunk: int, *, colors: bool = True) -> None:
+        """Cache (and let ``vote`` group) ``view_chunk`` views from now on; ``colors=False`` also
+        drops the cached images (only back-projection reads them). Results never change."""
+        if view_chunk < 1:
+            raise ValueError(f"view_chunk must be >= 1, got {view_chunk}")
+        self.view_chunk = int(view_chunk)
+        for lazy in (self.probs, self.depths, self.colors):
+            if lazy is not None:
+                lazy.set_cache(view_chunk)
+        if not colors and self.colors is not None:
+            self.colors.clear()
 
 
 def stream_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path | None = None,
