@@ -48,7 +48,7 @@ def extract_cmd(
     device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
     quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
                                 "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
-    max_memory_mb: Optional[float] = typer.Option(None, help="Memory cap (MB): above it views stream from disk, and a cloud over half of it is fused, voted and written in spatial bins (same outputs)."),
+    max_memory_mb: Optional[float] = typer.Option(None, help="Memory cap (MB above the ~260 MB of imports): views stream from disk, depth (also a field's) is back-projected in row bands, a cloud that does not fit is fused, voted and written in spatial bins (same outputs; the measure stage's largest crack grid is not split: a warning says when it alone is over the cap)."),
     consensus: str = typer.Option("auto", help="Make the views' depth agree before fusing: auto (= none, "
                                   "measured best with the plane sweep) | none | filter | tsdf | filter+tsdf "
                                   "(docs/benchmarks/consensus.md)."),
@@ -262,6 +262,7 @@ def segment_train_cmd(
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
     fullres: int = typer.Option(0, "--fullres", help="Add STRNet's full-resolution residual refiner with this many channels (0: none)."),
+    train_only: Optional[str] = typer.Option(None, "--train-only", help="Train only parameters whose names start with this (e.g. refine); freeze the rest."),
     device: str = typer.Option("cpu"),
     calibrate: bool = typer.Option(True, "--calibrate/--no-calibrate",
                                    help="Afterwards fit the decision threshold on the training images (stored in OUT)."),
@@ -281,7 +282,7 @@ def segment_train_cmd(
                       steps_per_epoch=steps, batch=batch, crop=crop, lr=lr, threads=threads, seed=seed,
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
-                      tversky_alpha=tversky_alpha, fullres=fullres,
+                      tversky_alpha=tversky_alpha, fullres=fullres, train_only=train_only,
                       pair_scale=_float_pair(pair_scale, "--pair-scale"))
     with task_bar("segment-train", epochs * steps, transient=False) as bar:
         history = train_strnet(data, out, config=cfg, log=bar.print, progress=bar.advance)

@@ -107,3 +107,37 @@ def test_train_config_fullres_writes_meta(tmp_path):
     blob = torch.load(out, weights_only=True)
     assert blob["meta"]["fullres"] == 4 and "refine.0.weight" in blob["state_dict"]
     assert load_model(out).fullres == 4
+
+
+def test_train_only_freezes_everything_else(tmp_path):
+    """``TrainConfig(train_only="refine")``: the refiner moves; every other tensor of the warm start,
+    BatchNorm running statistics included, is written back unchanged (fp16 round trip)."""
+    from PIL import Image
+
+    from damagemap.segment.train import TrainConfig, train_strnet
+
+    (tmp_path / "d" / "images").mkdir(parents=True)
+    (tmp_path / "d" / "masks").mkdir()
+    rng = np.random.default_rng(3)
+    for i in range(2):
+        img = rng.integers(120, 180, (64, 64, 3), dtype=np.uint8)
+        mask = np.zeros((64, 64), np.uint8)
+        img[20:22, :] = 40
+        mask[20:22, :] = 255
+        Image.fromarray(img).save(tmp_path / "d" / "images" / f"{i:03d}.png")
+        Image.fromarray(mask).save(tmp_path / "d" / "masks" / f"{i:03d}.png")
+    torch.manual_seed(4)
+    start = STRNet(fullres=4)
+    save_weights(start, tmp_path / "start.pt", meta={"fullres": 4})
+    out = tmp_path / "w.pt"
+    train_strnet(tmp_path / "d", out, log=None, config=TrainConfig(
+        epochs=1, steps_per_epoch=3, batch=2, crop=32, threads=1, fullres=4, train_only="refine",
+        init=str(tmp_path / "start.pt"), ema=0.0, lr=1e-2))
+    before = torch.load(tmp_path / "start.pt", weights_only=True)["state_dict"]
+    after = torch.load(out, weights_only=True)["state_dict"]
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed and all(k.startswith("refine") for k in changed), sorted(changed)[:5]
+    assert "refine.2.weight" in changed  # the zero-initialised last conv learned something
+    with pytest.raises(ValueError, match="train_only"):
+        train_strnet(tmp_path / "d", tmp_path / "x.pt", log=None, config=TrainConfig(
+            epochs=1, steps_per_epoch=1, batch=2, crop=32, threads=1, train_only="nothing"))

@@ -47,6 +47,8 @@ class TrainConfig:
     resume: bool = False              # continue from ``out``.state when it exists
     init: str | None = None           # warm start from these weights (tensors of the same name and shape)
     fullres: int = 0                  # STRNet(fullres=C): full-resolution residual refiner of C channels (0 = none)
+    train_only: str | None = None     # train only the parameters whose names start with this (e.g. "refine");
+                                      # the rest is frozen, its BatchNorm statistics included
     max_minutes: float | None = None  # wall-clock budget: the lr follows max(step, time) progress, and the
                                       # run ends after the epoch that crosses it (annealed either way)
 
@@ -167,7 +169,13 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
             log(f"initialised {n_init} of {len(model.state_dict())} tensors from {cfg.init} (same name and shape)")
     model = model.to(cfg.device).train()
     ema = copy.deepcopy(model).eval()
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.train_only:
+        for name, p in model.named_parameters():
+            p.requires_grad_(name.startswith(cfg.train_only))
+        if not any(p.requires_grad for p in model.parameters()):
+            raise ValueError(f"no parameter name starts with train_only={cfg.train_only!r}")
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
     total, start_epoch, history = cfg.epochs * cfg.steps_per_epoch, 0, []
     if cfg.resume and state_path.exists():
         st = torch.load(state_path, map_location=cfg.device, weights_only=True)
@@ -181,7 +189,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     t_start = time.time() - (st.get("elapsed_s", 0.0) if cfg.resume and state_path.exists() else 0.0)
     for epoch in range(start_epoch, cfg.epochs):
         t0, losses = time.time(), []
-        model.train()
+        model.train(not cfg.train_only)  # frozen layers keep their BatchNorm statistics
         for s in range(cfg.steps_per_epoch):
             step = epoch * cfg.steps_per_epoch + s
             if budget_s:  # progress by wall time when that is further on than by steps
