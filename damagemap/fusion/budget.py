@@ -37,10 +37,12 @@ BYTES_PER_POINT = 400
 #: bytes a cloud.ply row costs while it is written: the bin's fields read back (59), the crack ids
 #: (4) and the PLY row (51)
 WRITE_BYTES_PER_ROW = 120
-#: measure stage: bytes a neighbourhood point costs (its fields, KD-tree, the stage's copies)
+#: measure stage: bytes a neighbourhood point costs (its fields, KD-tree, the stage's copies), and a
+#: cell of the largest crack's surface grid (its bounding box: the cells' coordinates and queries, the
+#: 2-D images of trace2d): the 0.5 mm/px wall's measure stage peaked at 403 MB above the fixed cost
+#: with 1.0 M points and a 2.87 M-cell grid (docs/benchmarks/scaling.md); these give 437 MB
 MEASURE_BYTES_PER_POINT = 150
-#: measure stage: bytes a cell of the largest crack's surface grid costs (bounding box of the grid)
-MEASURE_BYTES_PER_CELL = 150
+MEASURE_BYTES_PER_CELL = 100
 VIEW_SHARE, BAND_SHARE, BIN_SHARE, WRITE_SHARE = 0.15, 0.10, 0.60, 0.25
 #: a run is done in memory when its cloud and all its views fit in this share of the cap
 IN_MEMORY_SHARE = 0.6
@@ -112,9 +114,12 @@ def hold_allocator(threshold_bytes: int = 128 * 1024) -> bool:
     """Have glibc return freed arrays to the system at once: fix its mmap and trim thresholds.
 
     glibc raises its mmap threshold after each large free (up to 32 MB), and from then on freed
-    arrays below it stay in the heap and in the RSS; on the 0.5 mm/px wall that left the measure
-    stage's peak 76 MB higher (docs/benchmarks/scaling.md). Process-wide and irreversible, so
-    ``extract`` calls it only under a memory cap. Returns False (and does nothing) without glibc."""
+    arrays below it stay in the heap and in the RSS. On the 0.5 mm/px wall the measure stage
+    peaked 403 MB above the fixed cost with 128 KiB fixed, 497 with 1 or 4 MiB and 478 with glibc's
+    own rule (docs/benchmarks/scaling.md). The price is a page fault for every fresh array (25 %
+    more CPU in a binned run of the toy pier), so ``extract_bins`` sets it only for the measure
+    stage, whose working set the cap cannot otherwise bound (binning stays far under the cap
+    either way). Process-wide and irreversible. Returns False (and does nothing) without glibc."""
     import ctypes
 
     try:
