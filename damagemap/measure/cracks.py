@@ -11,9 +11,16 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    (:mod:`damagemap.measure.surface`; two when the crack runs over an edge, the second unfolded
    into the first's 2-D frame). A regular grid of ``grid_cell`` covers the instance (cells within
    ``margin`` of its points); each cell is snapped along its facet normal onto the cloud (mean
-   offset of its 4 nearest cloud points) and dropped when no cloud point lies within 2 spacings.
+   offset of its 4 nearest cloud points) and dropped when no cloud point lies within 2 spacings,
+   unless it lies in a gap narrower than ``2 x fill_gap`` between kept cells
+   (:func:`~damagemap.measure.surface.fill_gaps`: a field's rounded edge, a hole in its depth).
+   A swept patch (``sweep_rel``, :mod:`damagemap.measure.sweep`) may lie off the cloud on purpose
+   (a field's floaters): a cell is also kept when the cloud lies at its place on the patch as
+   fitted, before the sweep (the cloud gives the surface's footprint, the sweep its depth).
    The probability on the grid is **voted again** from the views (``fusion.vote`` on the grid
-   points with the facet normals), not rasterised from the sparse cloud.
+   points with the facet normals), not rasterised from the sparse cloud; cells the sweep moved
+   more than 2 spacings off the fitted patch are voted with the sweep's loose depth test (the
+   depth maps there are what the sweep found wrong).
 3. **2-D measurement** on that grid: :func:`damagemap.measure.trace2d.trace_cracks` (hysteresis,
    skeleton graph, pruning, smoothed length with end correction, integrated and DT widths).
    Only traces that contain instance points are kept.
@@ -38,7 +45,7 @@ import numpy as np
 from damagemap.fusion.points import DenseCloud
 from damagemap.measure.near import near_candidates, near_indices, neighbourhood_radius
 from damagemap.measure.params import MeasureParams, width_class
-from damagemap.measure.surface import Patch, cells_near, fit_patch, orientation_deg
+from damagemap.measure.surface import Patch, cells_near, fill_gaps, fit_patch, orientation_deg
 from damagemap.measure.trace2d import _STEP, Trace2D, cross_widths, tangents_of, trace_cracks
 
 
@@ -132,6 +139,7 @@ class _Grid:
     flat: np.ndarray  # (M,) flat indices of the valid cells
     points: np.ndarray  # (M, 3) their surface points
     normals: np.ndarray  # (M, 3)
+    off_cloud: np.ndarray | None = None  # (M,) bool: cells the sweep moved > 2 spacings off the fitted patch
 
     def cells_to_uv(self, rc: np.ndarray) -> np.ndarray:
         """(K, 2) continuous (row, col) -> (K, 2) (u, v); rows run along v, columns along u."""
@@ -149,9 +157,10 @@ class _Grid:
 _UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neighbourhood
 
 
-def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None, refine=None) -> _Grid | None:
+def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None, refine=None,
+                  fill_gap=None) -> _Grid | None:
     idx = near_indices(cloud_tree, cloud.points, inst_pts, margin)
-    patch = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
+    patch = fitted = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
     if refine is not None:  # e.g. the plane sweep: the patch moved to where the views agree
         patch = refine(patch)
     asked = cell
@@ -159,19 +168,26 @@ def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=N
     if cell > asked:
         warnings.warn(f"crack grid coarsened to {cell * 1e3:.2f} mm cells (crack grid {shape[1]} x {shape[0]})", stacklevel=3)
     pts, nrm = patch.to_3d(uv)
+    on_fit = fitted.to_3d(uv)[0] if fitted is not patch else pts[:0]
     if cover is not None and len(pts):  # every cell must read only points of the neighbourhood
-        reach, _ = cover[0].query(pts, distance_upper_bound=cover[1])
+        reach, _ = cover[0].query(np.concatenate([pts, on_fit]), distance_upper_bound=cover[1])
         if not np.all(np.isfinite(reach)):
             return _UNCOVERED
     dist, nn = cloud_tree.query(pts, k=4, distance_upper_bound=3.0 * spacing)
     ok = np.isfinite(dist[:, 0]) & (dist[:, 0] <= 2.0 * spacing)
+    off_cloud = None
+    if len(on_fit):  # the cloud says where the surface is (its footprint), the sweep at which depth
+        ok |= np.isfinite(cloud_tree.query(on_fit, distance_upper_bound=2.0 * spacing)[0])
+        off_cloud = np.abs(np.einsum("mj,mj->m", pts - on_fit, nrm)) > 2.0 * spacing
+    if fill_gap is not None:  # cells between kept cells stay: a rounded edge or a depth hole cuts no crack
+        ok = fill_gaps(flat, ok, shape, radius_cells=fill_gap / cell)
     flat, pts, nrm, nn, dist = flat[ok], pts[ok], nrm[ok], nn[ok], dist[ok]
     valid = np.isfinite(dist)
     safe = np.where(valid, nn, 0)
     offs = np.einsum("mkj,mj->mk", cloud.points[safe] - pts[:, None, :], nrm)
     offset = np.sum(np.where(valid, offs, 0.0), axis=1) / np.maximum(valid.sum(axis=1), 1)
     pts = pts + np.clip(offset, -2 * spacing, 2 * spacing)[:, None] * nrm
-    return _Grid(patch, cell, lo, shape, flat, pts, nrm)
+    return _Grid(patch, cell, lo, shape, flat, pts, nrm, None if off_cloud is None else off_cloud[ok])
 
 
 def _view_gsd(views, centre: np.ndarray) -> float:
@@ -217,20 +233,27 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
 
     cell = params.grid_cell(spacing)
     refine = None
-    if params.sweep_rel:  # None (auto, undecided) or 0: off
+    # None (auto, undecided) or 0: off; nor for a fragment of fewer points than a crack of
+    # min_length one spacing wide: too little evidence to move its plane off the cloud
+    if params.sweep_rel and len(inst) >= params.min_length_m / spacing:
         from damagemap.measure.sweep import sweep_patch
 
         def refine(patch):
             return sweep_patch(patch, cloud.points[inst], views, spacing=spacing, rel_range=params.sweep_rel)[0]
     grid = _surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing,
-                         cover=cover, refine=refine)
+                         cover=cover, refine=refine, fill_gap=params.fill_gap(spacing))
     if grid is _UNCOVERED:
         return _UNCOVERED
     if grid is None or len(grid.flat) == 0:
         return None
     cell = grid.cell
-    res = vote(grid.points, grid.normals, views)
-    img = grid.image(res.prob)
+    prob = vote(grid.points, grid.normals, views).prob
+    if grid.off_cloud is not None and grid.off_cloud.any():  # where the sweep put them: its own depth test
+        from damagemap.measure.sweep import SWEEP_DEPTH_TOL_REL
+
+        off = grid.off_cloud
+        prob[off] = vote(grid.points[off], grid.normals[off], views, depth_tol_rel=SWEEP_DEPTH_TOL_REL).prob
+    img = grid.image(prob)
     gsd = _view_gsd(views, cloud.points[inst].mean(axis=0))
     gsd = gsd if np.isfinite(gsd) else spacing
     blur = float(np.sqrt(gsd ** 2 / 4.0 + cell ** 2 / 6.0) / cell)

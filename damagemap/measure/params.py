@@ -33,6 +33,9 @@ class MeasureParams:
     #: the views' masks agree (measure/sweep.py); 0 = off; None = auto: ``FIELD_SWEEP_REL`` when the
     #: depth comes from a field (``extract --run``), else off (exact or given depth needs none)
     sweep_rel: float | None = None
+    #: grid cells without cloud near them are kept when they fill a gap narrower than twice this
+    #: between kept cells (m; a field's rounded edge or depth hole); None: margin / 2; 0: off
+    fill_gap_m: float | None = None
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
         """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""
@@ -48,6 +51,11 @@ class MeasureParams:
 
     def margin(self, spacing_m: float) -> float:
         return float(self.margin_m) if self.margin_m else max(0.02, 8.0 * spacing_m)
+
+    def fill_gap(self, spacing_m: float) -> float | None:
+        if self.fill_gap_m is None:
+            return 0.5 * self.margin(spacing_m)
+        return float(self.fill_gap_m) if self.fill_gap_m > 0 else None
 
 
 def width_class(width_m: float, thresholds_mm: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)) -> str:

@@ -26,6 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 UP = np.array([0.0, 0.0, 1.0])
+#: a facet's least-squares normal this far (deg) from its points' mean normal is a strip's, not the
+#: surface's (see :func:`_plane`); a flat face's noisy normals split in two put it ~15-20 deg off
+_STRIP_DEG = 45.0
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -76,14 +79,22 @@ class Patch:
         return pts, self.normals[face]
 
 
-def _plane(points: np.ndarray, normal_hint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares plane (centroid, unit normal oriented like ``normal_hint``)."""
+def _plane(points: np.ndarray, normal_hint: np.ndarray, *, max_angle_deg: float = 90.0) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane (centroid, unit normal oriented like ``normal_hint``).
+
+    When the least-squares normal is more than ``max_angle_deg`` from ``normal_hint`` (the points'
+    mean normal) the points are a strip narrower than their scatter off the plane (a crack's leg
+    on a field's noisy face: the smallest spread is then *across the strip*, not through the
+    surface): the plane takes the hint's direction through the centroid."""
     c = points.mean(axis=0)
+    hint = _unit(normal_hint)
     if len(points) < 3:
-        return c, _unit(normal_hint)
+        return c, hint
     _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    n = vt[-1]
-    return c, n if n @ normal_hint >= 0 else -n
+    n = vt[-1] if vt[-1] @ hint >= 0 else -vt[-1]
+    if n @ hint < math.cos(math.radians(max_angle_deg)):
+        return c, hint
+    return c, n
 
 
 def _two_means(normals: np.ndarray, iters: int = 10) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +149,7 @@ def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarr
     aligned = [(labels == k) & (nrm @ centres[k] >= cos_tol) for k in range(2)]
     if angle < min_angle_deg or share.min() < min_share or min(int(a.sum()) for a in aligned) < min_count:
         return _single(points, hint)
-    planes = [_plane(points[aligned[k]], centres[k]) for k in range(2)]
+    planes = [_plane(points[aligned[k]], centres[k], max_angle_deg=_STRIP_DEG) for k in range(2)]
     fitted = math.degrees(math.acos(float(np.clip(planes[0][1] @ planes[1][1], -1.0, 1.0))))
     if fitted < min_angle_deg:  # noisy normals split into two clusters, but the planes are one face
         return _single(points, hint)
@@ -193,6 +204,26 @@ def cells_near(uv_points: np.ndarray, *, cell: float, reach: float, max_cells: i
     d, _ = cKDTree(uv_points).query(uv, distance_upper_bound=reach)
     flat = np.flatnonzero(np.isfinite(d))
     return lo, cell, (int(nv), int(nu)), flat, uv[flat]
+
+
+def fill_gaps(flat: np.ndarray, keep: np.ndarray, shape: tuple[int, int], *, radius_cells: float) -> np.ndarray:
+    """(M,) bool: ``keep`` of the grid cells ``flat`` (flat indices into ``shape``) grown by a
+    morphological closing with a disc of ``radius_cells``: gaps and holes narrower than about
+    ``2 x radius_cells`` between kept cells are kept too, the outer boundary does not grow.
+
+    The measurement grid drops cells with no cloud point near them; a radiance field rounds the
+    edge of a structure (the sharp two-facet patch lies outside the rounded surface there) and
+    leaves holes in its depth, so without this a crack over an edge is cut in two at the edge."""
+    from scipy import ndimage
+
+    r = int(np.ceil(radius_cells))
+    if r < 1 or len(flat) == 0:
+        return keep
+    img = np.zeros(shape[0] * shape[1], bool)
+    img[flat[keep]] = True
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    closed = ndimage.binary_closing(np.pad(img.reshape(shape), r, mode="edge"), structure=xx ** 2 + yy ** 2 <= r * r)
+    return keep | closed[r:-r, r:-r].ravel()[flat]
 
 
 def orientation_deg(direction: np.ndarray, normal: np.ndarray) -> float:

@@ -16,7 +16,9 @@ fitted plane is already on the surface and the sweep returns an offset near 0.
 
 Units: scene units (metres in a metric scene). ``uv`` are the patch's 2-D surface coordinates.
 Two facets (a crack over an edge) get one offset each; the edge line moves to the moved planes'
-intersection.
+intersection; then, twice (the second time over a quarter of the ranges), each facet is turned
+about that edge line (:func:`hinged`) to where the score is highest, within +-``HINGE_RANGE_DEG``,
+and the offsets are swept again over a quarter of the last range.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ _FINE_STEPS = 4
 _FINE_PASSES = 1
 #: cells voted per offset (evenly subsampled above this)
 _MAX_CELLS = 40_000
+#: the sweep turns each facet of a crack over an edge about the edge line by up to this (degrees)
+HINGE_RANGE_DEG = 15.0
 #: depth test of the sweep's votes (fraction of the depth): loose, so that the depth maps' error does not decide
 SWEEP_DEPTH_TOL_REL = 0.1
 
@@ -46,6 +50,30 @@ def shifted(patch: Patch, delta: float, delta1: float = 0.0) -> Patch:
     d, o = patch.axes[0], patch.origin
     origin = np.linalg.solve(np.stack([n0, n1, d]), np.array([n0 @ o + delta, n1 @ o + delta1, d @ o]))
     return dataclasses.replace(patch, origin=origin)
+
+
+def hinged(patch: Patch, facet: int, angle_rad: float, pivot: np.ndarray | None = None) -> Patch:
+    """``patch`` with facet ``facet`` of two turned by ``angle_rad`` about the line along the edge
+    (``axes[0]``) through ``pivot`` (3,), a point of that facet (default: ``origin``, the edge
+    itself). The other facet stays; the edge moves to the planes' new intersection, still along
+    ``axes[0]``, and the 2-D frame stays isometric on both facets."""
+    if patch.n_facets != 2 or angle_rad == 0.0:
+        return patch
+    d, o = patch.axes[0], patch.origin
+    pivot = o if pivot is None else np.asarray(pivot, dtype=np.float64)
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+
+    def turn(v):  # Rodrigues about d (v is perpendicular to d)
+        return c * v + s * np.cross(d, v)
+    normals = patch.normals.copy()
+    normals[facet] = turn(normals[facet])
+    on = [o, o]
+    on[facet] = pivot
+    origin = np.linalg.solve(np.stack([normals[0], normals[1], d]),
+                             np.array([normals[0] @ on[0], normals[1] @ on[1], d @ o]))
+    if facet == 0:
+        return dataclasses.replace(patch, origin=origin, axes=np.stack([d, turn(patch.axes[1])]), normals=normals)
+    return dataclasses.replace(patch, origin=origin, normals=normals, v_axis1=turn(patch.v_axis1))
 
 
 def sweep_cells(patch: Patch, crack_points: np.ndarray, *, cell: float, reach: float) -> np.ndarray:
@@ -119,6 +147,18 @@ def sweep_patch(patch: Patch, crack_points: np.ndarray, views, *, spacing: float
         return patch, zero
     half_range = max(4.0 * spacing, rel_range * float(np.median(z)))
     uv = sweep_cells(patch, crack_points, cell=spacing, reach=4.0 * spacing)
+    moved, offsets = _sweep_offsets(patch, uv, views, half_range)
+    if patch.n_facets == 2:  # offsets and tilts are coupled: two rounds, the second one finer
+        for rnd in range(2):
+            moved = _sweep_hinges(moved, uv, views, HINGE_RANGE_DEG / _FINE_STEPS ** rnd)
+            moved, again = _sweep_offsets(moved, uv, views, half_range / _FINE_STEPS ** (rnd + 1))
+            offsets = [a + b for a, b in zip(offsets, again)]
+    return moved, tuple(offsets)
+
+
+def _sweep_offsets(patch: Patch, uv: np.ndarray, views, half_range: float) -> tuple[Patch, list[float]]:
+    """Each facet moved along its normal within +-``half_range`` to where the views' masks agree
+    on its own cells (facet 0, then facet 1 with facet 0 in place), and the offsets."""
     offsets = [0.0] * patch.n_facets
     for k in range(patch.n_facets):
         cells = uv[patch.facet_of(uv) == k]
@@ -133,5 +173,27 @@ def sweep_patch(patch: Patch, crack_points: np.ndarray, views, *, spacing: float
         delta, best, at_zero = sweep_offset(candidate, cells, views, half_range=half_range)
         if best > at_zero:  # else no offset sees the crack better than the fitted plane
             offsets[k] = delta
-    return shifted(patch, *offsets), tuple(offsets)
+    return shifted(patch, *offsets), offsets
 
+
+def _sweep_hinges(patch: Patch, uv: np.ndarray, views, range_deg: float) -> Patch:
+    """Each facet of a two-facet patch turned about the edge line, within +-``range_deg``, to
+    where the views' masks agree on its own cells (facet 0, then facet 1 with facet 0 turned).
+    About the edge the 2-D frame does not slide on the surface (a turn about another line moves
+    the edge, and every cell with it).
+
+    A radiance field's floaters in front of a face tilt the facet fitted to the cloud (~10 deg on
+    a pier's side, docs/benchmarks/consensus.md section 7); an offset sweep cannot straighten a
+    tilted facet: the far end of the crack's leg stays off the surface."""
+    for k in range(2):
+        cells = uv[patch.facet_of(uv) == k]
+        if len(cells) == 0:
+            continue
+        base = patch
+
+        def candidate(a, k=k, base=base):
+            return hinged(base, k, a)
+        angle, best, at_zero = sweep_offset(candidate, cells, views, half_range=np.radians(range_deg))
+        if best > at_zero:
+            patch = hinged(base, k, angle)
+    return patch
