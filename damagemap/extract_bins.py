@@ -55,6 +55,7 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
     from damagemap.fusion.points import default_voxel
     from damagemap.fusion.stream import stream_views
 
+    hold_allocator()  # freed arrays leave the RSS (see budget.hold_allocator)
     consensus = resolve_method(params.consensus, from_field=run_dir is not None)
     out_dir = Path(out_dir)
     work = out_dir.parent
@@ -75,7 +76,6 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
         settings["memory_plan"] = {**mem.as_dict(), "estimated_points": plan.est_points}
         if mem.fits_in_memory(plan.est_points):
             del views
-            hold_allocator()
             views = load_views(scene, masks_dir=masks, depth_dir=depth)
             return extract_views(scene, views, out_dir, params=params, measure_params=measure_params,
                                  settings=settings, timings=timings, log=log, progress=progress,
@@ -147,7 +147,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
     from damagemap.export.tables import write_cracks_csv, write_cracks_json
     from damagemap.extract import ExtractResult
     from damagemap.fusion.bins import fuse_binned
-    from damagemap.fusion.budget import hold_allocator, measure_bytes, release_memory
+    from damagemap.fusion.budget import measure_bytes, release_memory
     from damagemap.measure import measure_cracks
     from damagemap.measure.near import neighbourhood_radius
 
@@ -164,7 +164,6 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
             log("measure")
         views.set_cache(1, colors=False)  # the images were only needed to colour the points
         release_memory()
-        hold_allocator()  # measure's freed temporaries must leave the RSS (see budget.hold_allocator)
         cloud, votes, bin_of, index_in_bin = binned.neighbourhood(
             low=measure_params.low_threshold, radius=neighbourhood_radius(measure_params, binned.spacing_m))
         need = measure_bytes(len(cloud.points), _largest_grid_cells(cloud, votes.prob, measure_params))

@@ -116,10 +116,11 @@ def hold_allocator(threshold_bytes: int = 128 * 1024) -> bool:
     glibc raises its mmap threshold after each large free (up to 32 MB), and from then on freed
     arrays below it stay in the heap and in the RSS. On the 0.5 mm/px wall the measure stage
     peaked 403 MB above the fixed cost with 128 KiB fixed, 497 with 1 or 4 MiB and 478 with glibc's
-    own rule (docs/benchmarks/scaling.md). The price is a page fault for every fresh array (25 %
-    more CPU in a binned run of the toy pier), so ``extract_bins`` sets it only for the measure
-    stage, whose working set the cap cannot otherwise bound (binning stays far under the cap
-    either way). Process-wide and irreversible. Returns False (and does nothing) without glibc."""
+    own rule (docs/benchmarks/scaling.md); set only when the measure stage starts, the binned
+    extract still peaked 498 MB above it (the heap binning had grown stays), set at the start 414.
+    The price is a page fault for every fresh array (25 % more CPU in a binned run of the toy
+    pier). Process-wide and irreversible, so ``extract`` sets it only under a memory cap. Returns
+    False (and does nothing) without glibc."""
     import ctypes
 
     try:
