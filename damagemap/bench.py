@@ -294,7 +294,8 @@ def plot(summary: list[dict], path: Path) -> None:
         for s, x, y in zip(summary, t, err):
             marker = "^" if s["setting"].get("depth") == "field" else "o"
             ax.scatter(x, y, c=colors.get(s["setting"].get("masks", "strnet"), "k"), s=30, marker=marker)
-            ax.annotate(s["label"], (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+            text = f"field {s['setting']['field_iters']} it" if marker == "^" else s["label"]
+            ax.annotate(text, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
         for group, style in ((oracle, "g--"), (~oracle, "b--")):
             front = np.zeros(len(t), bool)
             front[group] = pareto(t[group], np.nan_to_num(err[group], nan=np.inf))
@@ -303,7 +304,7 @@ def plot(summary: list[dict], path: Path) -> None:
             ax.plot(t[idx], err[idx], style, lw=1)
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=0.1 if "IoU" in title else 1.0)
-        ax.set_xlabel("CPU s per scene (extract + segmentation of the views used + field training)")
+        ax.set_xlabel("CPU s per scene (extract + segmentation of the views used + field training and render)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     if field.any():
@@ -316,7 +317,7 @@ def plot(summary: list[dict], path: Path) -> None:
         ax.axhline(26.0, color="grey", ls=":", lw=1)
         ax.set_xscale("log")
         ax.set_xlabel("CPU s per scene (field rows)")
-        ax.set_title("held-out PSNR dB of the field (median over scenes; 26 dB dotted)")
+        ax.set_title("field: held-out PSNR dB (median; 26 dB dotted)")
         ax.grid(alpha=0.3)
     axes[0].legend(handles=[plt.Line2D([], [], marker="o", ls="", color=c, label=f"masks {m}") for m, c in colors.items()]
                    + [plt.Line2D([], [], marker="^", ls="", color="k", label="field depth")] * bool(field.any())
