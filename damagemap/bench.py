@@ -304,7 +304,7 @@ def plot(summary: list[dict], path: Path) -> None:
             ax.plot(t[idx], err[idx], style, lw=1)
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=0.1 if "IoU" in title else 1.0)
-        ax.set_xlabel("CPU s per scene (extract + segmentation of the views used + field training and render)")
+        ax.set_xlabel("CPU s per scene (extract + segmentation + field training and render)", fontsize=8)
         ax.set_title(title)
         ax.grid(alpha=0.3)
     if field.any():
