@@ -182,6 +182,10 @@ def _two_facets(planes, points, labels) -> Patch | None:
     return Patch(origin=origin, axes=np.stack([d, v0]), normals=np.stack([n0, n1]), v_axis1=v1)
 
 
+#: grid cells whose centres one k-d query of cells_near holds (~48 B each: 12 MB)
+CELLS_PER_QUERY = 250_000
+
+
 def cells_near(uv_points: np.ndarray, *, cell: float, reach: float, max_cells: int):
     """The cells of a ``cell``-spaced (u, v) grid over the bounding box of (N, 2) ``uv_points``
     (grown by ``reach``) whose centre lies within ``reach`` of a point.
@@ -199,11 +203,17 @@ def cells_near(uv_points: np.ndarray, *, cell: float, reach: float, max_cells: i
     if nu * nv > max_cells:
         cell *= float(np.sqrt(nu * nv / max_cells))
         nu, nv = np.ceil((hi - lo) / cell).astype(int) + 1
-    uu, vv = np.meshgrid(lo[0] + np.arange(nu) * cell, lo[1] + np.arange(nv) * cell)
-    uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
-    d, _ = cKDTree(uv_points).query(uv, distance_upper_bound=reach)
-    flat = np.flatnonzero(np.isfinite(d))
-    return lo, cell, (int(nv), int(nu)), flat, uv[flat]
+    tree, u = cKDTree(uv_points), lo[0] + np.arange(nu) * cell
+    rows = max(1, CELLS_PER_QUERY // int(nu))  # grid rows per query: bounded memory on long cracks
+    flat, centres = [], []
+    for r0 in range(0, int(nv), rows):
+        uu, vv = np.meshgrid(u, lo[1] + np.arange(r0, min(int(nv), r0 + rows)) * cell)
+        uv = np.stack([uu.ravel(), vv.ravel()], axis=-1)
+        d, _ = tree.query(uv, distance_upper_bound=reach)
+        hit = np.flatnonzero(np.isfinite(d))
+        flat.append(hit + r0 * int(nu))
+        centres.append(uv[hit])
+    return lo, cell, (int(nv), int(nu)), np.concatenate(flat), np.concatenate(centres)
 
 
 def fill_gaps(flat: np.ndarray, keep: np.ndarray, shape: tuple[int, int], *, radius_cells: float) -> np.ndarray:
