@@ -87,20 +87,9 @@ def test_refiner_learns_to_sharpen_a_blurred_logit():
 
 
 def test_train_config_fullres_writes_meta(tmp_path):
-    from PIL import Image
-
     from damagemap.segment.train import TrainConfig, train_strnet
 
-    (tmp_path / "d" / "images").mkdir(parents=True)
-    (tmp_path / "d" / "masks").mkdir()
-    rng = np.random.default_rng(2)
-    for i in range(2):
-        img = rng.integers(120, 180, (64, 64, 3), dtype=np.uint8)
-        mask = np.zeros((64, 64), np.uint8)
-        img[:, 30:32] = 40
-        mask[:, 30:32] = 255
-        Image.fromarray(img).save(tmp_path / "d" / "images" / f"{i:03d}.png")
-        Image.fromarray(mask).save(tmp_path / "d" / "masks" / f"{i:03d}.png")
+    _line_dataset(tmp_path / "d", seed=2, columns=True)
     out = tmp_path / "w.pt"
     train_strnet(tmp_path / "d", out, log=None, config=TrainConfig(
         epochs=1, steps_per_epoch=2, batch=2, crop=32, threads=1, fullres=4))
@@ -112,20 +101,9 @@ def test_train_config_fullres_writes_meta(tmp_path):
 def test_train_only_freezes_everything_else(tmp_path):
     """``TrainConfig(train_only="refine")``: the refiner moves; every other tensor of the warm start,
     BatchNorm running statistics included, is written back unchanged (fp16 round trip)."""
-    from PIL import Image
-
     from damagemap.segment.train import TrainConfig, train_strnet
 
-    (tmp_path / "d" / "images").mkdir(parents=True)
-    (tmp_path / "d" / "masks").mkdir()
-    rng = np.random.default_rng(3)
-    for i in range(2):
-        img = rng.integers(120, 180, (64, 64, 3), dtype=np.uint8)
-        mask = np.zeros((64, 64), np.uint8)
-        img[20:22, :] = 40
-        mask[20:22, :] = 255
-        Image.fromarray(img).save(tmp_path / "d" / "images" / f"{i:03d}.png")
-        Image.fromarray(mask).save(tmp_path / "d" / "masks" / f"{i:03d}.png")
+    _line_dataset(tmp_path / "d", seed=3, columns=False)
     torch.manual_seed(4)
     start = STRNet(fullres=4)
     save_weights(start, tmp_path / "start.pt", meta={"fullres": 4})
@@ -141,3 +119,20 @@ def test_train_only_freezes_everything_else(tmp_path):
     with pytest.raises(ValueError, match="train_only"):
         train_strnet(tmp_path / "d", tmp_path / "x.pt", log=None, config=TrainConfig(
             epochs=1, steps_per_epoch=1, batch=2, crop=32, threads=1, train_only="nothing"))
+
+
+def _line_dataset(root, *, seed: int, columns: bool) -> None:
+    """Two 64x64 grey images with a dark 2-px line (a column or a row) and its mask."""
+    from PIL import Image
+
+    (root / "images").mkdir(parents=True)
+    (root / "masks").mkdir()
+    rng = np.random.default_rng(seed)
+    line = (slice(None), slice(30, 32)) if columns else (slice(20, 22), slice(None))
+    for i in range(2):
+        img = rng.integers(120, 180, (64, 64, 3), dtype=np.uint8)
+        mask = np.zeros((64, 64), np.uint8)
+        img[line] = 40
+        mask[line] = 255
+        Image.fromarray(img).save(root / "images" / f"{i:03d}.png")
+        Image.fromarray(mask).save(root / "masks" / f"{i:03d}.png")
