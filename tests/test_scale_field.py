@@ -31,7 +31,7 @@ def field_scene(tmp_path_factory):
         xy = o[:, :2] + (-o[:, 2] / d[:, 2])[:, None] * d[:, :2]
         crack = (np.abs(xy[:, 1] - 0.05) < 0.04) & (np.abs(xy[:, 0]) < 0.3)
         write_probability_png(root / "masks" / f"{frame.name}.png", crack.reshape(cam.height, cam.width).astype(float))
-    run = root.parent / "run"
+    run = tmp_path_factory.mktemp("scale_field_run") / "run"  # its own folder: basetemp is shared per worker
     train(root, run, preset="fast", iters=100, overrides=TINY)
     return root, run
 
