@@ -39,7 +39,7 @@ def test_binned_extract_is_the_in_memory_extract(tiny_pier, tmp_path):
 def test_plan_bins_partitions_space(tiny_wall):
     from damagemap.fusion import load_views, points_from_depth
     from damagemap.fusion.bins import plan_bins
-    from damagemap.fusion.points import _VoxelGrid, _view_samples, local_offset
+    from damagemap.fusion.points import local_offset
     from damagemap.scene import load_scene
 
     views = load_views(load_scene(tiny_wall))

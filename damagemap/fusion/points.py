@@ -112,7 +112,9 @@ BAND_BYTES_PER_PIXEL = 400
 
 def iter_view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float, *,
                       band_rows: int | None = None):
-    """Yield ``(points, normals, colours)`` of view ``i`` (as :func:`_view_samples`) one band of
+    """Yield ``(points, normals, colours)`` of view ``i`` -- back-projected points (m, 3) float64 in
+    the local frame, unit normals (m, 3) float32 and colours (m, 3) uint8, without the samples seen
+    at a grazing angle -- one band of
     ``band_rows`` strided rows at a time (None: the whole image in one band). Each band is
     back-projected with one halo row on each side for its normals, so the bands' concatenation is
     bitwise the whole image's samples, in the same (row-major) order, in memory O(band x width)."""
@@ -145,13 +147,6 @@ def iter_view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, m
         else:
             colors = np.full((int(ok.sum()), 3), NO_COLOR, np.uint8)
         yield pts[ok], normals[ok].astype(np.float32), colors
-
-
-def _view_samples(views: ViewSet, i: int, offset: np.ndarray, stride: int, min_cos: float):
-    """Back-projected points (m, 3) float64 in the local frame, unit normals (m, 3) float32 and
-    colours (m, 3) uint8 of view i, without the samples seen at a grazing angle."""
-    (pts, nrm, col), = iter_view_samples(views, i, offset, stride, min_cos)
-    return pts, nrm, col
 
 
 def _reduce(keys: np.ndarray, pos: np.ndarray, attrs: np.ndarray, counts: np.ndarray):
