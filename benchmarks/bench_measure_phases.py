@@ -104,6 +104,7 @@ def main(argv=None) -> None:
         phases.wrap(cracks, name)
     phases.wrap(fusion, "vote")
     before = phases.reset()
+    phases.peaks.clear()  # the HWM so far is this script's loading of the neighbourhood, not measure's
     t0, c0 = time.perf_counter(), time.process_time()
     res = cracks.measure_cracks(cloud, votes, views, params=params)
     phases.peaks.append(_status()[0])

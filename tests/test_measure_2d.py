@@ -176,3 +176,54 @@ def test_noisy_probabilities_still_one_crack():
     true_len = float(np.hypot(4.0, 110.0))
     assert traces[0].length == pytest.approx(true_len, rel=0.02)
     assert traces[0].mean_width == pytest.approx(4.0, abs=0.3)
+
+
+def _same_traces(a, b) -> None:
+    assert len(a) == len(b)
+    for ta, tb in zip(a, b):
+        for field in ("paths", "widths", "widths_dt"):
+            for x, y in zip(getattr(ta, field), getattr(tb, field), strict=True):
+                assert x.shape == y.shape and np.array_equal(x, y)  # bitwise, not approximately
+        cells = np.argwhere(np.ones((200, 200), bool))
+        assert np.array_equal(ta.covers(cells), tb.covers(cells))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(1, 5), h=st.integers(12, 200), w=st.integers(12, 200),
+       noise=st.sampled_from([0.0, 0.08]))
+@example(seed=3, n=3, h=200, w=40, noise=0.08)  # cracks near the grid's border
+def test_cropped_tracing_is_bitwise_the_whole_grid(seed, n, h, w, noise):
+    """Each component is traced on a crop around it (memory of its box, not the grid's); paths,
+    widths and masks are bitwise those traced on the whole grid, for several cracks of random
+    widths anywhere on grids of any size, with noise blobs, cracks touching the border included."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w))
+    for _ in range(n):
+        a, b = rng.uniform(-5, [h + 5, w + 5]), rng.uniform(-5, [h + 5, w + 5])
+        if np.linalg.norm(b - a) > 3:
+            img = np.maximum(img, render_band((h, w), np.stack([a, (a + b) / 2 + rng.normal(0, 4, 2), b]),
+                                              rng.uniform(1.0, 7.0), ss=4))
+    img = np.clip(img + rng.normal(0.0, noise, img.shape), 0.0, 1.0)
+    _same_traces(trace_cracks(img), trace_cracks(img, crop=False))
+
+
+def test_a_crop_a_sample_escapes_is_traced_on_the_whole_grid(monkeypatch):
+    """Should a sample read past a component's crop (its reach underestimated), that component is
+    traced again on the whole grid: the result is still the whole grid's."""
+    import damagemap.measure.trace2d as t2
+
+    img = render_band((90, 260), np.array([[45.0, 60.0], [40.0, 200.0]]), 4.0)
+    img[20:24, 100:104] = 0.9  # a second, small component
+    boxes = []
+    real = t2._trace_component
+
+    def spy(prob, labels, k, box, **kw):
+        boxes.append(box)
+        return real(prob, labels, k, box, **kw)
+
+    monkeypatch.setattr(t2, "_trace_component", spy)
+    monkeypatch.setattr(t2, "_reach", lambda *a: 0)  # crops of the box + 20 cells: the extension reads farther
+    cropped = t2.trace_cracks(img)
+    monkeypatch.undo()
+    assert any(b is None for b in boxes) and any(b is not None for b in boxes)  # one escaped, traced again whole
+    _same_traces(cropped, trace_cracks(img, crop=False))

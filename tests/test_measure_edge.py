@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import pytest
 
 from damagemap.cameras import Camera, look_at
@@ -89,6 +91,31 @@ def test_fill_gaps_closes_a_band_not_the_outside():
     wide[:, 8:22] = False  # 14 cells: wider than 2 x 3
     assert not fill_gaps(flat, wide.ravel(), shape, radius_cells=3).reshape(shape)[:, 12:18].any()
     assert (fill_gaps(flat, keep.ravel(), shape, radius_cells=0) == keep.ravel()).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(h=st.integers(1, 60), w=st.integers(1, 60), r=st.floats(0.0, 20.0), density=st.floats(0.0, 1.0),
+       drop=st.floats(0.0, 1.0), seed=st.integers(0, 2 ** 31 - 1))
+def test_fill_gaps_is_ndimage_closing(h, w, r, density, drop, seed):
+    """The OpenCV closing in ``fill_gaps`` keeps exactly the cells of scipy.ndimage's binary
+    closing (the definition; ndimage held 260 MB for one wall crack) of the edge-padded grid, on
+    any grid, radius and subset of valid cells."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    shape = (h, w)
+    flat = np.flatnonzero(rng.random(h * w) >= drop * 0.5)  # the grid's valid cells
+    keep = rng.random(len(flat)) < density
+    out = fill_gaps(flat, keep, shape, radius_cells=r)
+    k = int(np.ceil(r))
+    if k < 1 or len(flat) == 0:
+        assert (out == keep).all()
+        return
+    img = np.zeros(h * w, bool)
+    img[flat[keep]] = True
+    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+    ref = ndimage.binary_closing(np.pad(img.reshape(shape), k, mode="edge"), structure=xx ** 2 + yy ** 2 <= k * k)
+    assert (out == (keep | ref[k:-k, k:-k].ravel()[flat])).all()
 
 
 def test_l_crack_over_a_rounded_edge_is_measured_whole(rounded_views):

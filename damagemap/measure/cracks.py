@@ -35,7 +35,7 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import warnings
@@ -182,12 +182,23 @@ def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=N
     if fill_gap is not None:  # cells between kept cells stay: a rounded edge or a depth hole cuts no crack
         ok = fill_gaps(flat, ok, shape, radius_cells=fill_gap / cell)
     flat, pts, nrm, nn, dist = flat[ok], pts[ok], nrm[ok], nn[ok], dist[ok]
-    valid = np.isfinite(dist)
-    safe = np.where(valid, nn, 0)
-    offs = np.einsum("mkj,mj->mk", cloud.points[safe] - pts[:, None, :], nrm)
-    offset = np.sum(np.where(valid, offs, 0.0), axis=1) / np.maximum(valid.sum(axis=1), 1)
-    pts = pts + np.clip(offset, -2 * spacing, 2 * spacing)[:, None] * nrm
+    pts = pts + np.clip(_cloud_offset(cloud.points, pts, nrm, nn, np.isfinite(dist)), -2 * spacing, 2 * spacing)[:, None] * nrm
     return _Grid(patch, cell, lo, shape, flat, pts, nrm, None if off_cloud is None else off_cloud[ok])
+
+
+#: grid cells whose offset to the cloud one step of _cloud_offset computes (~300 B each: 20 MB)
+_OFFSET_CHUNK = 65_536
+
+
+def _cloud_offset(cloud_points, pts, nrm, nn, valid) -> np.ndarray:
+    """(M,) mean signed distance along ``nrm`` from each cell ``pts`` (M, 3) to its ``valid``
+    neighbours ``nn`` (M, 4) among ``cloud_points`` (0 with none), a chunk of cells at a time."""
+    offset = np.empty(len(pts))
+    for s in range(0, len(pts), _OFFSET_CHUNK):
+        c = slice(s, s + _OFFSET_CHUNK)
+        offs = np.einsum("mkj,mj->mk", cloud_points[np.where(valid[c], nn[c], 0)] - pts[c, None, :], nrm[c])
+        offset[c] = np.sum(np.where(valid[c], offs, 0.0), axis=1) / np.maximum(valid[c].sum(axis=1), 1)
+    return offset
 
 
 def _view_gsd(views, centre: np.ndarray) -> float:
@@ -197,6 +208,17 @@ def _view_gsd(views, centre: np.ndarray) -> float:
     return float(np.median(gsd)) if gsd else float("nan")
 
 
+def _cell_index(flat: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Index into the grid's valid cells ``flat`` (sorted, as :func:`cells_near` returns them) of
+    each flat cell index in ``query``; -1 for a cell that is not valid. O(len(query)) memory, not
+    a lookup table of the grid's whole box."""
+    if len(flat) == 0:
+        return np.full(len(query), -1, np.int64)
+    assert np.all(flat[1:] > flat[:-1]), "grid cells must be sorted"
+    pos = np.minimum(np.searchsorted(flat, query), len(flat) - 1)
+    return np.where(flat[pos] == query, pos, -1)
+
+
 def _width_spread(grid: _Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
     """Std (cells) of per-view mean widths over the main path, the number of views it was taken
     over (those seeing >= 30 % of the path) and the number of views seeing any of it."""
@@ -204,10 +226,7 @@ def _width_spread(grid: _Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
     tan = tangents_of(path)
     hw = float(np.max(tr.widths[0])) + 3.0
     cells = np.clip(np.round(path).astype(int), 0, np.array(grid.shape) - 1)
-    vertex_flat = cells[:, 0] * grid.shape[1] + cells[:, 1]
-    lookup = np.full(grid.shape[0] * grid.shape[1], -1, np.int64)
-    lookup[grid.flat] = np.arange(len(grid.flat))
-    vertex_idx = lookup[vertex_flat]
+    vertex_idx = _cell_index(grid.flat, cells[:, 0] * grid.shape[1] + cells[:, 1])
     means, seen_by = [], 0
     for _v, point, prob, _w in per_view:  # one view at a time (fusion.voting.iter_per_view)
         vals = np.zeros(len(grid.flat))
@@ -265,13 +284,21 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     rc = rc[inside]
     best, best_hits = None, 0
     for tr in traces:
-        hits = int(tr.mask[rc[:, 0], rc[:, 1]].sum())
+        hits = int(tr.covers(rc).sum())
         if hits > best_hits:
             best, best_hits = tr, hits
     if best is None or best_hits < 0.2 * len(rc):
         return None
     std_cells, n_used, n_views = _width_spread(grid, best, iter_per_view(grid.points, grid.normals, views))
     return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views
+
+
+def _kept(grid: _Grid, tr: Trace2D, std_cells: float, n_views: int):
+    """What :func:`_to_crack` reads of a measured instance, held while the other instances are
+    measured: the grid's frame and the trace's paths, without the cells and the mask (~40 B a cell
+    of the crack's grid)."""
+    grid = replace(grid, flat=np.zeros(0, np.int64), points=np.zeros((0, 3)), normals=np.zeros((0, 3)), off_cloud=None)
+    return grid, replace(tr, mask=np.zeros((0, 0), bool)), std_cells, n_views
 
 
 def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n_views: int,
@@ -341,7 +368,7 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
             full_tree = cKDTree(cloud.points) if full_tree is None else full_tree
             out = _measure_instance(inst, cloud, votes, views, full_tree, params, spacing)
         if out is not None:
-            found.append((inst, *out))
+            found.append((inst, *_kept(*out)))
         if progress is not None:
             progress(i + 1, len(instances))
     found.sort(key=lambda f: -f[2].length * f[1].cell)

@@ -23,7 +23,7 @@ def near_indices_balls(tree, points: np.ndarray, query: np.ndarray, radius: floa
     return np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
 
 
-def near_indices(tree, points: np.ndarray, query: np.ndarray, radius: float, *, chunk: int = 256) -> np.ndarray:
+def near_indices(tree, points: np.ndarray, query: np.ndarray, radius: float, *, chunk: int = 64) -> np.ndarray:
     """The same set as :func:`near_indices_balls` in O(result + M) memory.
 
     The query points are thinned to one per cell of ``radius / 2``; every query point lies within

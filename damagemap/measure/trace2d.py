@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+
+from damagemap.measure.skeleton import main_path, node_degrees, prune_skeleton
 
 #: sampling step across the crack and along extensions, cells
 _STEP = 0.25
@@ -50,13 +50,23 @@ class Trace2D:
             the main path, ordered from one end to the other; others are branches.
         widths: ``(K_i,)`` integrated width at each vertex of each path.
         widths_dt: ``(K_i,)`` ``2 * DT - 1`` width at each vertex (0 where off the >= 0.5 mask).
-        mask: ``(H, W)`` bool, the hysteresis component this trace came from.
+        mask: bool crop of the grid, the hysteresis component this trace came from (holes of up
+            to 16 cells filled), its cell ``[0, 0]`` at ``origin`` of the grid.
     """
 
     paths: list[np.ndarray]
     widths: list[np.ndarray]
     widths_dt: list[np.ndarray]
     mask: np.ndarray = field(repr=False)
+    origin: tuple[int, int] = (0, 0)
+
+    def covers(self, rc: np.ndarray) -> np.ndarray:
+        """(K,) bool: whether each (K, 2) integer ``(row, col)`` cell of the grid is in ``mask``."""
+        rc = np.asarray(rc, dtype=np.int64) - np.asarray(self.origin)
+        inside = np.all((rc >= 0) & (rc < np.asarray(self.mask.shape)), axis=1)
+        out = np.zeros(len(rc), bool)
+        out[inside] = self.mask[rc[inside, 0], rc[inside, 1]]
+        return out
 
     @property
     def length(self) -> float:
@@ -130,7 +140,10 @@ def smooth_path(path: np.ndarray, sigma: float, *, step: float = 0.5) -> np.ndar
 
 
 def sample(prob: np.ndarray, rc: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``prob`` at ``(..., 2)`` continuous ``(row, col)``; 0 outside."""
+    """Bilinear samples of ``prob`` (an array or a :class:`_Window`) at ``(..., 2)`` continuous
+    ``(row, col)``; 0 outside."""
+    if isinstance(prob, _Window):
+        return prob.sample(rc)
     flat = rc.reshape(-1, 2).T
     vals = ndimage.map_coordinates(prob, flat, order=1, mode="constant", cval=0.0)
     return vals.reshape(rc.shape[:-1])
@@ -167,90 +180,6 @@ def tangents_of(path: np.ndarray) -> np.ndarray:
     t = np.gradient(path, axis=0)
     n = np.linalg.norm(t, axis=1, keepdims=True)
     return t / np.where(n > 0, n, 1.0)
-
-
-# ---- skeleton graph ---------------------------------------------------------------------------
-
-def _skeleton_edges(skel: np.ndarray):
-    """Edges of a skeleton image: list of ``(src, dst, length, coords (n, 2) int)``."""
-    import skan
-
-    if skel.sum() < 2:
-        return []
-    sk = skan.Skeleton(skel)
-    df = skan.summarize(sk, separator="_")
-    return [(int(r.node_id_src), int(r.node_id_dst), float(r.branch_distance), sk.path_coordinates(i))
-            for i, r in enumerate(df.itertuples())]
-
-
-def _degrees(edges) -> dict[int, int]:
-    deg: dict[int, int] = {}
-    for a, b, _, _ in edges:
-        deg[a] = deg.get(a, 0) + 1
-        deg[b] = deg.get(b, 0) + 1
-    return deg
-
-
-def prune_skeleton(skel: np.ndarray, width_cells: np.ndarray, factor: float, *, max_rounds: int = 8):
-    """Remove end branches shorter than ``factor`` x the width at their junction, repeatedly.
-
-    ``width_cells`` is an (H, W) map of the local crack width (2 x distance transform).
-    Returns the pruned skeleton's edges (see :func:`_skeleton_edges`).
-    """
-    from skimage.morphology import skeletonize
-
-    skel = skel.copy()
-    for _ in range(max_rounds):
-        edges = _skeleton_edges(skel)
-        deg = _degrees(edges)
-        removed = False
-        for a, b, length, coords in edges:
-            da, db = deg[a], deg[b]
-            if min(da, db) != 1 or max(da, db) < 3:
-                continue  # not a junction-to-end branch
-            junction = coords[0] if da >= 3 else coords[-1]
-            limit = max(2.0, factor * float(width_cells[junction[0], junction[1]]))
-            if length < limit:
-                tip = coords[1:] if da >= 3 else coords[:-1]
-                skel[tip[:, 0], tip[:, 1]] = False
-                removed = True
-        if not removed:
-            return edges
-        skel = skeletonize(skel)
-    return _skeleton_edges(skel)
-
-
-def _main_path(edges) -> tuple[list[int], list[bool]]:
-    """Indices of the edges on the longest path between two graph nodes, and for each whether it
-    is traversed reversed. Ties and cycles are handled by Dijkstra on the node graph."""
-    nodes = sorted({n for e in edges for n in e[:2]})
-    index = {n: i for i, n in enumerate(nodes)}
-    best: dict[tuple[int, int], int] = {}
-    for k, (a, b, length, _) in enumerate(edges):
-        key = (min(index[a], index[b]), max(index[a], index[b]))
-        if key[0] == key[1]:
-            continue
-        if key not in best or length > edges[best[key]][2]:
-            best[key] = k
-    if not best:  # a single closed loop
-        return [int(np.argmax([e[2] for e in edges]))], [False]
-    rows = [k[0] for k in best] + [k[1] for k in best]
-    cols = [k[1] for k in best] + [k[0] for k in best]
-    vals = [edges[k][2] for k in best.values()] * 2
-    graph = coo_matrix((vals, (rows, cols)), shape=(len(nodes), len(nodes))).tocsr()
-    dist, pred = dijkstra(graph, directed=False, return_predecessors=True)
-    dist = np.where(np.isfinite(dist), dist, -1.0)
-    i, j = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    chain = [j]
-    while chain[-1] != i:
-        chain.append(int(pred[i, chain[-1]]))
-    chain = chain[::-1]
-    order, flips = [], []
-    for u, v in zip(chain[:-1], chain[1:]):
-        k = best[(min(u, v), max(u, v))]
-        order.append(k)
-        flips.append(index[edges[k][0]] != u)
-    return order, flips
 
 
 # ---- ends ---------------------------------------------------------------------------------------
@@ -316,57 +245,90 @@ def _extend(prob, path, *, at_start: bool, trim: float, half_window: float, blur
 
 def trace_cracks(prob: np.ndarray, *, seed_threshold: float = 0.5, low_threshold: float = 0.2,
                  spur_length_factor: float = 2.0, smooth_sigma: float = 1.5, blur_sigma: float = 0.5,
-                 min_length: float = 0.0) -> list[Trace2D]:
+                 min_length: float = 0.0, crop: bool = True) -> list[Trace2D]:
     """Trace every crack on an ``(H, W)`` probability grid; see the module docstring.
 
     ``smooth_sigma`` (cells) smooths skeleton paths; ``blur_sigma`` (cells) is the point-spread of
     ``prob`` along the crack (0.5 for an area-coverage raster sampled bilinearly); ``min_length``
     (cells) drops shorter traces. Returns traces sorted by decreasing length.
+
+    Each component is traced on a crop of the grid around it (its bounding box grown by the
+    farthest an end extension and its cross-sections can read), in the grid's coordinates: the
+    traces are bitwise those of the whole grid (``crop=False``, the reference), and the working
+    set is the component's box, not the grid's (~30 instead of ~60 B a cell of the grid). A
+    component whose samples reach past its crop is traced again on the whole grid.
     """
     from skimage.filters import apply_hysteresis_threshold
-    from skimage.morphology import remove_small_holes
 
-    prob = np.nan_to_num(np.asarray(prob, dtype=np.float64), nan=0.0)
-    if prob.ndim != 2 or prob.size == 0 or float(prob.max(initial=0.0)) < seed_threshold:
+    prob = np.asarray(prob, dtype=np.float64)
+    if prob.ndim != 2 or prob.size == 0:
+        return []
+    if not np.isfinite(prob).all():
+        prob = np.nan_to_num(prob, nan=0.0)
+    if float(prob.max(initial=0.0)) < seed_threshold:
         return []
     band = apply_hysteresis_threshold(prob, low_threshold, seed_threshold)
     labels, n = ndimage.label(band, structure=np.ones((3, 3), bool))
+    del band
+    opts = dict(spur_length_factor=spur_length_factor, smooth_sigma=smooth_sigma, blur_sigma=blur_sigma)
     traces = []
-    for k in range(1, n + 1):
-        comp = remove_small_holes(labels == k, max_size=16)
-        visible = np.where((labels == 0) | comp, prob, 0.0)  # other cracks hidden
-        tr = _trace_component(visible, comp, spur_length_factor=spur_length_factor,
-                              smooth_sigma=smooth_sigma, blur_sigma=blur_sigma)
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        tr = _trace_component(prob, labels, k, box if crop else None, **opts)
+        if tr is _ESCAPED:
+            tr = _trace_component(prob, labels, k, None, **opts)
         if tr is not None and tr.length >= min_length:
             traces.append(tr)
     return sorted(traces, key=lambda t: -t.length)
 
 
-def _trace_component(prob, comp, *, spur_length_factor, smooth_sigma, blur_sigma):
-    from skimage.morphology import skeletonize
+_ESCAPED = object()  # a component's samples reached past its crop
+#: cells a component's crop reaches beyond its bounding box before the extension's reach is known:
+#: more than remove_small_holes' 16 cells, so the outside stays one large background region
+_HOLE_MARGIN = 20
 
-    sub = prob
-    core = comp & (prob >= 0.5 * float(prob[comp].max()))
-    dt_core = ndimage.distance_transform_edt(core)
+
+def _grown(box, margin: int, shape) -> tuple[slice, slice]:
+    if box is None:
+        return (slice(0, shape[0]), slice(0, shape[1]))
+    return tuple(slice(max(0, b.start - margin), min(n, b.stop + margin)) for b, n in zip(box, shape))
+
+
+def _trace_component(prob, labels, k, box, *, spur_length_factor, smooth_sigma, blur_sigma):
+    """Trace of component ``k`` of ``labels``, on a crop around its bounding ``box`` (None: the
+    whole grid); ``_ESCAPED`` when a sample read past the crop."""
+    from skimage.morphology import remove_small_holes, skeletonize
+
+    near = _grown(box, _HOLE_MARGIN, prob.shape)
+    o = np.array([near[0].start, near[1].start])
+    comp = remove_small_holes(labels[near] == k, max_size=16)
+    peak = float(prob[near][comp].max())
     width_map = 2.0 * ndimage.distance_transform_edt(comp)
     edges = prune_skeleton(skeletonize(comp), width_map, spur_length_factor)
     if not edges:
         return None
-    order, flips = _main_path(edges)
+    order, flips = main_path(edges)
     main = [edges[k][3][::-1] if f else edges[k][3] for k, f in zip(order, flips)]
     main_coords = np.concatenate([main[0]] + [m[1:] for m in main[1:]], axis=0)
-    deg = _degrees(edges)
+    deg = node_degrees(edges)
     raw = [(main_coords, deg.get(edges[order[0]][1 if flips[0] else 0], 1) == 1,
             deg.get(edges[order[-1]][0 if flips[-1] else 1], 1) == 1)]
     used = set(order)
-    for k, (a, b, _, coords) in enumerate(edges):
-        if k not in used and a != b:
+    for j, (a, b, _, coords) in enumerate(edges):
+        if j not in used and a != b:
             raw.append((coords, deg[a] == 1, deg[b] == 1))
-    max_ext = 4.0 * float(width_map.max()) + 20.0 * max(blur_sigma, 1.0)
+    w_max = float(width_map.max())
+    hws = [float(np.percentile(width_map[c[:, 0], c[:, 1]], 90)) + 3.0 for c, _, _ in raw]
+    del width_map
+    dt_core = ndimage.distance_transform_edt(comp & (prob[near] >= 0.5 * peak))
+    dt_at = [dt_core[c[:, 0], c[:, 1]] for c, _, _ in raw]  # the 2 DT - 1 widths read only skeleton cells
+    del dt_core
+    max_ext = 4.0 * w_max + 20.0 * max(blur_sigma, 1.0)
+    far = _grown(box, max(_HOLE_MARGIN, _reach(max_ext, max(hws), smooth_sigma)), prob.shape)
+    sub = _Window(_visible(prob, labels, k, comp, near, far), far, prob.shape)
     paths, widths, widths_dt = [], [], []
-    for coords, free_start, free_end in raw:
+    for (coords, free_start, free_end), hw, dt in zip(raw, hws, dt_at):
+        coords = coords + o  # the grid's cells from here on
         sm = smooth_path(coords.astype(np.float64), smooth_sigma)
-        hw = float(np.percentile(width_map[coords[:, 0], coords[:, 1]], 90)) + 3.0
         trim = 0.5 * (hw - 3.0) + 1.0
         head = tail = np.zeros((0, 2))
         if free_start:
@@ -381,14 +343,51 @@ def _trace_component(prob, comp, *, spur_length_factor, smooth_sigma, blur_sigma
             full = np.concatenate([full, full], axis=0)
         tan = tangents_of(full)
         widths.append(cross_widths(sub, full, tan, hw))
-        nearest = _nearest_cells(coords, full)
-        widths_dt.append(np.maximum(0.0, 2.0 * dt_core[nearest[:, 0], nearest[:, 1]] - 1.0))
+        widths_dt.append(np.maximum(0.0, 2.0 * dt[_nearest_cell(coords, full)] - 1.0))
         paths.append(full)
-    return Trace2D(paths, widths, widths_dt, comp)
+    if sub.escaped:
+        return _ESCAPED
+    return Trace2D(paths, widths, widths_dt, comp, (int(o[0]), int(o[1])))
 
 
-def _nearest_cells(cells: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def _reach(max_ext: float, half_window: float, smooth_sigma: float) -> int:
+    """Cells past a component's box that its samples read at most: the end extension, a
+    cross-section, the smoothing's overshoot at a free end, the bilinear neighbour."""
+    return int(np.ceil(max_ext + half_window + 4.0 * smooth_sigma + 4.0))
+
+
+def _visible(prob, labels, k, comp, near, far) -> np.ndarray:
+    """``prob`` on the crop ``far`` with the other components hidden (0), holes of ``comp`` (on
+    the crop ``near`` inside ``far``) kept."""
+    mine = labels[far] == k
+    r0, c0 = near[0].start - far[0].start, near[1].start - far[1].start
+    mine[r0:r0 + comp.shape[0], c0:c0 + comp.shape[1]] |= comp
+    return np.where((labels[far] == 0) | mine, prob[far], 0.0)
+
+
+class _Window:
+    """A crop of an (H, W) grid at ``(rows, cols)`` slices that :func:`sample` reads in the grid's
+    coordinates, bitwise as the whole grid while no sample needs a cell the crop left out (0 past
+    the grid's own border, as there); ``escaped`` records a sample that did."""
+
+    def __init__(self, values: np.ndarray, box, shape):
+        self.values = values
+        self.origin = np.array([box[0].start, box[1].start], dtype=np.float64)
+        stop = np.array([box[0].stop, box[1].stop])
+        # a sample at x reads cells floor(x) and floor(x) + 1: both held, unless that side is the grid's border
+        self.lo = np.where(self.origin > 0, self.origin, -np.inf)
+        self.hi = np.where(stop < np.asarray(shape), stop - 2.0, np.inf)
+        self.escaped = False
+
+    def sample(self, rc: np.ndarray) -> np.ndarray:
+        flat = rc.reshape(-1, 2)
+        if len(flat) and (np.any(flat.min(axis=0) < self.lo) or np.any(flat.max(axis=0) > self.hi)):
+            self.escaped = True
+        return sample(self.values, rc - self.origin)  # exact: an integer shift of the coordinates
+
+
+def _nearest_cell(cells: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Index into ``cells`` (K, 2) of the nearest cell to each of ``pts`` (M, 2)."""
     from scipy.spatial import cKDTree
 
-    _, idx = cKDTree(cells).query(pts)
-    return cells[idx]
+    return cKDTree(cells).query(pts)[1]
