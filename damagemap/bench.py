@@ -117,17 +117,14 @@ def child_train(scene: str, out: str, preset: str, iters: str) -> dict:
 
 
 def child_extract(scene: str, masks: str, out: str, setting: str, run: str = "", rendered: str = "") -> dict:
-    """Run extract once with ``setting`` (JSON; ``_params`` = extra ExtractParams fields); with ``run``
-    and ``rendered`` (a :func:`damagemap.bench_field.child_render` file) the field's depth is read from that file."""
+    """Run extract once with ``setting`` (JSON; ``_params`` = extra ExtractParams fields); with
+    ``rendered`` (a :func:`damagemap.bench_field.child_render` folder of ``run``'s depth) extract reads
+    that folder as the field's depth (``--depth``), else with ``run`` it renders the field (``--run``)."""
     from damagemap.extract import extract
     from damagemap.quality import extract_params
 
     setting = json.loads(setting)
     overrides = setting.pop("_params", {})
-    if run and rendered:
-        from damagemap.bench_field import use_rendered
-
-        use_rendered(rendered)
     params = extract_params({k: v for k, v in setting.items() if k != "name"}, **overrides)
     peaks, stages = {}, []
 
@@ -137,8 +134,9 @@ def child_extract(scene: str, masks: str, out: str, setting: str, run: str = "",
         stages.append(stage)
 
     t0, c0 = time.perf_counter(), time.process_time()
-    res = extract(scene, out, masks_dir=masks, depth_dir=None if run else Path(scene) / "depth",
-                  run_dir=run or None, params=params, log=log)
+    depth = rendered or (None if run else Path(scene) / "depth")
+    res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=None if rendered else (run or None),
+                  params=params, log=log)
     peaks[stages[-1]] = usage()["maxrss_mb"]
     summary = json.loads((Path(out) / "summary.json").read_text())
     return {"wall_s": time.perf_counter() - t0, "extract_cpu_s": time.process_time() - c0, **usage(),

@@ -27,41 +27,23 @@ import numpy as np
 # ---- the field's depth, rendered once per field and views -----------------------------------------
 def child_render(scene: str, run: str, out: str, setting: str) -> dict:
     """Render the field's depth for the views extract will use (``setting``'s views, depth scale and
-    accumulation threshold) into ``out`` (.npz), so that the settings sharing a field render it once."""
-    from damagemap.atomic import atomic_path
+    accumulation threshold) into the folder ``out`` (``damagemap render --depth --no-rgb``: .npy
+    maps and field_depth.json), so that the settings sharing a field render it once and extract
+    reads it with ``--depth`` as the field's depth."""
     from damagemap.extract import select_frames
-    from damagemap.field import render_depth_maps
+    from damagemap.field import render
     from damagemap.quality import extract_params
     from damagemap.scene import load_scene
 
     setting = json.loads(setting)
     params = extract_params({k: v for k, v in setting.items() if k not in ("name", "_params")}, **setting.get("_params", {}))
-    views = select_frames(load_scene(scene), params.max_views)
+    names = [f.name for f in select_frames(load_scene(scene), params.max_views).frames]
     t0, c0 = time.perf_counter(), time.process_time()
-    depths, accs = render_depth_maps(Path(run), views.cameras, min_accumulation=params.min_accumulation,
-                                     scale=params.field_depth_scale)
+    render(run, Path(scene) / "transforms.json", out, depth=True, rgb=False, depth_scale=params.field_depth_scale,
+           min_accumulation=params.min_accumulation, frames=names)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    with atomic_path(out) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, depths=np.stack(depths), accs=np.stack(accs), names=np.array([f.name for f in views.frames]))
-    return {"wall_s": wall, "cpu_s": cpu, "views": len(depths),
-            "valid_frac": float(np.mean([np.isfinite(d).mean() for d in depths]))}
-
-
-def use_rendered(path: str) -> None:
-    """Make this child's ``render_depth_maps`` return the depth :func:`child_render` saved (checked against
-    the cameras asked for): the trade renders a field once and counts that CPU in every row using it."""
-    import damagemap.field as field
-
-    saved = np.load(path)
-    depths, accs = saved["depths"], saved["accs"]
-
-    def rendered(run_dir, cameras, **kwargs):
-        if len(cameras) != len(depths) or any((c.height, c.width) != d.shape for c, d in zip(cameras, depths)):
-            raise RuntimeError(f"{path}: saved depth is for other views ({len(depths)} saved, {len(cameras)} asked)")
-        return list(depths), list(accs)
-
-    field.render_depth_maps = rendered
+    valid = [float(np.isfinite(np.load(Path(out) / f"{n}.npy")).mean()) for n in names]
+    return {"wall_s": wall, "cpu_s": cpu, "views": len(names), "valid_frac": float(np.mean(valid))}
 
 
 def render_for(work: Path, scene: Path, run: Path, setting: dict) -> tuple[Path, dict]:
@@ -70,8 +52,8 @@ def render_for(work: Path, scene: Path, run: Path, setting: dict) -> tuple[Path,
     from damagemap.quality import extract_params
 
     p = extract_params({k: v for k, v in setting.items() if k not in ("name", "_params")}, **setting.get("_params", {}))
-    out = work / "renders" / scene.name / f"{run.name}_v{p.max_views or 'all'}_x{p.field_depth_scale:g}_a{p.min_accumulation:g}.npz"
-    meta = out.with_suffix(".json")
+    out = work / "renders" / scene.name / f"{run.name}_v{p.max_views or 'all'}_x{p.field_depth_scale:g}_a{p.min_accumulation:g}"
+    meta = out.parent / f"{out.name}.json"
     if not meta.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
         meta.write_text(json.dumps(run_child("render", str(scene), str(run), str(out), json.dumps(setting))))

@@ -42,7 +42,7 @@ def extract_cmd(
     scene: Path = typer.Argument(..., help="Scene folder with transforms.json and images."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; files replaced atomically)."),
     masks: Optional[Path] = typer.Option(None, help="Crack-probability masks folder [default: SCENE/masks]."),
-    depth: Optional[Path] = typer.Option(None, help="Depth maps folder (.npy z-depth or 16-bit mm PNG) [default: SCENE/depth]."),
+    depth: Optional[Path] = typer.Option(None, help="Depth maps folder (.npy z-depth or 16-bit mm PNG) [default: SCENE/depth]; one `damagemap render --depth` wrote is measured as a field's."),
     run: Optional[Path] = typer.Option(None, help="Trained field run folder: its rendered depth replaces --depth."),
     voxel_mm: Optional[float] = typer.Option(None, help="Voxel size of the cloud in mm [default: ground sampling distance]."),
     device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
@@ -335,15 +335,18 @@ def render_cmd(
     run: Path = typer.Argument(..., help="Run folder written by 'damagemap train'."),
     cameras: Path = typer.Option(..., "--cameras", help="transforms.json with the cameras to render."),
     out: Path = typer.Option(..., "--out", help="Folder for <stem>.png (and <stem>.npy z-depth)."),
-    depth: bool = typer.Option(False, "--depth", help="Also write z-depth .npy in scene units."),
+    depth: bool = typer.Option(False, "--depth", help="Also write z-depth .npy in scene units (and field_depth.json: `extract --depth OUT` then reads it as this field's depth)."),
+    rgb: bool = typer.Option(True, "--rgb/--no-rgb", help="Write the RGB PNGs (--no-rgb with --depth: depth only)."),
+    depth_scale: float = typer.Option(1.0, "--depth-scale", help="Render depth at this fraction of the image size, resized up (as extract's field_depth_scale)."),
+    min_accumulation: float = typer.Option(0.5, "--min-accumulation", help="Rays less opaque than this give no depth (NaN)."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
 ) -> None:
     """Render RGB (and z-depth in scene units) of a trained field for any cameras."""
     from damagemap.field import render
 
     with task_bar("render", None, transient=False) as bar:
-        written = render(run, cameras, out, depth=depth, device=device,
-                         progress=bar.set)
+        written = render(run, cameras, out, depth=depth, rgb=rgb, depth_scale=depth_scale,
+                         min_accumulation=min_accumulation, device=device, progress=bar.set)
     typer.echo(f"{len(written)} files -> {out}")
 
 

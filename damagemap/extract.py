@@ -95,7 +95,8 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
     from damagemap.measure import MeasureParams
     from damagemap.scene import load_scene
 
-    measure_params = (measure_params or MeasureParams()).resolved(from_field=run_dir is not None)
+    from damagemap.field import field_depth_source
+
     timings: dict[str, float] = {}
     scene_dir = Path(scene_dir)
     with _timed(timings, "load", log):
@@ -104,18 +105,21 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
         masks = Path(masks_dir) if masks_dir else scene.root / "masks"
         if not masks.is_dir():
             raise InputError("masks folder not found (give --masks or run `damagemap segment`)", masks)
-        depth = None
+        depth, rendered = None, None
         if run_dir is None:
             depth = Path(depth_dir) if depth_dir else scene.root / "depth"
             if not depth.is_dir():
                 raise InputError("depth folder not found (give --depth, or --run with a trained field)", depth)
+            rendered = field_depth_source(depth)  # `damagemap render --depth` wrote it: a field's depth
+        from_field = run_dir is not None or rendered is not None
+        measure_params = (measure_params or MeasureParams()).resolved(from_field=from_field)
         views = load_views(scene, masks_dir=masks, depth_dir=depth) if params.max_memory_mb is None else None
     if views is None:  # under a memory cap: views streamed, field depth rendered to disk, spatial bins
         from damagemap.extract_bins import extract_capped
 
         return extract_capped(scene, Path(out_dir), masks=masks, depth=depth, run_dir=run_dir, params=params,
                               measure_params=measure_params, device=device, timings=timings, log=log,
-                              progress=progress)
+                              progress=progress, rendered=rendered)
     if run_dir is not None:
         from damagemap.field import render_depth_maps
 
@@ -124,13 +128,14 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
                                              min_accumulation=params.min_accumulation, scale=params.field_depth_scale,
                                              progress=_count_progress(progress, "render depth"))
             views.depths = depths
-    consensus = resolve_method(params.consensus, from_field=run_dir is not None)
+    consensus = resolve_method(params.consensus, from_field=from_field)
     if consensus != "none":
         with _timed(timings, "consensus", log):
             views.depths = apply_consensus(views.depths, views.cameras, method=consensus,
                                            voxel_m=params.consensus_voxel_m, trunc_rel=params.consensus_trunc_rel,
                                            tol_rel=params.consensus_tol_rel, progress=_progress(progress, "consensus"))
-    settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus)
+    settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
+                            rendered=rendered)
     return extract_views(scene, views, Path(out_dir), params=params, measure_params=measure_params, settings=settings,
                          timings=timings, log=log, progress=progress)
 
@@ -143,11 +148,17 @@ def _count_progress(progress: Progress | None, stage: str):
     return None if progress is None else (lambda done, total: progress(stage, done / max(total, 1)))
 
 
-def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir, consensus: str) -> dict:
-    """The settings recorded in cracks.json and summary.json."""
-    return {"extract": asdict(params), "measure": asdict(measure_params),
-            "depth_source": "field" if run_dir else "depth maps", "consensus": consensus,
-            "run": str(run_dir) if run_dir else None, "masks": str(masks)}
+def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir, consensus: str,
+                 rendered: dict | None = None) -> dict:
+    """The settings recorded in cracks.json and summary.json; ``rendered`` the manifest of a depth
+    folder rendered from a field (:func:`damagemap.field.field_depth_source`)."""
+    out = {"extract": asdict(params), "measure": asdict(measure_params),
+           "depth_source": "field" if run_dir else "depth maps", "consensus": consensus,
+           "run": str(run_dir) if run_dir else None, "masks": str(masks)}
+    if rendered is not None:
+        out.update(depth_source="field (rendered)", run=rendered["run"],
+                   rendered_depth={k: rendered.get(k) for k in ("depth_scale", "min_accumulation")})
+    return out
 
 
 def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure_params, settings: dict,

@@ -45,7 +45,7 @@ _SCALARS = {"crack_prob": ("prob", "f4"), "views": ("views", "i4"), "crack_id": 
 
 
 def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run_dir, params, measure_params, device: str,
-                   timings: dict, log=None, progress=None):
+                   timings: dict, log=None, progress=None, rendered: dict | None = None):
     """Steps 0-4 of the module docstring; returns :class:`damagemap.extract.ExtractResult`."""
     from damagemap.extract import _progress, _timed, extract_views, run_settings
     from damagemap.fusion import load_views
@@ -56,7 +56,7 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
     from damagemap.fusion.stream import stream_views
 
     hold_allocator()  # freed arrays leave the RSS (see budget.hold_allocator)
-    consensus = resolve_method(params.consensus, from_field=run_dir is not None)
+    consensus = resolve_method(params.consensus, from_field=run_dir is not None or rendered is not None)
     out_dir = Path(out_dir)
     work = out_dir.parent
     work.mkdir(parents=True, exist_ok=True)
@@ -66,7 +66,8 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
             tmp = Path(tempfile.mkdtemp(prefix="damagemap-depth-", dir=work))
             depth = _prepare_depth(scene, masks, depth, tmp, run_dir=run_dir, consensus=consensus, params=params,
                                    device=device, timings=timings, log=log, progress=progress)
-        settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus)
+        settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
+                                rendered=rendered)
         views = stream_views(scene, masks_dir=masks, depth_dir=depth, view_chunk=1)
         mem = plan_memory(params.max_memory_mb, views.cameras, stride=params.stride)
         with _timed(timings, "plan bins", log):

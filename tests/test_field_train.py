@@ -110,7 +110,7 @@ def test_render_writes_images_and_scene_unit_depth(trained, tmp_path):
 
     root, run, _, _ = trained
     written = render(run, root / "test" / "transforms.json", tmp_path / "r", depth=True)
-    assert sorted(p.name for p in written) == ["000.npy", "000.png", "001.npy", "001.png"]
+    assert sorted(p.name for p in written) == ["000.npy", "000.png", "001.npy", "001.png", "field_depth.json"]
     assert read_image(tmp_path / "r" / "000.png").shape == (H, W, 3)
     z = np.load(tmp_path / "r" / "000.npy")
     z_true = np.load(root / "test" / "depth" / "000.npy")

@@ -57,3 +57,31 @@ def test_field_run_under_a_cap_is_the_in_memory_run(field_scene, tmp_path):
     assert ca == cb
     assert (tmp_path / "a" / "cracks.ply").read_bytes() == (tmp_path / "b" / "cracks.ply").read_bytes()
     assert not list(tmp_path.glob("damagemap-*"))  # the rendered depth and the bins are removed
+
+
+def test_depth_rendered_once_is_measured_as_the_field_run(field_scene, tmp_path):
+    """`damagemap render --depth --no-rgb` writes the depth extract --run would render (bitwise) and
+    a manifest; `extract --depth` on that folder is then the --run extract (same cloud, same cracks,
+    the plane sweep on as for a field), without rendering again, in memory or under a cap."""
+    from damagemap.field import FIELD_DEPTH_MANIFEST, render, render_depth_maps
+
+    root, run = field_scene
+    scene = load_scene(root)
+    written = render(run, root / "transforms.json", tmp_path / "fd", depth=True, rgb=False, depth_scale=0.5)
+    assert sorted(p.name for p in written) == sorted([f"{f.name}.npy" for f in scene.frames] + [FIELD_DEPTH_MANIFEST])
+    depths, _ = render_depth_maps(run, scene.cameras, scale=0.5)
+    for frame, z in zip(scene.frames, depths):
+        assert np.array_equal(np.load(tmp_path / "fd" / f"{frame.name}.npy"), z, equal_nan=True)
+    p = ExtractParams(field_depth_scale=0.5)
+    a = extract(root, tmp_path / "a", run_dir=run, params=p)
+    b = extract(root, tmp_path / "b", depth_dir=tmp_path / "fd", params=p)
+    c = extract(root, tmp_path / "c", depth_dir=tmp_path / "fd", params=ExtractParams(field_depth_scale=0.5, max_memory_mb=0.05))
+    settings = json.loads((tmp_path / "b" / "summary.json").read_text())["settings"]
+    assert settings["depth_source"] == "field (rendered)" and settings["run"] == str(run.resolve())
+    assert settings["measure"]["sweep_rel"] > 0  # measured as a field's depth
+    assert "render depth" not in json.loads((tmp_path / "b" / "summary.json").read_text())["timings_s"]
+    assert a.n_points == b.n_points == c.n_points > 1000
+    ca = json.loads((tmp_path / "a" / "cracks.json").read_text())["cracks"]
+    for other in ("b", "c"):
+        assert json.loads((tmp_path / other / "cracks.json").read_text())["cracks"] == ca
+    assert read_ply(tmp_path / "a" / "cloud.ply")["points"].tobytes() == read_ply(tmp_path / "b" / "cloud.ply")["points"].tobytes()

@@ -69,11 +69,11 @@ def micro_scene(tmp_path_factory):
                       test_views=1, gsd_m=0.008, crack_width_mm=(12.0, 20.0))
 
 
-def test_train_child_runs_exact_steps_and_the_render_cache_returns_the_render(micro_scene, tmp_path, monkeypatch):
-    import damagemap.field as field
+def test_train_child_runs_exact_steps_and_the_render_cache_is_the_render(micro_scene, tmp_path):
     from damagemap.bench import child_train
-    from damagemap.bench_field import child_render, use_rendered
+    from damagemap.bench_field import child_render
     from damagemap.extract import select_frames
+    from damagemap.field import field_depth_source
     from damagemap.field.inference import render_depth_maps
     from damagemap.scene import load_scene
 
@@ -83,15 +83,20 @@ def test_train_child_runs_exact_steps_and_the_render_cache_returns_the_render(mi
     assert json.loads((tmp_path / "run" / "config.json").read_text())["max_time_s"] == 0  # steps, not a clock
     setting = {"stride": 1, "masks": "truth", "depth": "field", "field_preset": "auto", "field_iters": 6,
                "max_views": 2, "_params": {"field_depth_scale": 0.5, "min_accumulation": 0.0}}
-    meta = child_render(str(micro_scene), str(tmp_path / "run"), str(tmp_path / "d.npz"), json.dumps(setting))
+    meta = child_render(str(micro_scene), str(tmp_path / "run"), str(tmp_path / "d"), json.dumps(setting))
     assert meta["views"] == 2 and meta["cpu_s"] > 0 and 0.0 <= meta["valid_frac"] <= 1.0
-    cams = select_frames(load_scene(micro_scene), 2).cameras  # the 2 views extract would use
-    assert len(cams) == 2
-    direct, _ = render_depth_maps(tmp_path / "run", cams, min_accumulation=0.0, scale=0.5)
-    monkeypatch.setattr(field, "render_depth_maps", field.render_depth_maps)  # restored after the test
-    use_rendered(str(tmp_path / "d.npz"))
-    cached, _ = field.render_depth_maps(tmp_path / "run", cams, min_accumulation=0.0, scale=0.5)
-    for a, b in zip(direct, cached):
-        np.testing.assert_array_equal(a, b)
-    with pytest.raises(RuntimeError, match="other views"):
-        field.render_depth_maps(tmp_path / "run", cams[:1])
+    frames = select_frames(load_scene(micro_scene), 2).frames  # the 2 views extract would use
+    assert len(frames) == 2
+    assert sorted(p.name for p in (tmp_path / "d").glob("*.npy")) == sorted(f"{f.name}.npy" for f in frames)
+    assert field_depth_source(tmp_path / "d")["depth_scale"] == 0.5  # extract --depth reads it as a field's
+    direct, _ = render_depth_maps(tmp_path / "run", [f.camera for f in frames], min_accumulation=0.0, scale=0.5)
+    for frame, z in zip(frames, direct):
+        np.testing.assert_array_equal(np.load(tmp_path / "d" / f"{frame.name}.npy"), z)
+    # the extract child reads that folder as the field's depth (extract --depth), not the scene's true
+    # depth: 6 steps leave no surface in it, which the true depth has
+    from damagemap.bench import child_extract
+    from damagemap.errors import InputError
+
+    with pytest.raises(InputError, match="no depth map of the 2 view"):
+        child_extract(str(micro_scene), str(micro_scene / "masks"), str(tmp_path / "x"), json.dumps(setting),
+                      str(tmp_path / "run"), str(tmp_path / "d"))

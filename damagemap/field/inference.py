@@ -127,33 +127,43 @@ def upsample_depth(z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return np.where(weight > 0.999, filled / np.maximum(weight, 1e-6), np.nan).astype(np.float32)
 
 
-def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 4096,
-                      min_accumulation: float = 0.5, scale: float = 1.0,
-                      progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """(H, W) float32 z-depth in scene units and frame (NaN where accumulation < ``min_accumulation``,
-    the depth is inconsistent or, contracted, outside the field's region) and (H, W) float32
-    accumulation, per camera.
+def camera_depth(run, cam: Camera, *, chunk: int = 4096, min_accumulation: float = 0.5, scale: float = 1.0,
+                 rgb: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """One camera's (H, W) float32 z-depth (scene units and frame; NaN where accumulation <
+    ``min_accumulation``, the depth is inconsistent or, contracted, outside the field's region),
+    (H, W) float32 accumulation, and with ``rgb`` its (H, W, 3) colour (rendered at full size).
 
-    ``scale`` < 1 renders each camera at that fraction of its size (``scale**2`` of the rays) and
-    resizes the depth bilinearly (:func:`upsample_depth`) and the accumulation to the camera's size.
-    ``progress``, when given, is called as ``progress(done_cameras, total_cameras)``.
+    ``scale`` < 1 renders the depth at that fraction of the camera's size (``scale**2`` of the
+    rays) and resizes it bilinearly (:func:`upsample_depth`), and the accumulation, to the camera's size.
     """
     import cv2
 
+    small = cam if scale == 1.0 else cam.scaled(scale)
+    rendered = render_camera(run, small, chunk=chunk, depth_only=not (rgb and small is cam))
+    z = consistent_depth(rendered, small, min_accumulation=min_accumulation)
+    if run.cfg.contract:  # with far = 1000 the sky is density at the contracted shell: no surface
+        z[outside_region(z, small, run.frame)] = np.nan
+    acc = rendered["accumulation"].astype(np.float32)
+    if small is not cam:
+        z = upsample_depth(z, (cam.height, cam.width))
+        acc = cv2.resize(acc, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+    colour = None
+    if rgb:
+        colour = rendered["rgb"] if small is cam else render_camera(run, cam, chunk=chunk)["rgb"]
+    return z, acc, colour
+
+
+def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 4096,
+                      min_accumulation: float = 0.5, scale: float = 1.0,
+                      progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """:func:`camera_depth` of each camera: lists of (H, W) float32 z-depth and accumulation.
+    ``progress``, when given, is called as ``progress(done_cameras, total_cameras)``."""
     if not 0.0 < scale <= 1.0:
         raise InputError(f"depth render scale must be in (0, 1], got {scale}")
     run = load_run(run_dir, device=device)
     depths, accs = [], []
     for i, cam in enumerate(cameras):
-        small = cam if scale == 1.0 else cam.scaled(scale)
-        rendered = render_camera(run, small, chunk=chunk, depth_only=True)
-        z = consistent_depth(rendered, small, min_accumulation=min_accumulation)
-        if run.cfg.contract:  # with far = 1000 the sky is density at the contracted shell: no surface
-            z[outside_region(z, small, run.frame)] = np.nan
-        acc = rendered["accumulation"].astype(np.float32)
-        if small is not cam:
-            z = upsample_depth(z, (cam.height, cam.width))
-            acc = cv2.resize(acc, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+        z, acc, _ = camera_depth(run, cam, chunk=chunk, min_accumulation=min_accumulation, scale=scale)
         depths.append(z)
         accs.append(acc)
         if progress is not None:
@@ -162,29 +172,48 @@ def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cp
 
 
 def render(run_dir: str | Path, cameras_json: str | Path, out_dir: str | Path, *, depth: bool = False,
-           device: str = "cpu", progress=None) -> list[Path]:
+           rgb: bool = True, depth_scale: float = 1.0, min_accumulation: float = 0.5, device: str = "cpu",
+           frames: list[str] | None = None, progress=None) -> list[Path]:
     """Render the frames of ``cameras_json`` (a transforms.json; images need not exist) into ``out_dir``.
 
-    Writes ``<stem>.png`` (RGB) and with ``depth`` ``<stem>.npy`` (float32 z-depth, scene units,
-    NaN where accumulation < 0.5 or the depth is inconsistent, as :func:`render_depth_maps`).
-    Returns the written paths.
+    Writes ``<stem>.png`` (RGB, unless ``rgb`` is False) and with ``depth`` ``<stem>.npy``
+    (:func:`camera_depth`: float32 z-depth in scene units, NaN where there is no surface) and
+    ``field_depth.json`` (the run, scale and threshold): ``extract --depth OUT_DIR`` then measures
+    that depth as a field's, as ``extract --run`` does, without rendering again. ``frames``: only
+    the frames of these names. Returns the written paths; the folder appears whole or not at all.
     """
+    import json
+
     from damagemap.atomic import staged_dir
+    from damagemap.field import FIELD_DEPTH_MANIFEST
     from damagemap.scene import load_scene, write_image
 
+    if not (rgb or depth):
+        raise InputError("nothing to render: give rgb and/or depth")
+    if not 0.0 < depth_scale <= 1.0:
+        raise InputError(f"depth render scale must be in (0, 1], got {depth_scale}")
     run = load_run(run_dir, device=device)
     scene = load_scene(cameras_json, require_images=False)
+    todo = scene.frames if frames is None else [f for f in scene.frames if f.name in set(frames)]
     out_dir = Path(out_dir)
     written = []
     with staged_dir(out_dir) as stage:
-        for i, frame in enumerate(scene.frames):
-            rendered = render_camera(run, frame.camera)
-            write_image(stage / f"{frame.name}.png", np.round(rendered["rgb"] * 255.0).astype(np.uint8))
-            written.append(out_dir / f"{frame.name}.png")
+        for i, frame in enumerate(todo):
             if depth:
-                z = consistent_depth(rendered, frame.camera, min_accumulation=0.5)
+                z, _acc, colour = camera_depth(run, frame.camera, min_accumulation=min_accumulation,
+                                               scale=depth_scale, rgb=rgb)
                 np.save(stage / f"{frame.name}.npy", z)
                 written.append(out_dir / f"{frame.name}.npy")
+            else:
+                colour = render_camera(run, frame.camera)["rgb"]
+            if rgb:
+                write_image(stage / f"{frame.name}.png", np.round(colour * 255.0).astype(np.uint8))
+                written.append(out_dir / f"{frame.name}.png")
             if progress is not None:
-                progress(i + 1, len(scene.frames))
+                progress(i + 1, len(todo))
+        if depth:
+            (stage / FIELD_DEPTH_MANIFEST).write_text(json.dumps(
+                {"run": str(Path(run_dir).resolve()), "depth_scale": depth_scale,
+                 "min_accumulation": min_accumulation, "frames": [f.name for f in todo]}, indent=1))
+            written.append(out_dir / FIELD_DEPTH_MANIFEST)
     return written
