@@ -97,14 +97,14 @@ def _prepare_depth(scene, masks: Path, depth: Path | None, tmp: Path, *, run_dir
     from damagemap.fusion.stream import stream_views
 
     if run_dir is not None:
-        from damagemap.field import render_depth_maps
+        from damagemap.field.inference import camera_depth, load_run
 
         report = _count_progress(progress, "render depth")
         with _timed(timings, "render depth", log):
+            run = load_run(Path(run_dir), device=device)  # once, not once per view
             for i, frame in enumerate(scene.frames):  # one view at a time: never all maps in memory
-                (z,), _acc = render_depth_maps(Path(run_dir), [frame.camera], device=device,
-                                               min_accumulation=params.min_accumulation,
-                                               scale=params.field_depth_scale)
+                z, _acc, _ = camera_depth(run, frame.camera, min_accumulation=params.min_accumulation,
+                                          scale=params.field_depth_scale)
                 np.save(tmp / f"{frame.name}.npy", np.asarray(z, np.float32))
                 if report is not None:
                     report(i + 1, len(scene.frames))

@@ -138,6 +138,8 @@ def camera_depth(run, cam: Camera, *, chunk: int = 4096, min_accumulation: float
     """
     import cv2
 
+    if not 0.0 < scale <= 1.0:
+        raise InputError(f"depth render scale must be in (0, 1], got {scale}")
     small = cam if scale == 1.0 else cam.scaled(scale)
     rendered = render_camera(run, small, chunk=chunk, depth_only=not (rgb and small is cam))
     z = consistent_depth(rendered, small, min_accumulation=min_accumulation)
@@ -158,8 +160,6 @@ def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cp
                       progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """:func:`camera_depth` of each camera: lists of (H, W) float32 z-depth and accumulation.
     ``progress``, when given, is called as ``progress(done_cameras, total_cameras)``."""
-    if not 0.0 < scale <= 1.0:
-        raise InputError(f"depth render scale must be in (0, 1], got {scale}")
     run = load_run(run_dir, device=device)
     depths, accs = [], []
     for i, cam in enumerate(cameras):
@@ -190,8 +190,6 @@ def render(run_dir: str | Path, cameras_json: str | Path, out_dir: str | Path, *
 
     if not (rgb or depth):
         raise InputError("nothing to render: give rgb and/or depth")
-    if not 0.0 < depth_scale <= 1.0:
-        raise InputError(f"depth render scale must be in (0, 1], got {depth_scale}")
     run = load_run(run_dir, device=device)
     scene = load_scene(cameras_json, require_images=False)
     todo = scene.frames if frames is None else [f for f in scene.frames if f.name in set(frames)]
