@@ -215,6 +215,18 @@ def test_cli_exit_status_2_on_bad_input(tmp_path):
     assert err.value.code == 2
 
 
+def test_render_refuses_nothing_to_render_and_a_bad_scale(trained, tmp_path, capsys):
+    from damagemap.cli import main
+
+    root, run, _, _ = trained
+    cams = str(root / "test" / "transforms.json")
+    for extra, says in ((["--no-rgb"], "nothing to render"), (["--depth", "--depth-scale", "1.5"], "scale")):
+        with pytest.raises(SystemExit) as err:
+            main(["render", str(run), "--cameras", cams, "--out", str(tmp_path / "o"), *extra])
+        assert err.value.code == 2 and says in capsys.readouterr().err
+        assert not (tmp_path / "o").exists()  # nothing half-written
+
+
 def test_auto_preset_sizes_from_the_scene(tmp_path):
     from damagemap.field.trainer import _load_images, resolve_config
     from damagemap.scene import load_scene

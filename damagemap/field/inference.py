@@ -127,6 +127,11 @@ def upsample_depth(z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return np.where(weight > 0.999, filled / np.maximum(weight, 1e-6), np.nan).astype(np.float32)
 
 
+def _check_scale(scale: float) -> None:
+    if not 0.0 < scale <= 1.0:
+        raise InputError(f"depth render scale must be in (0, 1], got {scale}")
+
+
 def camera_depth(run, cam: Camera, *, chunk: int = 4096, min_accumulation: float = 0.5, scale: float = 1.0,
                  rgb: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """One camera's (H, W) float32 z-depth (scene units and frame; NaN where accumulation <
@@ -138,8 +143,7 @@ def camera_depth(run, cam: Camera, *, chunk: int = 4096, min_accumulation: float
     """
     import cv2
 
-    if not 0.0 < scale <= 1.0:
-        raise InputError(f"depth render scale must be in (0, 1], got {scale}")
+    _check_scale(scale)
     small = cam if scale == 1.0 else cam.scaled(scale)
     rendered = render_camera(run, small, chunk=chunk, depth_only=not (rgb and small is cam))
     z = consistent_depth(rendered, small, min_accumulation=min_accumulation)
@@ -190,6 +194,7 @@ def render(run_dir: str | Path, cameras_json: str | Path, out_dir: str | Path, *
 
     if not (rgb or depth):
         raise InputError("nothing to render: give rgb and/or depth")
+    _check_scale(depth_scale)  # before any output folder is made
     run = load_run(run_dir, device=device)
     scene = load_scene(cameras_json, require_images=False)
     todo = scene.frames if frames is None else [f for f in scene.frames if f.name in set(frames)]

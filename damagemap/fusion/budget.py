@@ -38,11 +38,11 @@ BYTES_PER_POINT = 400
 #: (4) and the PLY row (51)
 WRITE_BYTES_PER_ROW = 120
 #: measure stage: bytes a neighbourhood point costs (its fields, KD-tree, the stage's copies), and a
-#: cell of the largest crack's surface grid (its bounding box: the cells' coordinates and queries, the
-#: 2-D images of trace2d): the 0.5 mm/px wall's measure stage peaked at 403 MB above the fixed cost
-#: with 1.0 M points and a 2.87 M-cell grid (docs/benchmarks/scaling.md); these give 437 MB
+#: cell of the largest crack's surface grid (its bounding box: the 2-D images of trace2d and of the
+#: width spread, the gap closing): the 0.5 mm/px wall's measure stage peaked 296 MB above the fixed
+#: cost with 1.0 M points and a 2.87 M-cell grid (session 5, docs/benchmarks/scaling.md); these give 322 MB
 MEASURE_BYTES_PER_POINT = 150
-MEASURE_BYTES_PER_CELL = 100
+MEASURE_BYTES_PER_CELL = 60
 VIEW_SHARE, BAND_SHARE, BIN_SHARE, WRITE_SHARE = 0.15, 0.10, 0.60, 0.25
 #: a run is done in memory when its cloud and all its views fit in this share of the cap
 IN_MEMORY_SHARE = 0.6
@@ -114,10 +114,11 @@ def hold_allocator(threshold_bytes: int = 128 * 1024) -> bool:
     """Have glibc return freed arrays to the system at once: fix its mmap and trim thresholds.
 
     glibc raises its mmap threshold after each large free (up to 32 MB), and from then on freed
-    arrays below it stay in the heap and in the RSS. On the 0.5 mm/px wall the measure stage
-    peaked 403 MB above the fixed cost with 128 KiB fixed, 497 with 1 or 4 MiB and 478 with glibc's
-    own rule (docs/benchmarks/scaling.md); set only when the measure stage starts, the binned
-    extract still peaked 498 MB above it (the heap binning had grown stays), set at the start 414.
+    arrays below it stay in the heap and in the RSS. On the 0.5 mm/px wall (session 4, before the
+    measure stage's own working set was cut) the measure stage peaked 403 MB above the fixed cost
+    with 128 KiB fixed, 497 with 1 or 4 MiB and 478 with glibc's own rule
+    (docs/benchmarks/scaling.md); set only when the measure stage starts, the binned extract still
+    peaked 498 MB above it (the heap binning had grown stays), set at the start 414.
     The price is a page fault for every fresh array (25 % more CPU in a binned run of the toy
     pier). Process-wide and irreversible, so ``extract`` sets it only under a memory cap. Returns
     False (and does nothing) without glibc."""
