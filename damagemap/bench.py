@@ -300,8 +300,11 @@ def plot(summary: list[dict], path: Path) -> None:
             idx = np.flatnonzero(front)
             idx = idx[np.argsort(t[idx])]
             ax.plot(t[idx], err[idx], style, lw=1)
-        ax.set_xscale("log")
-        ax.set_yscale("symlog", linthresh=0.1 if "IoU" in title else 1.0)
+        if np.isfinite(err).any():  # a table of failed or crack-less runs has nothing to put on a log scale
+            ax.set_xscale("log")
+            ax.set_yscale("symlog", linthresh=0.1 if "IoU" in title else 1.0)
+        else:
+            ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center")
         ax.set_xlabel("CPU s per scene (extract + segmentation + field training and render)", fontsize=8)
         ax.set_title(title)
         ax.grid(alpha=0.3)

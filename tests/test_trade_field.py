@@ -100,3 +100,15 @@ def test_train_child_runs_exact_steps_and_the_render_cache_is_the_render(micro_s
     with pytest.raises(InputError, match="no depth map of the 2 view"):
         child_extract(str(micro_scene), str(micro_scene / "masks"), str(tmp_path / "x"), json.dumps(setting),
                       str(tmp_path / "run"), str(tmp_path / "d"))
+
+
+def test_plot_of_runs_without_any_finite_error_is_written(tmp_path):
+    """A table whose rows found no crack (NaN length and width errors: e.g. a field that never
+    converged) still gets its Pareto plot; the empty panels say so instead of crashing the log scale."""
+    from damagemap.bench import plot
+
+    row = {"cpu_s": 700.0, "iou": 0.0, "len_err_pct": float("nan"), "width_err_mm": float("nan"), "false": 10,
+           "scenes": 3, "label": "x", "psnr": 14.8,
+           "setting": {"depth": "field", "masks": "truth", "field_iters": 2000, "field_preset": "fast"}}
+    plot([row, {**row, "setting": {**row["setting"], "masks": "strnet"}}], tmp_path / "t.png")
+    assert (tmp_path / "t.png").stat().st_size > 1000
