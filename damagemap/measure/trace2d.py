@@ -268,7 +268,7 @@ def trace_cracks(prob: np.ndarray, *, seed_threshold: float = 0.5, low_threshold
     if float(prob.max(initial=0.0)) < seed_threshold:
         return []
     band = apply_hysteresis_threshold(prob, low_threshold, seed_threshold)
-    labels, n = ndimage.label(band, structure=np.ones((3, 3), bool))
+    labels, _ = ndimage.label(band, structure=np.ones((3, 3), bool))
     del band
     opts = dict(spur_length_factor=spur_length_factor, smooth_sigma=smooth_sigma, blur_sigma=blur_sigma)
     traces = []
@@ -307,7 +307,7 @@ def _trace_component(prob, labels, k, box, *, spur_length_factor, smooth_sigma, 
     if not edges:
         return None
     order, flips = main_path(edges)
-    main = [edges[k][3][::-1] if f else edges[k][3] for k, f in zip(order, flips)]
+    main = [edges[e][3][::-1] if f else edges[e][3] for e, f in zip(order, flips)]  # e: an edge, k: the label
     main_coords = np.concatenate([main[0]] + [m[1:] for m in main[1:]], axis=0)
     deg = node_degrees(edges)
     raw = [(main_coords, deg.get(edges[order[0]][1 if flips[0] else 0], 1) == 1,
