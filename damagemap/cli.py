@@ -259,6 +259,9 @@ def segment_train_cmd(
     lr: float = typer.Option(2e-3), threads: int = typer.Option(2), seed: int = typer.Option(0),
     synth_fraction: float = typer.Option(0.5, "--synth-fraction", help="Share of synthesised samples."),
     pair_scale: str = typer.Option("0.6,1.4", "--pair-scale", help="Rescale range LO,HI of the real labelled windows (1,1: the labels' own pixel grid)."),
+    wide_fraction: float = typer.Option(0.0, "--wide-fraction", help="Share of real and synthesised windows zoomed by --wide-scale, so wide (close-up) cracks are learnt too."),
+    wide_scale: str = typer.Option("1.5,5", "--wide-scale", help="Log-uniform zoom range LO,HI of the --wide-fraction windows."),
+    wide_toy: bool = typer.Option(False, "--wide-toy", help="Zoom the --wide-fraction share of the toy-pair windows too."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
     fullres: int = typer.Option(0, "--fullres", help="Add STRNet's full-resolution residual refiner with this many channels (0: none)."),
@@ -267,13 +270,16 @@ def segment_train_cmd(
     calibrate: bool = typer.Option(True, "--calibrate/--no-calibrate",
                                    help="Afterwards fit the decision threshold on the training images (stored in OUT)."),
     calibrate_only: bool = typer.Option(False, "--calibrate-only", help="Only calibrate the existing OUT."),
+    calibrate_width: bool = typer.Option(False, "--calibrate-width", help="Cut where the toy pairs' (--toy-pairs) predicted crack area equals the true area (unbiased widths for extract), not at the best F1."),
     calibrate_upscale: list[float] = typer.Option([], "--calibrate-upscale", help="Also fit the threshold of `segment --upscale S` for this S (repeatable)."),
 ) -> None:
     """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
     from damagemap.segment.train import TrainConfig, calibrate_threshold, calibrate_upscale_threshold, train_strnet
 
+    if calibrate_width and not toy_pairs:
+        raise typer.BadParameter("needs --toy-pairs: their exact masks define the true crack width", param_hint="--calibrate-width")
     if calibrate_only:
-        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
+        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, for_width=calibrate_width, log=typer.echo)
         for s in calibrate_upscale:
             calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
         return
@@ -283,12 +289,13 @@ def segment_train_cmd(
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
                       tversky_alpha=tversky_alpha, fullres=fullres, train_only=train_only,
-                      pair_scale=_float_pair(pair_scale, "--pair-scale"))
+                      pair_scale=_float_pair(pair_scale, "--pair-scale"), wide_fraction=wide_fraction,
+                      wide_scale=_float_pair(wide_scale, "--wide-scale"), wide_toy=wide_toy)
     with task_bar("segment-train", epochs * steps, transient=False) as bar:
         history = train_strnet(data, out, config=cfg, log=bar.print, progress=bar.advance)
     typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
     if calibrate:
-        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, log=typer.echo)
+        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, for_width=calibrate_width, log=typer.echo)
         for s in calibrate_upscale:
             calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
 

@@ -226,6 +226,10 @@ class Sampler:
     toy_edge: float = 0.4       # share of toy windows centred on an edge, not on a crack
     pair_scale: tuple = (0.6, 1.4)  # rescale range of the real labelled windows ((1, 1): the labels'
                                     # own pixel grid, so hand-drawn borders are learnt where they were drawn)
+    wide_fraction: float = 0.0  # share of the real and synthesised windows zoomed by ``wide_scale``
+    wide_scale: tuple = (1.5, 5.0)  # log-uniform zoom of those: CrackForest's ~3 px cracks become 4.5-15 px
+                                    # wide, as in close-up photos (other datasets, close views of a wall)
+    wide_toy: bool = False      # zoom a ``wide_fraction`` of the toy windows too (their thin cracks widen)
 
     def __post_init__(self):
         self.rng = np.random.default_rng(self.seed)
@@ -245,20 +249,36 @@ class Sampler:
             return centred_window(img, lab, (ys[k], xs[k]), rng, size=self.size)
         return centred_window(img, lab, (rng.integers(h), rng.integers(w)), rng, size=self.size)
 
+    def _zoom(self, rng) -> float | None:
+        """A wide-crack zoom (log-uniform in ``wide_scale``) for a ``wide_fraction`` of windows, else None.
+        No random number is drawn when ``wide_fraction`` is 0, so older runs' samples are unchanged."""
+        if self.wide_fraction <= 0 or rng.random() >= self.wide_fraction:
+            return None
+        lo, hi = self.wide_scale
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
         rng = self.rng
         if self.toy and rng.random() < self.toy_fraction:
-            img, lab = self._toy_sample(rng)
+            z = self._zoom(rng) if self.wide_toy else None
+            if z is None:
+                img, lab = self._toy_sample(rng)
+            else:
+                img, lab, _ = self.toy[rng.integers(len(self.toy))]
+                img, lab = random_window(img, lab, rng, size=self.size, scale=(z, z), crack_bias=0.85)
         elif not self.backgrounds or not self.crops or rng.random() >= self.synth_fraction:
             img, lab = self.pairs[rng.integers(len(self.pairs))]
-            img, lab = random_window(img, lab, rng, size=self.size, scale=tuple(self.pair_scale))
+            z = self._zoom(rng)
+            img, lab = random_window(img, lab, rng, size=self.size,
+                                     scale=tuple(self.pair_scale) if z is None else (z, z))
         else:
             bg = self.backgrounds[rng.integers(len(self.backgrounds))]
             img, _ = random_window(bg, None, rng, size=self.size, scale=(0.7, 1.5))
             lab = np.zeros((self.size, self.size), bool)
+            z = self._zoom(rng)
             for _ in range(int(rng.choice([0, 1, 1, 2, 2, 3]))):
                 crop, clab = self.crops[rng.integers(len(self.crops))]
-                img, pl = paste_crack(img, crop, clab, rng)
+                img, pl = paste_crack(img, crop, clab, rng, **({} if z is None else {"scale": (0.8 * z, 1.25 * z)}))
                 lab |= pl
         img, lab = geometric(img, lab, rng)
         return photometric(img, rng), lab

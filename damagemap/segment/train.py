@@ -37,6 +37,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     synth_fraction: float = 0.5       # share of synthesised samples
     pair_scale: tuple[float, float] = (0.6, 1.4)  # rescale range of the real labelled windows
+    wide_fraction: float = 0.0        # share of real and synthesised windows zoomed by ``wide_scale`` (wide cracks)
+    wide_scale: tuple[float, float] = (1.5, 5.0)  # log-uniform zoom range of those windows
+    wide_toy: bool = False            # zoom that share of the toy-pair windows too
     bce_weight: float = 0.5           # BCE term added to focal-Tversky
     tversky_alpha: float = 0.7        # focal-Tversky weight of misses (false alarms: 1 - alpha); 0.5 = no
                                       # bias towards wide masks (thin toy cracks then keep their width)
@@ -71,7 +74,8 @@ def _build_sampler(data: Path, cfg: TrainConfig):
         toy = [(i, l, D.edge_points(i, l)) for i, l in render_toy_pairs(seeds)]
     return D.Sampler(pairs, backgrounds, crops, size=cfg.crop, synth_fraction=cfg.synth_fraction,
                      seed=cfg.seed + 1, toy=toy, toy_fraction=cfg.toy_fraction if toy else 0.0,
-                     pair_scale=tuple(cfg.pair_scale)), \
+                     pair_scale=tuple(cfg.pair_scale), wide_fraction=cfg.wide_fraction,
+                     wide_scale=tuple(cfg.wide_scale), wide_toy=cfg.wide_toy), \
         len(pairs) + len(toy), len(backgrounds), len(crops)
 
 
@@ -158,6 +162,10 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
         raise ValueError(f"crop must be a multiple of {STRIDE}, got {cfg.crop}")
     if len(cfg.pair_scale) != 2 or not 0 < cfg.pair_scale[0] <= cfg.pair_scale[1]:
         raise ValueError(f"pair_scale must be (lo, hi) with 0 < lo <= hi, got {cfg.pair_scale}")
+    if len(cfg.wide_scale) != 2 or not 0 < cfg.wide_scale[0] <= cfg.wide_scale[1]:
+        raise ValueError(f"wide_scale must be (lo, hi) with 0 < lo <= hi, got {cfg.wide_scale}")
+    if not 0 <= cfg.wide_fraction <= 1:
+        raise ValueError(f"wide_fraction must be in [0, 1], got {cfg.wide_fraction}")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     out, state_path = Path(out), Path(str(out) + ".state")
@@ -230,7 +238,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
 
 
 def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | None = None,
-                        toy_pairs: str | None = None, thresholds=None,
+                        toy_pairs: str | None = None, thresholds=None, for_width: bool = False,
                         log: Callable[[str], None] | None = print) -> float:
     """Fit the decision threshold on *training* images and store it in the weights file.
 
@@ -239,6 +247,11 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     with equal weight, the same sum over the toy training pairs of the seeds ``toy_pairs``, see
     :func:`render_toy_pairs`) is found and ``meta["logit_bias"] = logit(t)`` is written; inference
     subtracts it from the logits, so the shipped probabilities are 0.5 at t. Returns t.
+
+    ``for_width`` (needs ``toy_pairs``): t is instead the cut at which the toy pairs' predicted
+    crack area equals their true area. Their masks are exact (hand labels are wider than the
+    cracks), so masks cut there measure widths without bias, which is what ``extract`` reports;
+    the F1 figures are logged at that cut too.
     """
     import numpy as np
     import torch
@@ -263,18 +276,31 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
             prob, near = predict_strnet(fast, as_rgb(img)), _near(true, 2.0)
             for t in thresholds:
                 totals[name][t] = add(totals[name][t], counts(prob >= t, true, near_true=near))
-    score = {t: sum(scores(tot[t]).f1 + scores(tot[t]).f1_tol for tot in totals.values()) for t in thresholds}
-    best = float(max(score, key=score.get))
+    if for_width:
+        if "toy" not in totals:
+            raise ValueError("for_width needs toy_pairs (their exact masks define the true width)")
+        ratio = {t: area_ratio(totals["toy"][t]) for t in thresholds}
+        best = float(min(ratio, key=lambda t: abs(ratio[t] - 1.0)))
+    else:
+        score = {t: sum(scores(tot[t]).f1 + scores(tot[t]).f1_tol for tot in totals.values()) for t in thresholds}
+        best = float(max(score, key=score.get))
     meta = weights_meta(weights)
     meta.update(logit_bias=float(np.log(best / (1 - best))), calibrated_threshold=best,
+                calibrated_for="toy crack area = true area" if for_width else "strict F1 + 2-px F1",
                 calibrated_on=f"{data} {stems or 'all'}" + (f" + toy pairs {toy_pairs}" if toy_pairs else ""))
     save_weights(model, weights, meta=meta)
     if log:
         for name, tot in totals.items():
             sc = scores(tot[best])
-            log(f"threshold {best:.2f}: {name} F1 {sc.f1:.3f}, F1@2px {sc.f1_tol:.3f} (training images)")
+            log(f"threshold {best:.2f}: {name} F1 {sc.f1:.3f}, F1@2px {sc.f1_tol:.3f}, predicted / true area "
+                f"{area_ratio(tot[best]):.3f} (training images)")
         log(f"-> {weights}")
     return best
+
+
+def area_ratio(c: dict[str, int]) -> float:
+    """Predicted over true crack pixels of :func:`damagemap.segment.metrics.counts` totals."""
+    return (c["tp"] + c["fp"]) / max(c["tp"] + c["fn"], 1)
 
 
 def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscale: float, stems: str | None = None,
@@ -297,7 +323,7 @@ def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscal
 
     model = load_model(weights)
     fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
-    thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.1, 0.901, 0.02)]
+    thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.02, 0.901, 0.02)]
     totals = {t: {} for t in thresholds}
     for image, mask in D.list_pairs(data, stems=D.parse_stems(stems)):
         true = read_probability_png(mask) > 0.5
