@@ -245,7 +245,7 @@ def test_packaged_weight_names_resolve_and_a_real_file_wins(tmp_path, monkeypatc
 
 def test_crackforest_weights_beat_the_default_on_crackforest_test_images(shared_dir):
     """Four test-split images (081-118: never trained on, no threshold chosen on them): the
-    CrackForest-only file scores strict F1 0.674 here, the default 0.603 (full split: 0.734 / 0.707)."""
+    CrackForest-only file scores strict F1 0.674 here, the default 0.607 (full split: 0.734 / 0.706)."""
     from damagemap.scene import read_probability_png
 
     cf = shared_dir / "data" / "crackforest"

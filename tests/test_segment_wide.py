@@ -86,6 +86,26 @@ def test_cli_wide_scale_must_be_two_numbers(tmp_path):
     assert "--wide-scale" in r.output and not (tmp_path / "w.pt").exists()
 
 
+def test_shipped_weights_segment_wide_close_up_cracks(tmp_path):
+    """An unseen toy pier (seed 100) photographed close: 960x720, 6-18 mm cracks on a 1 mm texture,
+    so the true masks are ~8 px wide (CrackForest's are ~3). The weights before the seventh session
+    traced only the cracks' dark borders here: F1@2px 0.738, recall 0.50, widths about half."""
+    from damagemap.scene import read_probability_png
+    from damagemap.segment import segment_images
+    from damagemap.segment.metrics import evaluate
+    from damagemap.synth import make_scene
+
+    d = make_scene(tmp_path / "close", kind="pier", seed=100, views=3, size=(960, 720), test_views=0,
+                   gsd_m=0.001, crack_width_mm=(6.0, 18.0))
+    images = sorted((d / "images").glob("*.png"))
+    trues = [read_probability_png(d / "masks" / p.name) >= 0.5 for p in images]
+    probs = segment_images(images)
+    s = evaluate(probs, trues, sweep=(0.5,))["overall"]
+    assert s.f1_tol > 0.95 and s.recall > 0.9 and s.precision > 0.9, s
+    area = sum(int((p >= 0.5).sum()) for p in probs) / sum(int(t.sum()) for t in trues)
+    assert 0.85 < area < 1.15, area          # widths neither halved nor swollen
+
+
 def _pairs_folder(root, n=3, size=48):
     """A tiny labelled folder (images/, masks/) of dark 3-px lines, and the same pairs as arrays."""
     from PIL import Image
