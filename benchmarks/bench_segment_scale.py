@@ -1,7 +1,7 @@
 """Wide cracks: segmentation accuracy when the cracks are several times wider in pixels than in training.
 
     .venv/bin/python benchmarks/bench_segment_scale.py [--weights A.pt,B.pt] [--zooms 1,2,3,4]
-        [--classical] [--toy-cache DIR] [--sets crackforest,toywide] [--threads 2]
+        [--classical] [--toy-cache DIR] [--sets crackforest,toywide] [--threads 2] [--upscale S]
 
 Public crack datasets differ from CrackForest mostly in scale: CrackForest's cracks are ~3 px wide
 at 480x320, close-up photos (and other datasets) show cracks 5-30 px wide. Two stand-ins, both
@@ -14,7 +14,8 @@ never trained on:
   cracks on a 1 mm texture: true masks 10-15 px wide, exact labels.
 
 Every row is at each file's own 0.5 cut (no threshold is chosen on these images). The width
-column is area / skeleton length over the whole set (true / predicted), px.
+column is area / skeleton length over the whole set (true / predicted), px. ``--upscale S`` runs
+STRNet as ``segment --upscale S`` (0.5 halves the image first: wider cracks than the net saw).
 """
 
 from __future__ import annotations
@@ -94,9 +95,11 @@ def main() -> None:
     ap.add_argument("--classical", action="store_true", help="also the black-top-hat baseline")
     ap.add_argument("--toy-cache", default=None, help="keep the rendered close-up toy views here")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--upscale", type=float, default=1.0, help="STRNet rows as `segment --upscale S`")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    methods = [(Path(w).stem, dict(weights=w)) for w in a.weights.split(",")]
+    tag = f" --upscale {a.upscale:g}" if a.upscale != 1 else ""
+    methods = [(Path(w).stem + tag, dict(weights=w, upscale=a.upscale)) for w in a.weights.split(",")]
     if a.classical:
         methods.append(("classical", dict(method="classical")))
     print("| set | zoom | method | P | R | F1 | P@2px | R@2px | F1@2px | width true / pred px | s |\n"
