@@ -226,7 +226,7 @@ def segment_cmd(
     workers: int = typer.Option(1, help="Images segmented at once, one torch thread each (e.g. one per core)."),
     bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
-    upscale: float = typer.Option(1.0, "--upscale", help="Predict at this many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest; ~3x the CPU time)."),
+    upscale: float = typer.Option(1.0, "--upscale", help="Predict at this many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest, ~3x the CPU time; 0.5: cracks wider than ~15 px)."),
 ) -> None:
     """Crack probability per pixel (STRNet) for every image: OUT/<image stem>.png."""
     import time
