@@ -147,7 +147,6 @@ def test_width_calibration_cuts_where_the_toy_area_is_true(tmp_path, monkeypatch
         T.calibrate_threshold(out, tmp_path / "d", thresholds=ths, for_width=True, log=None)
 
 
-
 def test_cli_calibrate_width_needs_toy_pairs(tmp_path):
     from typer.testing import CliRunner
 

@@ -262,6 +262,8 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     from damagemap.segment.metrics import _near, add, counts, scores
     from damagemap.segment.weights import load_model, save_weights, weights_meta
 
+    if for_width and not toy_pairs:
+        raise ValueError("for_width needs toy_pairs (their exact masks define the true width)")
     model = load_model(weights)
     fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
     fast.logit_bias = 0.0
@@ -277,8 +279,6 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
             for t in thresholds:
                 totals[name][t] = add(totals[name][t], counts(prob >= t, true, near_true=near))
     if for_width:
-        if "toy" not in totals:
-            raise ValueError("for_width needs toy_pairs (their exact masks define the true width)")
         ratio = {t: area_ratio(totals["toy"][t]) for t in thresholds}
         best = float(min(ratio, key=lambda t: abs(ratio[t] - 1.0)))
     else:
