@@ -83,7 +83,7 @@ def toy_set(seeds: list[int], tmp: Path, *, size=(480, 360), kinds=("pier", "wal
 
 
 def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classical: bool = True,
-          workers: int = 1) -> None:
+          workers: int = 1, upscale="auto") -> None:
     import torch
 
     from damagemap.segment import segment_images
@@ -92,11 +92,11 @@ def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classic
     rng = np.random.default_rng(0)
     hd = rng.integers(0, 255, (720, 1280, 3), dtype=np.uint8)
     big = rng.integers(0, 255, (2000, 2992, 3), dtype=np.uint8)
-    segment_images([hd], weights=weights, tile=1280)  # warm-up, model load
+    segment_images([hd], weights=weights, upscale=upscale, tile=1280)  # warm-up, model load
     n = 5
     with PeakRSS() as mem:
         t0, c0 = time.perf_counter(), time.process_time()
-        segment_images([hd] * n, weights=weights, tile=1280)
+        segment_images([hd] * n, weights=weights, upscale=upscale, tile=1280)
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     # CPU seconds per image bound what an unshared machine could do: threads / (cpu / n) images/s
     print(f"| {label}1280x720 untiled | {threads} | {n / dt:.2f} images/s ({dt / n:.3f} s/image; {cpu / n:.3f} CPU-s/image, "
@@ -105,14 +105,14 @@ def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classic
     if threads == 1 and workers > 1:  # the same images, one per core
         with PeakRSS() as mem:
             t0, c0 = time.perf_counter(), time.process_time()
-            segment_images([hd] * (2 * n), weights=weights, tile=1280, workers=workers)
+            segment_images([hd] * (2 * n), weights=weights, upscale=upscale, tile=1280, workers=workers)
             dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         print(f"| {label}1280x720 untiled, {workers} workers | 1 each | {2 * n / dt:.2f} images/s ({dt / (2 * n):.3f} s/image; "
               f"{cpu / (2 * n):.3f} CPU-s/image) | {mem.peak:.0f} MiB | {os.getloadavg()[0]:.1f} |", flush=True)
     if tiled:
         with PeakRSS() as mem:
             t0, c0 = time.perf_counter(), time.process_time()
-            segment_images([big], weights=weights, tile=512, overlap=64, batch=4)
+            segment_images([big], weights=weights, upscale=upscale, tile=512, overlap=64, batch=4)
             dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         print(f"| {label}2992x2000 tiled 512/64 | {threads} | {1 / dt:.3f} images/s ({dt:.2f} s/image; {cpu:.2f} CPU-s) | "
               f"{mem.peak:.0f} MiB | {os.getloadavg()[0]:.1f} |", flush=True)
@@ -173,7 +173,8 @@ def rows(imgs, trues, a, *, tta: bool) -> None:
     if "strnet" in a.methods:
         accuracy("STRNet", imgs, trues, weights=a.weights)
     for m in (m for m in a.methods.split(",") if m.startswith("up")):  # e.g. up1.5: --upscale 1.5
-        accuracy(f"STRNet, input x{float(m[2:]):g}", imgs, trues, weights=a.weights, upscale=float(m[2:]))
+        u = m[2:] if m[2:] == "auto" else float(m[2:])
+        accuracy(f"STRNet, input {u if u == 'auto' else f'x{u:g}'}", imgs, trues, weights=a.weights, upscale=u)
     if tta:
         sub, subt = imgs[::a.tta_every], trues[::a.tta_every]
         if a.tta_every > 1:
@@ -191,7 +192,7 @@ def main() -> None:
     ap.add_argument("--stems", default="081-118")
     ap.add_argument("--toy-seeds", default="100-101")
     ap.add_argument("--toy-cache", default=None, help="keep the rendered toy scenes here (reused when present)")
-    ap.add_argument("--methods", default="strnet,tta,classical", help="rows to run: strnet, tta, classical, upS (input upscaled S x, e.g. up1.5)")
+    ap.add_argument("--methods", default="strnet,tta,classical", help="rows to run: strnet (default: --upscale auto), tta, classical, upS (input upscaled S x, e.g. up1.5, up1; upauto)")
     ap.add_argument("--tta-toy", action="store_true", help="also run TTA on the toy scenes (8x the time)")
     ap.add_argument("--tta-every", type=int, default=1,
                     help="TTA rows on every N-th image only (with a plain STRNet row on the same subset)")
@@ -204,6 +205,7 @@ def main() -> None:
     ap.add_argument("--ablation", action="store_true", help="only the CPU cost of each speed departure")
     ap.add_argument("--workers", type=int, default=1, help="also time N images at once, one thread each")
     ap.add_argument("--no-tiled", action="store_true", help="skip the tiled 2992x2000 speed rows")
+    ap.add_argument("--speed-upscale", default="auto", help="comma-separated --upscale values for the speed rows (e.g. 1,auto)")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     a = ap.parse_args()
@@ -240,11 +242,13 @@ def main() -> None:
         print("\n| input | threads | speed | peak RSS | load |\n|---|---|---|---|---|")
         threads = [int(t) for t in a.speed_threads.split(",")] if a.speed_threads else [a.threads]
         weights = a.speed_weights.split(",") if a.speed_weights else [a.weights]
+        ups = [u if u == "auto" else float(u) for u in a.speed_upscale.split(",")]
         for i, w in enumerate(weights):
             for k, t in enumerate(threads):
-                label = f"{Path(w).name}: " if len(weights) > 1 else ""
-                speed(w, t, label=label, classical=i == len(weights) - 1 and k == len(threads) - 1,
-                      workers=a.workers, tiled=not a.no_tiled)
+                for j, u in enumerate(ups):
+                    label = (f"{Path(w).name}: " if len(weights) > 1 else "") + (f"upscale {u}: " if len(ups) > 1 else "")
+                    last = i == len(weights) - 1 and k == len(threads) - 1 and j == len(ups) - 1
+                    speed(w, t, label=label, classical=last, workers=a.workers, tiled=not a.no_tiled, upscale=u)
 
 
 if __name__ == "__main__":

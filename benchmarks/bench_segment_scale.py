@@ -1,7 +1,7 @@
 """Wide cracks: segmentation accuracy when the cracks are several times wider in pixels than in training.
 
     .venv/bin/python benchmarks/bench_segment_scale.py [--weights A.pt,B.pt] [--zooms 1,2,3,4]
-        [--classical] [--toy-cache DIR] [--sets crackforest,toywide] [--threads 2] [--upscale S]
+        [--classical] [--toy-cache DIR] [--sets crackforest,toywide] [--threads 2] [--upscale 1,auto]
 
 Public crack datasets differ from CrackForest mostly in scale: CrackForest's cracks are ~3 px wide
 at 480x320, close-up photos (and other datasets) show cracks 5-30 px wide. Two stand-ins, both
@@ -15,7 +15,9 @@ never trained on:
 
 Every row is at each file's own 0.5 cut (no threshold is chosen on these images). The width
 column is area / skeleton length over the whole set (true / predicted), px. ``--upscale S`` runs
-STRNet as ``segment --upscale S`` (0.5 halves the image first: wider cracks than the net saw).
+STRNet as ``segment --upscale S`` (0.5 halves the image first: wider cracks than the net saw;
+``auto``: the default, chosen per image, damagemap/segment/scale.py); the scale column counts the
+images predicted at each input scale.
 """
 
 from __future__ import annotations
@@ -74,13 +76,14 @@ def width(masks) -> float:
     return area / max(length, 1)
 
 
-def row(set_name: str, zoom: float, name: str, probs, labs, dt: float) -> None:
+def row(set_name: str, zoom: float, name: str, probs, labs, dt: float, chosen=()) -> None:
     from damagemap.segment.metrics import evaluate
 
     s = evaluate(probs, labs, threshold=0.5)["overall"]
+    scales = " ".join(f"x{u:g}:{list(chosen).count(u)}" for u in sorted(set(chosen), reverse=True))
     print(f"| {set_name} | x{zoom:g} | {name} | {s.precision:.3f} | {s.recall:.3f} | {s.f1:.3f} | "
           f"{s.precision_tol:.3f} | {s.recall_tol:.3f} | {s.f1_tol:.3f} | {width(labs):.1f} / "
-          f"{width([p >= 0.5 for p in probs]):.1f} | {dt:.0f} |", flush=True)
+          f"{width([p >= 0.5 for p in probs]):.1f} | {scales} | {dt:.0f} |", flush=True)
 
 
 def main() -> None:
@@ -95,15 +98,16 @@ def main() -> None:
     ap.add_argument("--classical", action="store_true", help="also the black-top-hat baseline")
     ap.add_argument("--toy-cache", default=None, help="keep the rendered close-up toy views here")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--upscale", type=float, default=1.0, help="STRNet rows as `segment --upscale S`")
+    ap.add_argument("--upscale", default="1", help="STRNet rows as `segment --upscale S`, comma-separated (e.g. 1,auto)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    tag = f" --upscale {a.upscale:g}" if a.upscale != 1 else ""
-    methods = [(Path(w).stem + tag, dict(weights=w, upscale=a.upscale)) for w in a.weights.split(",")]
+    ups = [u if u == "auto" else float(u) for u in a.upscale.split(",")]
+    tag = lambda u: "" if u == 1 else f" --upscale {u if u == 'auto' else f'{u:g}'}"  # noqa: E731
+    methods = [(Path(w).stem + tag(u), dict(weights=w, upscale=u)) for w in a.weights.split(",") for u in ups]
     if a.classical:
         methods.append(("classical", dict(method="classical")))
-    print("| set | zoom | method | P | R | F1 | P@2px | R@2px | F1@2px | width true / pred px | s |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| set | zoom | method | P | R | F1 | P@2px | R@2px | F1@2px | width true / pred px | input scale: images | s |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|")
     sets = []
     if "crackforest" in a.sets:
         pairs = load_split("081-118")
@@ -117,8 +121,9 @@ def main() -> None:
         imgs, labs = load()
         for name, kw in methods:
             t0 = time.perf_counter()
-            probs = segment_images(imgs, tile=1024, **kw)
-            row(set_name, zoom, name, probs, labs, time.perf_counter() - t0)
+            chosen = []
+            probs = segment_images(imgs, tile=1024, chosen=chosen, **kw)
+            row(set_name, zoom, name, probs, labs, time.perf_counter() - t0, chosen)
 
 
 if __name__ == "__main__":

@@ -226,21 +226,27 @@ def segment_cmd(
     workers: int = typer.Option(1, help="Images segmented at once, one torch thread each (e.g. one per core)."),
     bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
-    upscale: float = typer.Option(1.0, "--upscale", help="Predict at this many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest, ~3x the CPU time; 0.5: cracks wider than ~15 px)."),
+    upscale: str = typer.Option("auto", "--upscale", help="auto: x1, or x0.5/x0.35 when a quarter-size probe finds cracks wider than ~10 px. A number: predict at that many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest, ~3x the CPU time)."),
 ) -> None:
     """Crack probability per pixel (STRNet) for every image: OUT/<image stem>.png."""
     import time
 
     from damagemap.segment.api import list_images, segment_folder
+    from damagemap.segment.scale import parse_upscale
 
-    n, t0 = len(list_images(input)), time.perf_counter()
+    scale = parse_upscale(upscale)
+    n, t0, chosen = len(list_images(input)), time.perf_counter(), []
     with task_bar(f"segment ({method})", n) as bar:
         written = segment_folder(input, out, bits=bits, weights=weights, method=method, tta=tta, batch=batch,
-                                 tile=tile, device=device, workers=workers, upscale=upscale,
+                                 tile=tile, device=device, workers=workers, upscale=scale, chosen=chosen,
                                  progress=bar.advance)
     dt = time.perf_counter() - t0
     typer.echo(f"{len(written)} masks ({method}{', TTA' if tta else ''}) in {dt:.1f} s "
                f"({len(written) / max(dt, 1e-9):.2f} images/s) -> {written[0].parent}")
+    if method == "strnet":
+        counts = {s: chosen.count(s) for s in sorted(set(chosen), reverse=True)}
+        typer.echo("input scale: " + ", ".join(f"x{s:g} for {c} image{'s' * (c != 1)}" for s, c in counts.items())
+                   + (" (auto)" if scale == "auto" else ""))
 
 
 @app.command("segment-train")

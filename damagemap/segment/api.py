@@ -37,24 +37,28 @@ def _model(weights, device: str):
 
 def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: bool = False,
                    method: Method = "strnet", device: str = "cpu", batch: int = 4, tile: int = 512,
-                   overlap: int = 64, threads: int | None = None, workers: int = 1, upscale: float = 1.0,
+                   overlap: int = 64, threads: int | None = None, workers: int = 1,
+                   upscale: float | str = "auto", chosen: list[float] | None = None,
                    progress: Callable[[int], None] | None = None) -> list[np.ndarray]:
     """Crack probability maps for ``images``; ``progress(1)`` is called after each image.
 
-    ``upscale`` (STRNet only): predict at that many times the image size and average back, with the
-    threshold fitted for it (:mod:`damagemap.segment.infer`); 1.5 suits images whose cracks are 1-4
-    px wide, like CrackForest's 480x320 (docs/segment.md), at ~3x the CPU time.
+    ``upscale`` (STRNet only): ``"auto"`` (default) predicts at x1 unless a cheap quarter-size probe
+    finds cracks wider than the network was trained on, then at x0.5 or x0.35
+    (:mod:`damagemap.segment.scale`). A number predicts at that many times the image size and
+    averages back, with the threshold fitted for it (:mod:`damagemap.segment.infer`); 1.5 suits
+    images whose cracks are 1-4 px wide, like CrackForest's 480x320 (docs/segment.md), at ~3x the
+    CPU time. ``chosen``, when given, receives the scale used for each image, in order.
 
     ``workers`` > 1 runs that many images at once, each on one torch thread (throughput on a
     multi-core CPU: one image per core avoids the intra-op threads' synchronisation); the result
     is the same list in the same order.
     """
     from damagemap.segment.infer import as_rgb, predict_strnet
+    from damagemap.segment.scale import parse_upscale, predict_auto
 
     if method not in ("strnet", "classical"):
         raise InputError(f"unknown method {method!r}; expected 'strnet' or 'classical'")
-    if not 0.25 <= float(upscale) <= 4.0:
-        raise InputError(f"upscale must be within 0.25..4, got {upscale}")
+    upscale = parse_upscale(upscale)
     if threads:
         import torch
 
@@ -64,16 +68,20 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
     def one(item):
         i, image = item
         rgb = as_rgb(image, name=str(image) if isinstance(image, (str, Path)) else f"image {i}")
-        if method == "strnet":
-            return predict_strnet(model, rgb, tile=tile, overlap=overlap, batch=batch, tta=tta, device=device,
-                                  upscale=upscale)
-        from damagemap.segment.classical import classical_probability
+        if method == "classical":
+            from damagemap.segment.classical import classical_probability
 
-        return classical_probability(rgb)
+            return classical_probability(rgb), 1.0
+        kw = dict(tile=tile, overlap=overlap, batch=batch, tta=tta, device=device)
+        if upscale == "auto":
+            return predict_auto(model, rgb, **kw)
+        return predict_strnet(model, rgb, upscale=upscale, **kw), upscale
 
     out = []
-    for prob in map_images(one, list(enumerate(images)), workers=workers):
+    for prob, scale in map_images(one, list(enumerate(images)), workers=workers):
         out.append(prob)
+        if chosen is not None:
+            chosen.append(scale)
         if progress:
             progress(1)
     return out
@@ -120,19 +128,27 @@ def list_images(folder: str | Path) -> list[tuple[str, Path]]:
 
 def segment_folder(input: str | Path, out: str | Path | None = None, *, bits: int = 8,
                    progress: Callable[[int], None] | None = None, **options) -> list[Path]:
-    """Write ``out/<stem>.png`` for every image of ``input`` (default ``out``: input/masks)."""
+    """Write ``out/<stem>.png`` for every image of ``input`` (default ``out``: input/masks);
+    ``options`` as :func:`segment_images` (``chosen`` receives the scale used per image)."""
     from damagemap.atomic import staged_dir
     from damagemap.scene import write_probability_png
 
     items = list_images(input)
     out = Path(out) if out is not None else Path(input) / "masks"
     workers = int(options.pop("workers", 1))
+    chosen = options.pop("chosen", None)
     written = []
+
+    def one(item):
+        scale: list[float] = []
+        prob = segment_images([item[1]], progress=None, chosen=scale, **options)[0]
+        return prob, scale[0]
+
     with staged_dir(out) as stage:
-        probs = map_images(lambda item: segment_images([item[1]], progress=None, **options)[0], items,
-                           workers=workers)
-        for (stem, _), prob in zip(items, probs):
+        for (stem, _), (prob, scale) in zip(items, map_images(one, items, workers=workers)):
             write_probability_png(stage / f"{stem}.png", prob, bits=bits)
+            if chosen is not None:
+                chosen.append(scale)
             written.append(out / f"{stem}.png")
             if progress:
                 progress(1)

@@ -75,6 +75,8 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
         raise InputError(f"weights do not fit this STRNet ({first})", path) from None
     model.logit_bias = float(blob.get("meta", {}).get("logit_bias", 0.0))  # see train.calibrate_threshold
     model.upscale_bias = {str(k): float(v) for k, v in blob.get("meta", {}).get("upscale_bias", {}).items()}
+    # trained on zoomed (wide) windows: upscale="auto" may shrink images of wide cracks (segment/scale.py)
+    model.trained_wide = float(blob.get("meta", {}).get("config", {}).get("wide_fraction", 0.0) or 0.0) > 0
     return model.eval().to(device)
 
 

@@ -1,0 +1,94 @@
+"""Automatic input scale (``upscale="auto"``): wide cracks are predicted at a scale the network knows.
+
+The shipped network saw cracks ~1-15 px wide in training. A crack much wider than that (a close
+photo: 20-30 px) is only partly found: enlarged texture turns into false cracks and the net
+traces the two dark borders of the crack instead of the crack (docs/benchmarks/segment.md,
+"Eighth session"). Shrinking the image first brings such cracks back into range.
+
+``predict_auto(model, rgb, **kw)`` -> ``((H, W) float32 probability, chosen scale)``:
+
+1. probe: predict at ``PROBE`` x the image size (cheap: ``PROBE``^2 of the network time), map back
+   to (H, W) and measure the mean crack width ``w`` of ``prob >= 0.5`` in image pixels
+   (:func:`crack_width_px`: crack area / skeleton length);
+2. ``w <= THIN_PX``, or too little crack to tell (skeleton < ``MIN_SKELETON_PX``): predict at x1, the
+   ordinary path (the image's cracks are within the trained range);
+3. otherwise ``s = 0.5`` for ``w <= WIDE_PX`` and ``0.35`` above; that prediction is returned.
+
+The probe's widths are biased (it sees the image at a quarter of its size), so the cuts are in
+the probe's own units. They were chosen on the CrackForest validation stems enlarged x1-x10 and
+the close toy views (``benchmarks/fit_auto_scale.py``), then checked on the test stems
+(``benchmarks/bench_segment_scale.py --upscale 1,auto``). The rule is fitted for the shipped
+default file; it applies to files trained with wide windows (``segment-train --wide-fraction`` >
+0, weights meta ``config``, ``model.trained_wide``). Other files (``crackforest``, which never saw
+a crack wider than ~6 px, and older ones) are always predicted at x1.
+
+One scale is chosen per image: an image holding both hairlines and very wide cracks is predicted
+at the wide cracks' scale, which loses some of the hairlines.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PROBE = 0.25          # probe scale
+THIN_PX = 10.0        # probe width (image px) up to which the image is predicted at x1
+WIDE_PX = 16.0        # probe width up to which x0.5 is used; x0.35 above
+MIN_SKELETON_PX = 20  # less crack skeleton than this (image px) says nothing about the width
+
+
+def crack_width_px(mask: np.ndarray, *, min_skeleton: int = MIN_SKELETON_PX) -> float:
+    """Mean width (px) of the cracks of a (H, W) bool mask: area / skeleton length
+    (:func:`skeleton_length`); 0.0 when the skeleton is shorter than ``min_skeleton`` px (no crack,
+    or specks)."""
+    from skimage.morphology import skeletonize
+
+    mask = np.asarray(mask, bool)
+    if mask.sum() < min_skeleton:
+        return 0.0
+    length = skeleton_length(skeletonize(mask))
+    return float(mask.sum()) / length if length >= min_skeleton else 0.0
+
+
+def skeleton_length(skeleton: np.ndarray) -> float:
+    """Length (px) of a one-pixel-wide (H, W) bool skeleton: Kulpa's 0.948 x (4-neighbour links +
+    sqrt(2) x diagonal links not already bridged by two 4-neighbour links), within ~6 % of the true
+    length at any angle. A pixel count would make diagonal cracks sqrt(2) times shorter, so wider."""
+    s = np.asarray(skeleton, bool)
+    axial = np.count_nonzero(s[:, :-1] & s[:, 1:]) + np.count_nonzero(s[:-1] & s[1:])
+    a, b, c, d = s[:-1, :-1], s[:-1, 1:], s[1:, :-1], s[1:, 1:]  # the 2x2 block's corners
+    diagonal = np.count_nonzero(a & d & ~b & ~c) + np.count_nonzero(b & c & ~a & ~d)
+    return 0.948 * float(axial + np.sqrt(2.0) * diagonal)
+
+
+def choose_scale(probe_width_px: float) -> float:
+    """The input scale for an image whose probe measured cracks ``probe_width_px`` wide."""
+    if probe_width_px <= THIN_PX:
+        return 1.0
+    return 0.5 if probe_width_px <= WIDE_PX else 0.35
+
+
+def parse_upscale(value) -> float | str:
+    """``"auto"`` or a float scale within 0.25..4 from a CLI/API value; InputError otherwise."""
+    from damagemap.errors import InputError
+
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        return "auto"
+    try:
+        s = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"upscale must be 'auto' or a number within 0.25..4, got {value!r}") from None
+    if not 0.25 <= s <= 4.0:
+        raise InputError(f"upscale must be 'auto' or a number within 0.25..4, got {value!r}")
+    return s
+
+
+def predict_auto(model, rgb: np.ndarray, **kw) -> tuple[np.ndarray, float]:
+    """(probability (H, W) float32, chosen scale) for an (H, W, 3) float RGB image; ``kw`` as
+    :func:`damagemap.segment.infer.predict_strnet` (tile, overlap, batch, tta, device)."""
+    from damagemap.segment.infer import predict_strnet
+
+    if not getattr(model, "trained_wide", False):
+        return predict_strnet(model, rgb, **kw), 1.0
+    probe = predict_strnet(model, rgb, upscale=PROBE, **{**kw, "tta": False})
+    s = choose_scale(crack_width_px(probe >= 0.5))
+    return predict_strnet(model, rgb, upscale=s, **kw), s
