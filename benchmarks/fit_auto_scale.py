@@ -12,7 +12,7 @@ F1 per set), and the rules are ranked by the mean over the sets, among those tha
 unenlarged images (x1) at most 0.002. The shipped cuts were chosen on the validation stems
 061-080 (the default file trained on them at x1 only; the enlarged versions beyond x5 it never
 saw) and then checked on the test split with bench_segment_scale.py. ``--cache`` keeps the counts,
-so a second run only re-ranks. About 25 min for 20 stems on 2 threads.
+so a second run only re-ranks. About 9 min for 20 stems on 2 threads.
 """
 
 from __future__ import annotations
@@ -104,11 +104,16 @@ def main() -> None:
     if a.toy_cache:
         sets.append(("toy close-up", lambda: toy_wide(Path(a.toy_cache))))
     done = measure(model, sets, Path(a.cache) if a.cache else None)
+    from damagemap.segment.scale import THIN_PX, WIDE_PX
+
     rows = rank(done)
-    names = sorted(rows[0][3])
+    zoom = lambda n: float(n.rsplit("x", 1)[1]) if n.startswith("crackforest") else np.inf  # noqa: E731
+    names = sorted(rows[0][3], key=zoom)
+    shipped = [r for r in rows if (r[1], r[2]) == (THIN_PX, WIDE_PX)]
     print("| THIN_PX | WIDE_PX | mean F1@2px | " + " | ".join(names) + " |\n|---|---|---|" + "---|" * len(names))
-    for mean, t1, t2, f in rows[:a.top + 1]:
-        print(f"| {t1} | {t2} | {mean:.4f} | " + " | ".join(f"{f[n]:.3f}" for n in names) + " |")
+    for mean, t1, t2, f in rows[:a.top + 1] + [(m, f"{t1:g} (shipped)", t2, f) for m, t1, t2, f in shipped]:
+        print(f"| {t1} | {t2:g} | {mean:.4f} | " + " | ".join(f"{f[n]:.3f}" for n in names) + " |"
+              if t2 != "-" else f"| {t1} | - | {mean:.4f} | " + " | ".join(f"{f[n]:.3f}" for n in names) + " |")
 
 
 if __name__ == "__main__":
