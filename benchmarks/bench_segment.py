@@ -170,10 +170,12 @@ def ablation(rounds: int = 5) -> None:
 
 
 def rows(imgs, trues, a, *, tta: bool) -> None:
+    from damagemap.segment.scale import parse_upscale
+
     if "strnet" in a.methods:
         accuracy("STRNet", imgs, trues, weights=a.weights)
     for m in (m for m in a.methods.split(",") if m.startswith("up")):  # e.g. up1.5: --upscale 1.5
-        u = m[2:] if m[2:] == "auto" else float(m[2:])
+        u = parse_upscale(m[2:])
         accuracy(f"STRNet, input {u if u == 'auto' else f'x{u:g}'}", imgs, trues, weights=a.weights, upscale=u)
     if tta:
         sub, subt = imgs[::a.tta_every], trues[::a.tta_every]
@@ -215,6 +217,7 @@ def main() -> None:
 
     from damagemap.scene import read_probability_png
     from damagemap.segment.data import list_pairs, parse_stems
+    from damagemap.segment.scale import parse_upscale
 
     torch.set_num_threads(a.threads)
     print(f"weights: {a.weights or 'shipped'}; torch threads {a.threads}; load average {os.getloadavg()[0]:.1f}")
@@ -242,7 +245,7 @@ def main() -> None:
         print("\n| input | threads | speed | peak RSS | load |\n|---|---|---|---|---|")
         threads = [int(t) for t in a.speed_threads.split(",")] if a.speed_threads else [a.threads]
         weights = a.speed_weights.split(",") if a.speed_weights else [a.weights]
-        ups = [u if u == "auto" else float(u) for u in a.speed_upscale.split(",")]
+        ups = [parse_upscale(u) for u in a.speed_upscale.split(",")]
         for i, w in enumerate(weights):
             for k, t in enumerate(threads):
                 for j, u in enumerate(ups):

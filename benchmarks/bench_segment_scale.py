@@ -101,7 +101,9 @@ def main() -> None:
     ap.add_argument("--upscale", default="1", help="STRNet rows as `segment --upscale S`, comma-separated (e.g. 1,auto)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    ups = [u if u == "auto" else float(u) for u in a.upscale.split(",")]
+    from damagemap.segment.scale import parse_upscale
+
+    ups = [parse_upscale(u) for u in a.upscale.split(",")]
     tag = lambda u: "" if u == 1 else f" --upscale {u if u == 'auto' else f'{u:g}'}"  # noqa: E731
     methods = [(Path(w).stem + tag(u), dict(weights=w, upscale=u)) for w in a.weights.split(",") for u in ups]
     if a.classical:
