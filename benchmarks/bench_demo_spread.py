@@ -22,19 +22,15 @@ from pathlib import Path
 
 
 def scene_and_masks(cache: Path) -> tuple[Path, Path]:
-    """The demo's scene and its STRNet masks (made once, kept in ``cache``)."""
-    from damagemap.atomic import staged_dir
-    from damagemap.scene import load_scene, write_probability_png
-    from damagemap.segment import segment_images
+    """The demo's scene and its STRNet masks, made as the demo makes them (once, kept in ``cache``)."""
+    from damagemap.demo import _segment_used
     from damagemap.synth import make_scene
 
     scene, masks = cache / "scene", cache / "masks_strnet"
     if not (scene / "gt.json").exists():
         make_scene(scene, kind="pier", seed=0, views=35, size=(480, 360))
     if not masks.is_dir():
-        with staged_dir(masks) as stage:
-            for frame in load_scene(scene).frames:
-                write_probability_png(stage / f"{frame.name}.png", segment_images([frame.image_path])[0])
+        _segment_used(scene, masks, max_views=None, tta=False)
     return scene, masks
 
 

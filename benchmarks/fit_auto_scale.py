@@ -40,8 +40,7 @@ def measure(model, sets, cache: Path | None) -> dict:
 
     done = json.loads(cache.read_text()) if cache and cache.exists() else {}
     for name, load in sets:
-        keys = [k for k in done if k.startswith(name + "|")]
-        if keys and done.get(name + "|complete"):
+        if done.get(name + "|complete"):
             continue
         imgs, labs = load()
         for i, (rgb, lab) in enumerate(zip(imgs, labs)):
