@@ -13,6 +13,10 @@ test stems 081-118:
 * ``redraw``: the skeleton of ``p > t`` redrawn as disks of radius ``k x`` the mask's own
   half-width ``+ a`` (the net's placement, a label-like width).
 
+A last row is an oracle, not a rule: each image cut at the threshold that maximises its own strict
+F1 against its own label (tenth session). It bounds every per-image adaptive threshold (one chosen
+from the image's brightness, contrast or the map's statistics).
+
 The labels' strokes are ~3 px wide and the net's ~4 px (bench_segment_val.py), so a rule that
 narrows strokes without losing placement would gain; the table says whether one does.
 """
@@ -88,6 +92,12 @@ RULES = {
 }
 
 
+def per_image_oracle(probs, trues, grid) -> float:
+    """Pooled strict F1 with each image at the cut of ``grid`` that maximises its own F1."""
+    best = [max((strict_f1([p > g], [t]), g) for g in grid)[1] for p, t in zip(probs, trues)]
+    return strict_f1([p > g for p, g in zip(probs, best)], trues)
+
+
 def main() -> None:
     import torch
 
@@ -113,6 +123,9 @@ def main() -> None:
         f1_val, g = max(val)
         f1_test = strict_f1(rule(data["test"][0], *g), data["test"][1])
         print(f"| {name} | {', '.join(f'{x:g}' for x in g)} | {f1_val:.4f} | {f1_test:.4f} |", flush=True)
+    cuts = [t for (t,) in RULES["threshold"][1]]
+    print(f"| oracle: each image at its own best cut | {cuts[0]:g}..{cuts[-1]:g} | "
+          f"{per_image_oracle(*data['val'], cuts):.4f} | {per_image_oracle(*data['test'], cuts):.4f} |")
 
 
 if __name__ == "__main__":
