@@ -77,7 +77,7 @@ def fused_cloud(scene: Path, ply: Path) -> tuple[float, float, float]:
 
 VARIANTS = [("default (depth <= 9, refine, nearest)", {}),
             ("no refinement, 4-point IDW", {"refine_cracks": False, "transfer_k": 4}),
-            ("face budget 200k", {"face_budget": 200000})]
+            ("face budget 200k", {"face_budget": 200000}), ("face budget 100k", {"face_budget": 100000})]
 
 
 def scene_rows(kind: str, tmp: Path, scene: Path | None, cache: Path | None) -> list[dict]:

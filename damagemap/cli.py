@@ -148,11 +148,11 @@ def mesh_cmd(
     support: float = typer.Option(2.0, help="Drop faces farther than this many cloud spacings from every point."),
 ) -> None:
     """Screened Poisson mesh, cleaned, with crack probability and crack id on its vertices."""
-    from damagemap.export.mesh import make_mesh
+    from damagemap.export.mesh import make_mesh_isolated
 
     with task_bar("mesh", 5) as bar:
-        res = make_mesh(cloud, out, depth=depth, face_budget=face_budget, smooth=smooth, support_factor=support,
-                        progress=bar.step)
+        res = make_mesh_isolated(cloud, out, depth=depth, face_budget=face_budget, smooth=smooth,
+                                 support_factor=support, progress=bar.step)
     echo_mesh(res, out)
 
 

@@ -20,6 +20,7 @@ import typer
 import typer.core
 
 from damagemap.errors import InputError
+from damagemap.isolate import NativeCrash
 
 
 def pipeline_order(order: Sequence[str]) -> type[typer.core.TyperGroup]:
@@ -214,13 +215,17 @@ def echo_segment_eval(r: dict, *, threshold: float, tol: float, per_image: bool)
 
 def run_app(app: typer.Typer, argv: list[str] | None) -> None:
     """Run ``app`` and exit: 0 on success, 2 with one line on stderr for an InputError or a usage
-    error, the verb's own status for ``typer.Exit``, 130 when aborted; other exceptions propagate."""
+    error, 1 with one line for a worker killed inside native code (:class:`NativeCrash`), the verb's
+    own status for ``typer.Exit``, 130 when aborted; other exceptions propagate."""
     try:
         # non-standalone: typer returns the status of typer.Exit and of Ctrl-C (130) instead of exiting
         status = app(args=argv, standalone_mode=False)
     except InputError as err:
         print(f"damagemap: error: {err}", file=sys.stderr)
         sys.exit(2)
+    except NativeCrash as err:  # a native library killed a worker process: one line, no useless traceback
+        print(f"damagemap: error: {err}", file=sys.stderr)
+        sys.exit(1)
     except typer.Exit as err:
         sys.exit(err.exit_code)
     except typer.Abort:

@@ -36,7 +36,7 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     """Run the demo into ``out`` and return the evaluation (also written to ``out/evaluation.json``)."""
     from damagemap.atomic import write_json
     from damagemap.evaluate import evaluate_files, format_table
-    from damagemap.export.mesh import make_mesh
+    from damagemap.export.mesh import make_mesh_isolated
     from damagemap.export.report import write_report
     from damagemap.extract import extract
     from damagemap.quality import extract_params, preset
@@ -102,7 +102,7 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
                      params=params, log=lambda s: log(f"      - {s}"))
     done("extract")
     stage("mesh", f"screened Poisson -> {ext / 'mesh.ply'}")
-    make_mesh(ext / "cloud.ply", ext / "mesh.ply")
+    make_mesh_isolated(ext / "cloud.ply", ext / "mesh.ply")
     done("mesh")
     stage("report", f"-> {ext / 'report.html'}")
     report_path = write_report(ext)

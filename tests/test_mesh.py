@@ -139,6 +139,28 @@ def test_crack_narrower_than_the_cells_keeps_its_area(tmp_path):
     assert refined.two_manifold and refined.boundary_edges == 0
 
 
+def test_face_budget_keeps_the_refined_thin_crack(tmp_path):
+    """With a face budget the crack band is refined on the Poisson mesh and the decimation spares
+    it and a 2-spacing ring around it: at a third of the faces the thin stripe keeps the areas of
+    the unbudgeted mesh and the mesh stays two-manifold. Refining after the decimation (before
+    session 10) lost 30-40 % of the area and left the mesh open; sparing the band without the ring
+    inflated it by 50 % (faces from crack vertices far into the clean surface)."""
+    thin = {"start": (-0.2, -0.05), "end": (0.2, 0.05), "width": 0.004}
+    pts, nrm, col, sc = box_cloud(20000, stripes=(thin,))
+    cloud = tmp_path / "thin.ply"
+    write_ply(cloud, pts, normals=nrm, colors=col, scalars=sc)
+    truth = stripe_area(thin)
+    full = make_mesh(cloud, tmp_path / "full.ply", depth=6)
+    budget = full.n_faces // 3
+    small = make_mesh(cloud, tmp_path / "small.ply", depth=6, face_budget=budget)
+    assert small.n_faces <= budget
+    assert small.faces_crack_refinement == full.faces_crack_refinement > 300
+    assert small.two_manifold and small.boundary_edges == 0
+    assert small.crack_area == pytest.approx(full.crack_area, rel=0.05)
+    assert small.crack_area_thresholded == pytest.approx(full.crack_area_thresholded, rel=0.05)
+    assert full.crack_area_thresholded == pytest.approx(truth, rel=0.2)
+
+
 def test_missing_normals_are_estimated(tmp_path):
     pts, _, _, sc = box_cloud(6000, seed=2)
     cloud = tmp_path / "nonormals.ply"

@@ -15,9 +15,10 @@ Pipeline: estimate normals if missing (open3d) -> screened Poisson (new layer) -
 farther than ``support_factor x local spacing`` from the nearest cloud point (Poisson closes
 holes with surface nobody saw) -> drop components below ``min_component_fraction`` of the faces
 -> repair non-manifold edges and vertices -> close pin-holes (< 30 boundary edges) -> optional
-Taubin smoothing -> optional quadric decimation to ``face_budget`` -> subdivision of the faces
-around crack points to ~ one spacing (then, with a budget, a crack-sparing decimation back to
-it) -> transfer scalars from the cloud (pymeshlab moves only quality/colour/normal).
+Taubin smoothing -> subdivision of the faces around crack points to ~ one spacing -> optional
+quadric decimation to ``face_budget``, with the crack band weighted to collapse last -> transfer
+scalars from the cloud (pymeshlab moves only quality/colour/normal). The decimated mesh is never
+subdivided again (its non-manifold vertices crash pymeshlab's subdivision).
 Every length parameter defaults to a multiple of the cloud spacing (points per area, see
 :func:`cloud_spacing`); the Poisson octree depth defaults to the one whose finest cell is about
 one spacing.
@@ -39,19 +40,20 @@ from pathlib import Path
 import numpy as np
 
 from damagemap.errors import InputError
-from damagemap.export.mesh_cleanup import (MAX_HOLE_EDGES, clean_up, decimate_sparing_cracks, refine_crack_band,
-                                           repair_manifold)
+from damagemap.export.mesh_cleanup import (CRACK_POINT_FLOOR, MAX_HOLE_EDGES, clean_up, decimate_sparing_cracks,
+                                           refine_crack_band, repair_manifold)
 from damagemap.export.mesh_cloud import (MAX_DEFAULT_DEPTH, MIN_DEPTH, cloud_spacing, estimate_normals,
                                          local_spacing, poisson_depth)
 from damagemap.export.mesh_scalars import CRACK_THRESHOLD, area_above, crack_areas, transfer_scalars, triangle_areas
 from damagemap.export.ply import read_ply, write_ply
 
 __all__ = ["CRACK_THRESHOLD", "MAX_DEFAULT_DEPTH", "MAX_HOLE_EDGES", "MIN_DEPTH", "MeshSummary", "area_above",
-           "cloud_spacing", "crack_areas", "estimate_normals", "local_spacing", "make_mesh", "poisson_depth",
-           "transfer_scalars", "triangle_areas"]
+           "cloud_spacing", "crack_areas", "estimate_normals", "local_spacing", "make_mesh", "make_mesh_isolated",
+           "poisson_depth", "transfer_scalars", "triangle_areas"]
 
 MIN_POINTS = 200  # screened Poisson needs a few points per octree cell over the whole extent
 MIN_EXTENT_IN_SPACINGS = 12.0  # below this the octree is too coarse to hold any surface detail
+HALO = 2.0  # spacings around crack points that the decimation spares (see decimate_sparing_cracks)
 SPARSE_FACTOR = 2.0  # local spacing above this x the median: a sparsely seen region, not a hole
 
 
@@ -109,6 +111,15 @@ def _units(comments: list[str]) -> str:
     return "m"
 
 
+def make_mesh_isolated(cloud_ply: str | Path, out_ply: str | Path, *, progress=None, **options) -> MeshSummary:
+    """:func:`make_mesh` in a child process (:mod:`damagemap.isolate`): a crash inside pymeshlab
+    raises :class:`~damagemap.isolate.NativeCrash` naming the cloud, and ``out_ply`` is not written
+    (its writer is atomic). The CLI and the demo mesh through this; ~1 s of process start-up."""
+    from damagemap.isolate import call_isolated
+
+    return call_isolated(make_mesh, cloud_ply, out_ply, what=f"meshing {cloud_ply}", progress=progress, **options)
+
+
 def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None = None,
               face_budget: int | None = None, smooth: bool = False, smooth_steps: int = 10,
               support_factor: float = 2.0, min_component_fraction: float = 0.01,
@@ -118,15 +129,17 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
 
     Args:
         depth: screened Poisson octree depth (default: finest cell ~ one cloud spacing, 5..9).
-        face_budget: decimate (quadric edge collapse) to at most this many faces.
+        face_budget: decimate (quadric edge collapse) to at most this many faces, last; when the
+            cloud has ``scalar_crack_prob``, the vertices nearest crack points are weighted x100 so
+            the (refined) crack band collapses last.
         smooth: apply Taubin smoothing (``smooth_steps`` iterations, lambda 0.5, mu -0.53).
         support_factor: faces with a vertex farther than this many spacings from the nearest cloud
             point go (the median spacing; the local one where it is > 2x coarser).
         min_component_fraction: components with fewer faces than this fraction of the mesh go.
         spacing: cloud spacing in scene units (default: :func:`cloud_spacing`).
         refine_cracks: subdivide faces around crack points to ~ one spacing, so that a crack
-            narrower than the Poisson cell keeps its outline and its thresholded area (with a
-            ``face_budget``, a second decimation weighted to spare the crack band keeps the budget).
+            narrower than the Poisson cell keeps its outline and its thresholded area (before any
+            decimation to ``face_budget``).
         transfer_k: cloud points per vertex for float scalars and colours: 1 = the nearest (keeps a
             crack narrower than the cloud spacing sharp), k > 1 = inverse-distance weights (smoother,
             but it dilutes thin cracks below 0.5: see docs/benchmarks/mesh.md).
@@ -186,16 +199,20 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
                          f"{support_factor:g} x spacing ({support_factor * h:.4g} {units}) from the cloud", cloud_ply)
     if smooth:
         ms.apply_coord_taubin_smoothing(lambda_=0.5, mu=-0.53, stepsmoothnum=int(smooth_steps))
-    if face_budget and ms.current_mesh().face_number() > face_budget:
-        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(face_budget), preservenormal=True,
-                                                    preserveboundary=True, planarquadric=True, autoclean=True)
-        repair_manifold(ms)  # one repair pass can leave non-manifold vertices, which crash the refinement
+    prob = data["scalars"].get("crack_prob")
+    prob = None if prob is None else np.asarray(prob, np.float64)
     refined = 0
-    if refine_cracks and "crack_prob" in data["scalars"]:
-        prob = np.asarray(data["scalars"]["crack_prob"], np.float64)
-        refined = refine_crack_band(ms, pts, prob, spacing=h, max_faces=None if not face_budget else int(face_budget))
-        if face_budget and ms.current_mesh().face_number() > face_budget:
-            decimate_sparing_cracks(ms, pts[prob > 0.02], int(face_budget))
+    if refine_cracks and prob is not None:
+        # on the clean Poisson mesh, never on a decimated one: decimation leaves non-manifold vertices
+        # that pymeshlab's subdivision crashes on, and its large faces need many subdivision rounds
+        refined = refine_crack_band(ms, pts, prob, spacing=h)
+    if face_budget and ms.current_mesh().face_number() > face_budget:
+        if prob is not None:
+            decimate_sparing_cracks(ms, pts[prob > CRACK_POINT_FLOOR], int(face_budget), halo=HALO * h)
+        else:
+            ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(face_budget), preservenormal=True,
+                                                        preserveboundary=True, planarquadric=True, autoclean=True)
+            repair_manifold(ms)
     ms.compute_normal_per_vertex()
     topo = ms.get_topological_measures()
     lap("clean")

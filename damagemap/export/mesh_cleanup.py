@@ -17,6 +17,7 @@ import warnings
 import numpy as np
 
 MAX_HOLE_EDGES = 30  # holes with fewer boundary edges are closed after the support trimming
+CRACK_POINT_FLOOR = 0.02  # cloud points with crack_prob above this mark the crack band
 
 
 def clean_up(ms, cloud_points: np.ndarray, *, support: np.ndarray, min_component_fraction: float) -> dict:
@@ -53,15 +54,15 @@ def clean_up(ms, cloud_points: np.ndarray, *, support: np.ndarray, min_component
 
 
 def refine_crack_band(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, spacing: float,
-                   prob_floor: float = 0.02, max_iterations: int = 6, max_faces: int | None = None) -> int:
+                      prob_floor: float = CRACK_POINT_FLOOR, max_iterations: int = 6) -> int:
     """Subdivide the faces around crack points until their edges are ~ one cloud spacing.
 
     A mesh coarser than the crack width cannot hold the crack's outline: the interpolated
     probability is spread over whole coarse faces. Faces touching a vertex that is the nearest
     vertex of some cloud point with ``crack_prob > prob_floor`` are refined (midpoint subdivision of
-    edges longer than ``spacing``; pymeshlab keeps the mesh conforming). Each iteration can make
-    a band face four, so with ``max_faces`` the iterations stop before the band could pass it
-    (a mesh decimated to a small budget has large faces). Returns faces added.
+    edges longer than ``spacing``; pymeshlab keeps the mesh conforming). Meant for the clean
+    Poisson mesh, whose faces are about one Poisson cell: each iteration can make a band face four,
+    so a coarse (decimated) mesh would grow by up to 4^``max_iterations``. Returns faces added.
     """
     import pymeshlab
     from scipy.spatial import cKDTree
@@ -84,11 +85,6 @@ def refine_crack_band(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, s
     edges = np.linalg.norm(verts[faces[:, [1, 2, 0]]] - verts[faces], axis=2)
     longest = float(np.median(edges.max(axis=1)[mark[faces].max(axis=1) > 0]))
     iterations = int(np.clip(math.ceil(math.log2(max(longest / spacing, 1.0))) + 1, 1, max_iterations))
-    if max_faces is not None:
-        n_band = max(int((mark[faces].max(axis=1) > 0).sum()), 1)
-        iterations = min(iterations, int(math.log(max(max_faces / n_band, 1.0), 4)))
-        if iterations < 1:
-            return 0
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=mark), "crack band")
     ms.compute_selection_by_condition_per_vertex(condselect="q > 0.5")
     ms.compute_selection_transfer_vertex_to_face(inclusive=False)  # any selected corner
@@ -98,9 +94,12 @@ def refine_crack_band(ms, cloud_points: np.ndarray, crack_prob: np.ndarray, *, s
     return ms.current_mesh().face_number() - len(faces)
 
 
-def decimate_sparing_cracks(ms, crack_points: np.ndarray, face_budget: int) -> None:
-    """Quadric decimation to ``face_budget`` with the vertices nearest crack points weighted x100
-    (pymeshlab's quality weighting), so the refined crack band is collapsed last."""
+def decimate_sparing_cracks(ms, crack_points: np.ndarray, face_budget: int, *, halo: float = 0.0) -> None:
+    """Quadric decimation to ``face_budget`` with the vertices nearest crack points, and every vertex
+    within ``halo`` of one, weighted x100 (pymeshlab's quality weighting), so the crack band and a
+    ring of crack-free surface around it collapse last. Without the ring, one face can span from a
+    crack vertex far out into the crack-free surface, and the probability interpolated over it
+    inflates the crack area (+44 % on a 4 mm stripe at a third of the faces, session 10)."""
     import pymeshlab
     from scipy.spatial import cKDTree
 
@@ -109,6 +108,9 @@ def decimate_sparing_cracks(ms, crack_points: np.ndarray, face_budget: int) -> N
     weight = np.ones(len(verts))
     if len(crack_points):
         weight[np.unique(cKDTree(verts).query(crack_points, k=1)[1])] = 100.0
+        if halo > 0:
+            near, _ = cKDTree(crack_points).query(verts, k=1, distance_upper_bound=halo)
+            weight[np.isfinite(near)] = 100.0
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=verts, face_matrix=faces, v_scalar_array=weight), "weighted")
     ms.meshing_decimation_quadric_edge_collapse(targetfacenum=face_budget, preservenormal=True, preserveboundary=True,
                                                 planarquadric=True, qualityweight=True, autoclean=True)
