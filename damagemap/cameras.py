@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -191,9 +192,17 @@ class Camera:
         origins = np.broadcast_to(pose[:3, 3], d_world.shape).copy()
         return origins, d_world
 
+    @cached_property
+    def _cv_camera_from_world(self) -> np.ndarray:
+        """:attr:`cv_camera_from_world`, inverted once per camera (read-only): project() is called
+        ~70,000 times in one extract and inverted the pose each time before."""
+        m = self.cv_camera_from_world
+        m.flags.writeable = False
+        return m
+
     def world_to_camera_cv(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points -> (N, 3) points in OpenCV camera axes (z = depth)."""
-        m = self.cv_camera_from_world
+        m = self._cv_camera_from_world
         return np.asarray(points, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

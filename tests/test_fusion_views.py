@@ -95,3 +95,35 @@ def test_no_depth_folder_leaves_nan_depths_for_the_caller(tmp_path):
         points_from_depth(views)
     views.depths = [np.full((H, W), 2.0, np.float32)] * 2  # e.g. rendered from a field
     assert len(points_from_depth(views)) > 0
+
+
+def test_local_frame_is_cached_until_the_cameras_change(tmp_path):
+    """The voting frame (cameras shifted by their mean centre) is built once per set of cameras:
+    the plane sweep votes ~1,000 small grids on one ViewSet (session 10). Replacing a camera must
+    rebuild it, and the votes must not depend on whether it came from the cache."""
+    views = load_views(load_scene(_write_scene(tmp_path, n=3)))
+    offset, cams = views.local_frame()
+    assert np.allclose(offset, [0.2, 0.0, 2.0])
+    assert np.allclose(cams[0].center, views.cameras[0].center - offset)
+    again = views.local_frame()
+    assert again[1] is cams  # the same list: cached
+    pts = np.array([[0.2, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    first, second = vote(pts, None, views).prob, vote(pts, None, views).prob
+    assert np.array_equal(first, second) and first.max() > 0
+    moved = views.cameras[2].with_pose(look_at(np.array([1.0, 0.0, 2.0]), np.array([1.0, 0.0, 0.0]), (0, 1, 0)))
+    views.cameras[2] = moved
+    offset2, cams2 = views.local_frame()
+    assert cams2 is not cams and np.allclose(offset2, [(0.0 + 0.2 + 1.0) / 3, 0.0, 2.0])
+    assert np.allclose(cams2[2].center, moved.center - offset2)
+
+
+def test_camera_projection_matrix_is_computed_once_and_read_only():
+    cam = Camera(W, H, 40.0, 40.0, W / 2, H / 2, look_at(np.array([0.0, 0.0, 2.0]), np.zeros(3), (0, 1, 0)))
+    pts = np.array([[0.1, 0.0, 0.0], [0.0, 0.05, 0.5]])
+    before = cam.world_to_camera_cv(pts)
+    assert np.allclose(before, pts @ np.linalg.inv(cam.cv_world_from_camera)[:3, :3].T
+                       + np.linalg.inv(cam.cv_world_from_camera)[:3, 3])
+    with pytest.raises(ValueError):
+        cam._cv_camera_from_world[0, 0] = 5.0
+    assert np.array_equal(cam.world_to_camera_cv(pts), before)
+    assert cam.cv_camera_from_world.flags.writeable  # the public property still hands out a fresh array

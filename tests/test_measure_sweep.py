@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from damagemap.measure import MeasureParams, fit_patch
-from damagemap.measure.sweep import shifted, sweep_patch
+import damagemap.measure.sweep as sweep_module
+from damagemap.measure.sweep import shifted, sweep_cells, sweep_patch, sweep_score, sweep_scores
 from test_measure_3d import _measure, corner_views
 
 #: a straight crack on face A in unfolded (u = z, v = -y) coordinates, 6 mm wide, 0.2 m long
@@ -48,6 +49,20 @@ def test_sweep_returns_unswept_patches_unchanged(face_a):
     assert sweep_patch(patch, crack[:0], views, spacing=0.002, rel_range=0.05) == (patch, (0.0,))
     far = crack + [0.0, 0.0, 50.0]  # seen by no view
     assert sweep_patch(patch, far, views, spacing=0.002, rel_range=0.05) == (patch, (0.0,))
+
+
+def test_candidates_voted_together_score_bitwise_as_alone(face_a, monkeypatch):
+    """sweep_scores votes many candidate planes in one call (session 10: the sweep ran 2.2x
+    faster); each score must be bitwise the one-plane score, whether the candidates share a call
+    or are split over several."""
+    views, patch, crack = face_a
+    uv = sweep_cells(patch, crack, cell=0.002, reach=0.008)
+    patches = [shifted(patch, d) for d in np.linspace(-0.012, 0.012, 9)]
+    alone = [sweep_score(p, uv, views) for p in patches]
+    assert max(alone) > 0 and len(set(alone)) > 3  # the offsets do score differently
+    assert sweep_scores(patches, uv, views) == alone
+    monkeypatch.setattr(sweep_module, "_BATCH_POINTS", 2 * len(uv))  # two candidates per call
+    assert sweep_scores(patches, uv, views) == alone
 
 
 def test_noisy_normals_of_one_face_fit_one_facet():

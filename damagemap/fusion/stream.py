@@ -83,6 +83,7 @@ class StreamedViews:
         return len(self.cameras)
 
     median_gsd = ViewSet.median_gsd  # the same rule, reading each depth map once
+    local_frame = ViewSet.local_frame  # the same voting frame and cache (cameras are in memory)
 
     def set_cache(self, view_chunk: int, *, colors: bool = True) -> None:
         """Cache (and let ``vote`` group) ``view_chunk`` views from now on; ``colors=False`` also

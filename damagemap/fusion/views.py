@@ -59,6 +59,23 @@ class ViewSet:
     def __len__(self) -> int:
         return len(self.cameras)
 
+    def local_frame(self) -> tuple[np.ndarray, list[Camera]]:
+        """``(offset (3,), cameras)``: the cameras shifted by ``-offset``, the mean camera centre,
+        so that voting on geo-referenced coordinates keeps float64's precision. Cached until
+        ``cameras`` changes (the plane sweep of measure/ votes ~1,000 small grids on one ViewSet)."""
+        cached = self.__dict__.get("_local_frame")
+        if cached is not None and len(cached[0]) == len(self.cameras) and all(
+                a is b for a, b in zip(cached[0], self.cameras)):
+            return cached[1], cached[2]
+        offset = np.mean([c.center for c in self.cameras], axis=0) if self.cameras else np.zeros(3)
+        shifted = []
+        for cam in self.cameras:
+            pose = cam.world_from_camera.copy()
+            pose[:3, 3] -= offset
+            shifted.append(cam.with_pose(pose))
+        self.__dict__["_local_frame"] = (tuple(self.cameras), offset, shifted)
+        return offset, shifted
+
     def median_gsd(self) -> float:
         """Median over views of the ground sampling distance (scene units per pixel) at each
         view's median depth; NaN when no view has any depth."""

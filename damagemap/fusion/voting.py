@@ -201,17 +201,6 @@ def aggregate(probs: np.ndarray, weights: np.ndarray) -> VoteResult:
 
 
 # ---- public entry points -------------------------------------------------------------------
-def _local_frame(points: np.ndarray, views: ViewSet) -> tuple[np.ndarray, list[Camera]]:
-    """Recentre on the mean camera centre: returns the offset (3,) and cameras shifted by it."""
-    offset = np.mean([c.center for c in views.cameras], axis=0) if len(views) else np.zeros(3)
-    cams = []
-    for cam in views.cameras:
-        pose = cam.world_from_camera.copy()
-        pose[:3, 3] -= offset
-        cams.append(cam.with_pose(pose))
-    return offset, cams
-
-
 def _check_points(points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -224,7 +213,7 @@ def _iter_samples(points: np.ndarray, normals: np.ndarray | None, views: ViewSet
                   view_ids: range | None = None, **options):
     """Yield (view index, positions, probs, weights) over point chunks x views (only the views
     ``view_ids`` when given); positions index ``points[order]`` (or ``points`` when ``order`` is None)."""
-    offset, cams = _local_frame(points, views)
+    offset, cams = views.local_frame()
     if view_ids is not None:
         cams = {vi: cams[vi] for vi in view_ids}
     else:

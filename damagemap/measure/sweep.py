@@ -35,6 +35,7 @@ _FINE_STEPS = 4
 _FINE_PASSES = 1
 #: cells voted per offset (evenly subsampled above this)
 _MAX_CELLS = 40_000
+_BATCH_POINTS = 1 << 17  # sweep candidates voted together: at most this many points per vote call
 #: the sweep turns each facet of a crack over an edge about the edge line by up to this (degrees)
 HINGE_RANGE_DEG = 15.0
 #: depth test of the sweep's votes (fraction of the depth): loose, so that the depth maps' error does not decide
@@ -92,12 +93,26 @@ def sweep_score(patch: Patch, uv: np.ndarray, views) -> float:
     offset whatever the depth maps' own error: sum p is then the views' mean crack area (nearly
     constant), and the ratio is largest where the views' masks coincide. Dividing by sum p also
     removes the growth of the crack's footprint on a plane farther from the cameras."""
+    return sweep_scores([patch], uv, views)[0]
+
+
+def sweep_scores(patches: list[Patch], uv: np.ndarray, views) -> list[float]:
+    """:func:`sweep_score` of each of ``patches`` on the same cells, voted together in calls of at
+    most ``_BATCH_POINTS`` points (or one patch's cells). A point's vote does not depend on the
+    other points of its call, so each score is bitwise the one-patch score; one call per ~20
+    candidates instead of one each cut the sweep's time (docs/benchmarks/measure.md, session 10)."""
     from damagemap.fusion import vote
 
-    pts, nrm = patch.to_3d(uv)
-    prob = vote(pts, nrm, views, depth_tol_rel=SWEEP_DEPTH_TOL_REL).prob.astype(np.float64)
-    total = float(prob.sum())
-    return float(np.sum(prob * prob)) / total if total > 0 else 0.0
+    per_call = max(1, _BATCH_POINTS // max(len(uv), 1))
+    scores = []
+    for start in range(0, len(patches), per_call):
+        pts, nrm = zip(*(p.to_3d(uv) for p in patches[start:start + per_call]))
+        prob = vote(np.concatenate(pts), np.concatenate(nrm), views,
+                    depth_tol_rel=SWEEP_DEPTH_TOL_REL).prob.astype(np.float64)
+        for part in np.split(prob, len(pts)):
+            total = float(part.sum())
+            scores.append(float(np.sum(part * part)) / total if total > 0 else 0.0)
+    return scores
 
 
 def sweep_offset(candidate, uv: np.ndarray, views, *, half_range: float) -> tuple[float, float, float]:
@@ -110,21 +125,21 @@ def sweep_offset(candidate, uv: np.ndarray, views, *, half_range: float) -> tupl
     coarse = half_range / _COARSE_STEPS
     tried: dict[float, float] = {}
 
-    def score(d: float) -> float:
-        d = round(float(d), 12)
-        if d not in tried:
-            tried[d] = sweep_score(candidate(d), uv, views)
-        return tried[d]
+    def key(d) -> float:
+        return round(float(d), 12)
 
-    def best_of(offsets) -> float:
-        return max(offsets, key=lambda d: (score(d), -abs(d)))
+    def best_of(offsets):
+        new = list(dict.fromkeys(key(d) for d in offsets if key(d) not in tried))
+        tried.update(zip(new, sweep_scores([candidate(d) for d in new], uv, views)))
+        return max(offsets, key=lambda d: (tried[key(d)], -abs(d)))
 
     best = best_of(np.arange(-_COARSE_STEPS, _COARSE_STEPS + 1) * coarse)
     step = coarse
     for _ in range(_FINE_PASSES):
         step /= _FINE_STEPS
         best = best_of(best + np.arange(-_FINE_STEPS + 1, _FINE_STEPS) * step)
-    return float(best), score(best), score(0.0)
+    best_of([0.0])
+    return float(best), tried[key(best)], tried[0.0]
 
 
 def sweep_patch(patch: Patch, crack_points: np.ndarray, views, *, spacing: float,
