@@ -146,13 +146,15 @@ def mesh_cmd(
     face_budget: Optional[int] = typer.Option(None, "--face-budget", help="Decimate to at most this many faces."),
     smooth: bool = typer.Option(False, "--smooth", help="Taubin smoothing (10 steps)."),
     support: float = typer.Option(2.0, help="Drop faces farther than this many cloud spacings from every point."),
+    threads: int = typer.Option(1, min=1, help="Threads for screened Poisson: 2 was 1.5x faster on the demo's "
+                                               "pier, but the mesh then differs slightly from run to run."),
 ) -> None:
     """Screened Poisson mesh, cleaned, with crack probability and crack id on its vertices."""
     from damagemap.export.mesh import make_mesh_isolated
 
     with task_bar("mesh", 5) as bar:
         res = make_mesh_isolated(cloud, out, depth=depth, face_budget=face_budget, smooth=smooth,
-                                 support_factor=support, progress=bar.step)
+                                 support_factor=support, threads=threads, progress=bar.step)
     echo_mesh(res, out)
 
 

@@ -55,7 +55,7 @@ def _cli(*args, cwd=None):
 @pytest.fixture(scope="module")
 def cli_mesh(cloud):
     mesh = cloud.parent / "mesh.ply"
-    run = _cli("mesh", str(cloud), "--out", str(mesh), "--face-budget", "8000", cwd=cloud.parent)
+    run = _cli("mesh", str(cloud), "--out", str(mesh), "--face-budget", "8000", "--threads", "2", cwd=cloud.parent)
     assert run.returncode == 0, run.stderr
     assert "faces" in run.stdout and "crack area" in run.stdout
     return mesh

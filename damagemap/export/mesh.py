@@ -143,6 +143,9 @@ def make_mesh(cloud_ply: str | Path, out_ply: str | Path, *, depth: int | None =
         transfer_k: cloud points per vertex for float scalars and colours: 1 = the nearest (keeps a
             crack narrower than the cloud spacing sharp), k > 1 = inverse-distance weights (smoother,
             but it dilutes thin cracks below 0.5: see docs/benchmarks/mesh.md).
+        threads: screened Poisson's threads. 1 (the default) gives the same mesh on every run; 2
+            made the pier's Poisson 1.5x faster (36 -> 24 s) but its face count varied between runs
+            (581,064 / 580,990; docs/benchmarks/mesh.md).
         progress: optional callable ``progress(stage_name)`` called as each stage starts.
     Raises:
         InputError: no points, or a cloud too sparse for Poisson (the message gives the spacing).
