@@ -265,6 +265,23 @@ def test_depth_only_rendering_matches_full_rendering(trained):
         assert np.allclose(full[k], fast[k], atol=1e-5)
 
 
+def test_render_chunk_changes_no_pixel(trained):
+    """The CPU render chunk went 4,096 -> 2,048 rays for speed (session 10): each ray is rendered on
+    its own, so any chunk gives bitwise the same maps, including a last, partial chunk."""
+    from damagemap.field.inference import RENDER_CHUNK_CPU, default_chunk, load_run, render_camera
+    from damagemap.scene import load_scene
+
+    _, run_dir, _, _ = trained
+    run = load_run(run_dir)
+    cam = load_scene(trained[0] / "test").cameras[0].scaled(0.5)
+    assert default_chunk("cpu") == RENDER_CHUNK_CPU and default_chunk("cuda:0") > RENDER_CHUNK_CPU
+    ref = render_camera(run, cam, chunk=4096)
+    for chunk in (None, 1000):
+        other = render_camera(run, cam, chunk=chunk)
+        for k in ref:
+            assert np.array_equal(ref[k], other[k], equal_nan=True), (chunk, k)
+
+
 def test_depth_rendered_at_half_scale_is_resized_to_the_camera(trained):
     from damagemap.field import render_depth_maps
     from damagemap.field.inference import upsample_depth

@@ -5,7 +5,7 @@ Public API (torch is imported only when these are called):
 - ``train(scene_dir, out_dir, *, preset="auto", iters=None, device="cpu", resume=False, overrides={}, progress=None)``
 - ``render(run_dir, cameras_json, out_dir, *, depth=False, rgb=True, depth_scale=1.0, min_accumulation=0.5)``:
   RGB PNGs and/or z-depth ``.npy`` with ``field_depth.json`` (``extract --depth`` reads it as a field's depth)
-- ``render_depth_maps(run_dir, cameras, *, device="cpu", chunk=4096, min_accumulation=0.5, scale=1.0, progress=None)``
+- ``render_depth_maps(run_dir, cameras, *, device="cpu", chunk=None, min_accumulation=0.5, scale=1.0, progress=None)``
 - ``field_depth_source(depth_dir)``: the manifest of a depth folder ``render`` wrote, or None
 - ``PRESETS`` names: nerfacto, modified-1, modified-2, abm, fast, auto.
 

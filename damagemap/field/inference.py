@@ -67,12 +67,24 @@ def load_run(run_dir: str | Path, *, device: str = "cpu") -> Run:
     return Run(model, cfg, frame, int(payload["step"]), device)
 
 
-def render_camera(run: Run, camera: Camera, *, chunk: int = 4096, progress=None,
+#: rays per forward pass when rendering. On the 2-core CPU 2,048 rendered the demo's depth 10-30 % faster
+#: than 4,096 (and 16,384 1.5x slower): the working set stays in cache; every pixel bitwise the same
+#: (docs/benchmarks/field.md, session 10). On a GPU a larger chunk keeps it busy.
+RENDER_CHUNK_CPU = 2048
+RENDER_CHUNK_GPU = 1 << 16
+
+
+def default_chunk(device) -> int:
+    return RENDER_CHUNK_CPU if str(device).startswith("cpu") else RENDER_CHUNK_GPU
+
+
+def render_camera(run: Run, camera: Camera, *, chunk: int | None = None, progress=None,
                   depth_only: bool = False) -> dict[str, np.ndarray]:
     """Render ``camera`` (scene frame). Returns ``rgb`` (H,W,3) (not with ``depth_only``),
     ``accumulation``, ``depth`` and ``median_depth`` (H,W) z-depth in scene units; all float32."""
     import torch
 
+    chunk = chunk or default_chunk(run.device)
     h, w = camera.height, camera.width
     origins, dirs = camera.rays(camera.pixel_centers().reshape(-1, 2), unit=True)
     cos = dirs @ camera.optical_axis
@@ -132,7 +144,7 @@ def _check_scale(scale: float) -> None:
         raise InputError(f"depth render scale must be in (0, 1], got {scale}")
 
 
-def camera_depth(run, cam: Camera, *, chunk: int = 4096, min_accumulation: float = 0.5, scale: float = 1.0,
+def camera_depth(run, cam: Camera, *, chunk: int | None = None, min_accumulation: float = 0.5, scale: float = 1.0,
                  rgb: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """One camera's (H, W) float32 z-depth (scene units and frame; NaN where accumulation <
     ``min_accumulation``, the depth is inconsistent or, contracted, outside the field's region),
@@ -159,7 +171,7 @@ def camera_depth(run, cam: Camera, *, chunk: int = 4096, min_accumulation: float
     return z, acc, colour
 
 
-def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int = 4096,
+def render_depth_maps(run_dir: Path, cameras: list[Camera], *, device: str = "cpu", chunk: int | None = None,
                       min_accumulation: float = 0.5, scale: float = 1.0,
                       progress=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """:func:`camera_depth` of each camera: lists of (H, W) float32 z-depth and accumulation.
