@@ -30,6 +30,16 @@ def test_width_of_a_long_bar_is_its_thickness(width, angle):
     assert 0.85 * width - 0.6 <= w <= 1.15 * width + 0.6, w
 
 
+@pytest.mark.parametrize("width", [3, 4, 7, 17, 21])
+@pytest.mark.parametrize("angle", [44.5, 45.5])
+def test_width_of_a_bar_near_45_degrees(width, angle):
+    """Zhang thinning erased a third of these bars' skeletons (hypothesis found 3 px at 44.5 deg
+    reading 4.06 px; 7 px read 10.0, the wide/thin cut): the width now takes the longer of the
+    mask's and its 90-degree-turned copy's skeleton."""
+    w = crack_width_px(_bar(width, 12 * width + 60, angle))
+    assert 0.85 * width - 0.6 <= w <= 1.15 * width + 0.6, w
+
+
 def test_no_crack_or_specks_say_nothing():
     assert crack_width_px(np.zeros((64, 64), bool)) == 0.0
     specks = np.zeros((64, 64), bool)

@@ -54,7 +54,11 @@ def crack_width_px(mask: np.ndarray, *, min_skeleton: int = MIN_SKELETON_PX) -> 
     mask = np.asarray(mask, bool)
     if mask.sum() < min_skeleton:
         return 0.0
-    length = skeleton_length(skeletonize(mask))
+    # skimage's (Zhang) thinning erases long stretches of a regular digital band within ~1 deg of
+    # 45 deg, but not of 135 deg: a 4 px bar at 44.5 deg read 5.46 px, a 7 px one 10.0 (session 10).
+    # The longer of the mask's and its 90-deg-turned copy's skeleton is within 15 % at every angle;
+    # on the CrackForest maps it moved no width by more than 1.4 % and flipped no decision.
+    length = max(skeleton_length(skeletonize(mask)), skeleton_length(skeletonize(np.rot90(mask))))
     return float(mask.sum()) / length if length >= min_skeleton else 0.0
 
 
