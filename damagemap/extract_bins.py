@@ -182,7 +182,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
         cracks = [c.to_dict() for c in result.cracks]
         crack_id = np.asarray(result.point_crack_id, dtype=np.int32)
         sel = crack_id >= 0
-        n_nb, n_crack = len(cloud.points), int(sel.sum())
+        n_nb, n_crack, dropped = len(cloud.points), int(sel.sum()), (result.unsupported, result.ghosts)
         t0 = time.perf_counter()
         if log:
             log("write")
@@ -206,8 +206,9 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
             summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
                        "scale_source": scene.scale_source, "n_points": binned.n_points,
                        "spacing_m": float(binned.spacing_m), "n_crack_points": n_crack,
-                       "n_cracks": len(cracks), "settings": settings, "timings_s": timings,
-                       "spatial_bins": {"bins": len(plan.boxes), "estimated_points": plan.est_points,
+                       "n_cracks": len(cracks), "n_unsupported": dropped[0],
+                       "n_ghosts": dropped[1], "settings": settings,
+                       "timings_s": timings, "spatial_bins": {"bins": len(plan.boxes), "estimated_points": plan.est_points,
                                         "neighbourhood_points": n_nb, "measure_mb_estimate": round(need / 1e6, 1)}}
             write_json(stage / "summary.json", summary)
     finally:

@@ -23,7 +23,11 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    depth maps there are what the sweep found wrong).
 3. **2-D measurement** on that grid: :func:`damagemap.measure.trace2d.trace_cracks` (hysteresis,
    skeleton graph, pruning, smoothed length with end correction, integrated and DT widths).
-   Only traces that contain instance points are kept.
+   Only traces that contain instance points are kept, and only when ``min_path_support`` of
+   their main path's length lies within ``cluster_radius`` of the instance's points
+   (``path_support``): the cloud must show the crack where the views trace it. A crack whose
+   polyline falls, in the views that see it, on the image of a longer crack is that crack's ghost
+   (seen through a floater) and is dropped (``ghost_share``, :mod:`damagemap.measure.ghosts`).
 4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
    record of the vote); ``width_uncertainty_m = sqrt(std_views^2 / n + (step * cell)^2 / 12)``
    where ``std_views`` is the spread of the mean widths of the ``n`` views that each saw >= 30 %
@@ -43,6 +47,7 @@ import warnings
 import numpy as np
 
 from damagemap.fusion.points import DenseCloud
+from damagemap.measure.ghosts import find_ghosts, path_support
 from damagemap.measure.near import near_candidates, near_indices, neighbourhood_radius
 from damagemap.measure.params import MeasureParams, width_class
 from damagemap.measure.surface import Patch, cells_near, fill_gaps, fit_patch, orientation_deg
@@ -77,6 +82,8 @@ class Crack:
     max_width_dt_m: float
     width_profile_m: np.ndarray
     faces: int
+    #: fraction (0..1) of the main path's length within ``cluster_radius`` of the instance's points
+    path_support: float = 1.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: DESIGN.md's cracks.json keys plus the extras."""
@@ -103,6 +110,10 @@ class CrackSet:
     #: instances whose surface grid reached beyond the candidates' neighbourhood and were measured
     #: again on the whole cloud (see :func:`measure_cracks`); 0 in every scene measured so far
     uncovered: int = 0
+    #: instances dropped because their trace ran mostly away from their points (``min_path_support``)
+    unsupported: int = 0
+    #: cracks dropped as ghosts of a longer crack (``ghost_share``, :func:`~damagemap.measure.ghosts.find_ghosts`)
+    ghosts: int = 0
 
 
 def find_instances(points: np.ndarray, prob: np.ndarray, *, radius: float, seed: float, low: float) -> list[np.ndarray]:
@@ -155,6 +166,8 @@ class _Grid:
 
 
 _UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neighbourhood
+_UNSUPPORTED = object()  # a trace that runs mostly where the instance has no points
+
 
 
 def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None, refine=None,
@@ -289,19 +302,22 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
             best, best_hits = tr, hits
     if best is None or best_hits < 0.2 * len(rc):
         return None
+    support = path_support(best.paths[0], rc, params.cluster_radius(spacing) / cell)
+    if support < params.min_path_support:
+        return _UNSUPPORTED
     std_cells, n_used, n_views = _width_spread(grid, best, iter_per_view(grid.points, grid.normals, views))
-    return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views
+    return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views, support
 
 
-def _kept(grid: _Grid, tr: Trace2D, std_cells: float, n_views: int):
+def _kept(grid: _Grid, tr: Trace2D, std_cells: float, n_views: int, support: float):
     """What :func:`_to_crack` reads of a measured instance, held while the other instances are
     measured: the grid's frame and the trace's paths, without the cells and the mask (~40 B a cell
     of the crack's grid)."""
     grid = replace(grid, flat=np.zeros(0, np.int64), points=np.zeros((0, 3)), normals=np.zeros((0, 3)), off_cloud=None)
-    return grid, replace(tr, mask=np.zeros((0, 0), bool)), std_cells, n_views
+    return grid, replace(tr, mask=np.zeros((0, 0), bool)), std_cells, n_views, support
 
 
-def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n_views: int,
+def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n_views: int, support: float,
               params: MeasureParams) -> Crack:
     c = grid.cell
     uv = grid.cells_to_uv(tr.paths[0])
@@ -327,7 +343,7 @@ def _to_crack(k: int, inst, cloud, grid: _Grid, tr: Trace2D, std_cells: float, n
                  polyline=poly, n_points=int(len(inst)), n_views=int(n_views),
                  width_class=width_class(max_w, params.width_thresholds_mm),
                  mean_width_dt_m=tr.mean_width_dt * c, max_width_dt_m=tr.max_width_dt() * c,
-                 width_profile_m=tr.widths[0] * c, faces=int(faces))
+                 width_profile_m=tr.widths[0] * c, faces=int(faces), path_support=support)
 
 
 def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams(),
@@ -359,7 +375,7 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
                                                   support=cloud.support[near])
     tree = cKDTree(sub.points)
     cover = (cKDTree(cand), radius - 3.0 * spacing)
-    full_tree, uncovered = None, 0
+    full_tree, uncovered, unsupported = None, 0, 0
     found = []
     for i, inst in enumerate(instances):
         out = _measure_instance(np.searchsorted(near, inst), sub, votes, views, tree, params, spacing, cover=cover)
@@ -367,21 +383,34 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
             uncovered += 1
             full_tree = cKDTree(cloud.points) if full_tree is None else full_tree
             out = _measure_instance(inst, cloud, votes, views, full_tree, params, spacing)
-        if out is not None:
+        if out is _UNSUPPORTED:
+            unsupported += 1
+        elif out is not None:
             found.append((inst, *_kept(*out)))
         if progress is not None:
             progress(i + 1, len(instances))
     found.sort(key=lambda f: -f[2].length * f[1].cell)
     cracks: list[Crack] = []
-    for inst, grid, tr, std_cells, n_views in found:
-        crack = _to_crack(len(cracks), inst, cloud, grid, tr, std_cells, n_views, params)
+    members: list[list[np.ndarray]] = []  # each crack's instances (a twin adds to its crack's)
+    for inst, grid, tr, std_cells, n_views, support in found:
+        crack = _to_crack(len(cracks), inst, cloud, grid, tr, std_cells, n_views, support, params)
         twin = _duplicate_of(crack, cracks, tol=max(2.0 * spacing, 2.0 * grid.cell))
         if twin is not None:  # two 3-D instances traced to the same crack on the surface grid
-            point_id[inst] = twin
+            members[twin].append(inst)
             continue
-        point_id[inst] = crack.id
         cracks.append(crack)
-    return CrackSet(cracks, point_id, uncovered=uncovered)
+        members.append([inst])
+    ghosts = {} if params.ghost_share is None or len(cracks) < 2 else find_ghosts(
+        [c.polyline for c in cracks], [c.max_width_m for c in cracks], views, share=params.ghost_share)
+    kept: list[Crack] = []
+    for crack, insts in zip(cracks, members):
+        if crack.id in ghosts:  # its points stay -1: a floater's, not a crack's
+            continue
+        for inst in insts:
+            point_id[inst] = len(kept)
+        kept.append(replace(crack, id=len(kept)))
+    cracks = kept
+    return CrackSet(cracks, point_id, uncovered=uncovered, unsupported=unsupported, ghosts=len(ghosts))
 
 
 def _duplicate_of(crack: Crack, kept: list[Crack], *, tol: float) -> int | None:

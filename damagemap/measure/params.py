@@ -36,6 +36,13 @@ class MeasureParams:
     #: grid cells without cloud near them are kept when they fill a gap narrower than twice this
     #: between kept cells (m; a field's rounded edge or depth hole); None: margin / 2; 0: off
     fill_gap_m: float | None = None
+    #: a trace is kept only when at least this fraction of its main path (by length) lies within
+    #: ``cluster_radius`` of its instance's cloud points; 0 = off. A path the views trace where
+    #: the cloud shows no crack is a ghost (a floater's grid re-voting a real crack behind it)
+    min_path_support: float = 0.5
+    #: a crack is a longer crack's ghost (dropped) when in this share of the views that see it, this
+    #: share of its polyline projects onto that crack's image (measure/ghosts.py); None = off
+    ghost_share: float | None = 0.8
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
         """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""

@@ -1,0 +1,121 @@
+"""A trace must lie where its instance's points are (``path_support``, ``min_path_support``).
+
+The kernel's properties (hypothesis), then a floater: a small plate rendered into every view's
+depth map but absent from the masks, as a radiance field's floaters are. Its points take the
+probability of the crack behind it, and the plane sweep moves its grid to where the views
+agree, so it traces a ghost of the real crack that runs past its own points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from damagemap.measure import MeasureParams, measure_cracks
+from damagemap.measure.ghosts import path_support
+
+from test_measure_3d import corner_views
+
+
+def _walk(seed: int, n: int) -> np.ndarray:
+    return np.cumsum(np.random.default_rng(seed).normal(size=(n, 2)), axis=0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 60), m=st.integers(0, 60), r=st.floats(0.0, 5.0))
+def test_support_is_a_fraction_monotone_in_radius_and_points(seed, n, m, r):
+    path = _walk(seed, n)
+    pts = _walk(seed + 1, m) if m else np.zeros((0, 2))
+    s = path_support(path, pts, r)
+    assert 0.0 <= s <= 1.0
+    assert path_support(path, pts, r + 1.0) >= s  # a wider radius covers at least as much
+    more = np.concatenate([pts, _walk(seed + 2, 5)])
+    assert path_support(path, more, r) >= s  # more points never cover less
+    assert path_support(path, path, 0.0) == 1.0  # a path's own vertices cover it
+    assert path_support(path, path + 1e6, 1.0) == 0.0
+
+
+def test_support_weights_vertices_by_arc_length():
+    path = np.stack([np.arange(11.0), np.zeros(11)], axis=-1)  # 10 units, vertices 1 apart
+    # vertices 0..5 covered: half a segment for the end vertex 0, a whole one for 1..5
+    assert path_support(path, path[:6], 0.1) == pytest.approx(5.5 / 10.0)
+    # uneven spacing: each vertex carries half of each segment beside it, so the covered vertex
+    # at 0.2 takes half of the long segment (traces are sampled every cell, so this is fine)
+    uneven = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [10.0, 0.0]])
+    assert path_support(uneven, uneven[:3], 0.01) == pytest.approx((0.05 + 0.1 + 0.05 + 4.9) / 10.0)
+    assert path_support(uneven, uneven[3:], 0.01) == pytest.approx(4.9 / 10.0)
+    assert path_support(np.array([[1.0, 1.0]] * 3), np.array([[1.0, 1.0]]), 0.0) == 1.0  # zero length
+    assert path_support(np.zeros((0, 2)), np.zeros((1, 2)), 1.0) == 1.0  # nothing to support
+    assert path_support(path, np.zeros((0, 2)), 1.0) == 0.0
+
+
+def add_floater(views, centre, normal, half: float):
+    """Render a square plate (side ``2 half`` m, ``centre`` (3,), ``normal`` (3,)) into every
+    view's z-depth map where it lies in front of the surface; the masks stay as they are."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    a = np.cross(n, [0.0, 0.0, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    for k, cam in enumerate(views.cameras):
+        o, d = cam.rays(cam.pixel_centers().reshape(-1, 2))  # unit optical-axis component: t is z-depth
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((centre - o) @ n) / (d @ n)
+        p = o + t[:, None] * d - centre
+        z = views.depths[k].reshape(-1).copy()
+        front = (t > 0) & (np.abs(p @ a) <= half) & (np.abs(p @ b) <= half) & ((z <= 0) | (t < z))
+        z[front] = t[front]
+        views.depths[k] = z.reshape(views.depths[k].shape)
+
+
+@pytest.fixture(scope="module")
+def floater_scene():
+    """A 6 mm crack on face A (0.18 m) and a 40 mm plate 30 mm in front of its middle, 45 deg off."""
+    from damagemap.fusion import points_from_depth, vote
+
+    views = corner_views(np.array([[0.15, 0.2], [0.25, 0.05]]), np.array([0.006, 0.006]), n_views=6)
+    add_floater(views, np.array([0.03, -0.125, 0.2]), [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0], 0.02)
+    cloud = points_from_depth(views)
+    return cloud, vote(cloud.points, cloud.normals, views), views
+
+
+def test_a_floater_ghost_is_dropped_and_the_real_crack_kept(floater_scene):
+    cloud, votes, views = floater_scene
+    every = measure_cracks(cloud, votes, views,
+                           params=MeasureParams(sweep_rel=0.03, min_path_support=0.0, ghost_share=None))
+    real, ghost = every.cracks  # the ghost: on the plate, 23 mm in front of the face
+    assert real.length_m == pytest.approx(math.hypot(0.1, 0.15), rel=0.03) and real.path_support == 1.0
+    assert ghost.centroid[0] > 0.01 and ghost.path_support < 0.9
+    res = measure_cracks(cloud, votes, views, params=MeasureParams(sweep_rel=0.03))  # the defaults
+    (kept,) = res.cracks
+    assert res.ghosts == 1 and res.unsupported == 0
+    assert kept.length_m == real.length_m and kept.id == 0
+    assert np.all(res.point_crack_id[every.point_crack_id == 1] == -1)  # the plate's points are no crack's
+    assert np.array_equal(res.point_crack_id == 0, every.point_crack_id == 0)
+
+
+def test_path_support_alone_drops_a_trace_that_runs_past_its_points(floater_scene):
+    cloud, votes, views = floater_scene
+    every = measure_cracks(cloud, votes, views,
+                           params=MeasureParams(sweep_rel=0.03, min_path_support=0.0, ghost_share=None))
+    ghost_support = every.cracks[1].path_support
+    strict = measure_cracks(cloud, votes, views, params=MeasureParams(
+        sweep_rel=0.03, min_path_support=0.5 * (1.0 + ghost_support), ghost_share=None))
+    assert [c.length_m for c in strict.cracks] == [every.cracks[0].length_m] and strict.unsupported == 1
+
+
+def test_two_close_parallel_cracks_are_not_ghosts():
+    """Cracks 25 mm apart on one face (10-13 px in the views): every view sees and marks both,
+    neither falls on the other's image. (Closer than the cluster radius, 3 spacings between
+    their edges, they would be one instance, and the measure stage keeps one trace of it.)"""
+    from damagemap.fusion import points_from_depth, vote
+
+    a = corner_views(np.array([[0.15, 0.2], [0.25, 0.05]]), np.array([0.004, 0.004]), n_views=6)
+    b = corner_views(np.array([[0.15, 0.245], [0.24, 0.11]]), np.array([0.003, 0.003]), n_views=6)
+    a.probs = [np.maximum(p, q) for p, q in zip(a.probs, b.probs)]
+    cloud = points_from_depth(a)
+    res = measure_cracks(cloud, vote(cloud.points, cloud.normals, a), a, params=MeasureParams(sweep_rel=0.03))
+    assert len(res.cracks) == 2 and res.ghosts == 0 and res.unsupported == 0
+    assert [c.path_support for c in res.cracks] == [1.0, 1.0]
