@@ -106,16 +106,24 @@ def test_path_support_alone_drops_a_trace_that_runs_past_its_points(floater_scen
     assert [c.length_m for c in strict.cracks] == [every.cracks[0].length_m] and strict.unsupported == 1
 
 
-def test_two_close_parallel_cracks_are_not_ghosts():
-    """Cracks 25 mm apart on one face (10-13 px in the views): every view sees and marks both,
-    neither falls on the other's image. (Closer than the cluster radius, 3 spacings between
-    their edges, they would be one instance, and the measure stage keeps one trace of it.)"""
+@pytest.mark.parametrize("apart", [0.011, 0.025])
+def test_two_close_parallel_cracks_are_two_cracks_not_ghosts(apart):
+    """Cracks 11 or 25 mm apart on one face (5-13 px in the views): every view sees and marks
+    both, and neither falls on the other's image. At 11 mm their edges (4 and 3 mm wide) are
+    7.5 mm apart, within the cluster radius (3 spacings, 6.9 mm): one instance, which the grid's
+    vote parts into two traces again."""
     from damagemap.fusion import points_from_depth, vote
 
+    shift = apart / (0.1 / math.hypot(0.1, 0.15))  # along v, for this perpendicular distance
     a = corner_views(np.array([[0.15, 0.2], [0.25, 0.05]]), np.array([0.004, 0.004]), n_views=6)
-    b = corner_views(np.array([[0.15, 0.245], [0.24, 0.11]]), np.array([0.003, 0.003]), n_views=6)
+    b = corner_views(np.array([[0.15, 0.2 + shift], [0.24, 0.065 + shift]]), np.array([0.003, 0.003]), n_views=6)
     a.probs = [np.maximum(p, q) for p, q in zip(a.probs, b.probs)]
     cloud = points_from_depth(a)
     res = measure_cracks(cloud, vote(cloud.points, cloud.normals, a), a, params=MeasureParams(sweep_rel=0.03))
     assert len(res.cracks) == 2 and res.ghosts == 0 and res.unsupported == 0
+    long, short = res.cracks
+    assert long.length_m == pytest.approx(math.hypot(0.1, 0.15), rel=0.03)
+    assert short.length_m == pytest.approx(math.hypot(0.09, 0.135), rel=0.03)
+    assert long.mean_width_m == pytest.approx(0.004, abs=0.0004) and short.mean_width_m == pytest.approx(0.003, abs=0.0004)
     assert [c.path_support for c in res.cracks] == [1.0, 1.0]
+    assert (res.point_crack_id == 0).sum() == long.n_points and (res.point_crack_id == 1).sum() == short.n_points

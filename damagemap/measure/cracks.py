@@ -23,11 +23,13 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    depth maps there are what the sweep found wrong).
 3. **2-D measurement** on that grid: :func:`damagemap.measure.trace2d.trace_cracks` (hysteresis,
    skeleton graph, pruning, smoothed length with end correction, integrated and DT widths).
-   Only traces that contain instance points are kept, and only when ``min_path_support`` of
-   their main path's length lies within ``cluster_radius`` of the instance's points
-   (``path_support``): the cloud must show the crack where the views trace it. A crack whose
-   polyline falls, in the views that see it, on the image of a longer crack is that crack's ghost
-   (seen through a floater) and is dropped (``ghost_share``, :mod:`damagemap.measure.ghosts`).
+   Every trace that covers at least a fifth of the instance's points is kept (two cracks closer
+   than ``cluster_radius`` are one instance, and the grid's vote parts them again; the points go
+   to the nearest trace), and only when ``min_path_support`` of its main path's length lies
+   within ``cluster_radius`` of the instance's points (``path_support``): the cloud must show the
+   crack where the views trace it. A crack whose polyline falls, in the views whose masks mark
+   it, on the image of a longer crack is that crack's ghost (seen through a floater) and is
+   dropped (``ghost_share``, :mod:`damagemap.measure.ghosts`).
 4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
    record of the vote); ``width_uncertainty_m = sqrt(std_views^2 / n + (step * cell)^2 / 12)``
    where ``std_views`` is the spread of the mean widths of the ``n`` views that each saw >= 30 %
@@ -166,7 +168,6 @@ class _Grid:
 
 
 _UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neighbourhood
-_UNSUPPORTED = object()  # a trace that runs mostly where the instance has no points
 
 
 
@@ -292,21 +293,34 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     traces = trace_cracks(img, seed_threshold=params.seed_threshold, low_threshold=params.low_threshold,
                           spur_length_factor=params.spur_length_factor, smooth_sigma=params.smooth_sigma_cells,
                           blur_sigma=blur, min_length=params.min_length_m / cell)
-    rc = np.round(grid.uv_to_cells(grid.patch.to_2d(cloud.points[inst]))).astype(int)
-    inside = (rc >= 0).all(axis=1) & (rc < np.array(grid.shape)).all(axis=1)
-    rc = rc[inside]
-    best, best_hits = None, 0
-    for tr in traces:
-        hits = int(tr.covers(rc).sum())
-        if hits > best_hits:
-            best, best_hits = tr, hits
-    if best is None or best_hits < 0.2 * len(rc):
-        return None
-    support = path_support(best.paths[0], rc, params.cluster_radius(spacing) / cell)
-    if support < params.min_path_support:
-        return _UNSUPPORTED
-    std_cells, n_used, n_views = _width_spread(grid, best, iter_per_view(grid.points, grid.normals, views))
-    return grid, best, std_cells / np.sqrt(max(n_used, 1)), n_views, support
+    rc_all = np.round(grid.uv_to_cells(grid.patch.to_2d(cloud.points[inst]))).astype(int)
+    inside = (rc_all >= 0).all(axis=1) & (rc_all < np.array(grid.shape)).all(axis=1)
+    rc = rc_all[inside]
+    # every trace over a fifth of the instance's points is a crack: two cracks closer than the
+    # cluster radius are one instance, and the grid's vote parts them again
+    hits = [int(tr.covers(rc).sum()) for tr in traces]
+    chosen = [tr for h, tr in sorted(zip(hits, traces), key=lambda x: -x[0]) if h > 0 and h >= 0.2 * len(rc)]
+    results, unsupported = [], 0
+    for tr in chosen:
+        support = path_support(tr.paths[0], rc, params.cluster_radius(spacing) / cell)
+        if support < params.min_path_support:
+            unsupported += 1
+            continue
+        std_cells, n_used, n_views = _width_spread(grid, tr, iter_per_view(grid.points, grid.normals, views))
+        results.append([grid, tr, std_cells / np.sqrt(max(n_used, 1)), n_views, support])
+    members = _nearest_trace(rc_all, [r[1] for r in results])
+    return [(*r, members == k) for k, r in enumerate(results)], unsupported
+
+
+def _nearest_trace(rc: np.ndarray, traces: list[Trace2D]) -> np.ndarray:
+    """(P,) index into ``traces`` of the trace whose paths pass nearest each (P, 2) cell."""
+    from scipy.spatial import cKDTree
+
+    if len(traces) <= 1:
+        return np.zeros(len(rc), np.int64)
+    verts = np.concatenate([np.concatenate(tr.paths) for tr in traces])
+    owner = np.concatenate([np.full(sum(len(p) for p in tr.paths), k) for k, tr in enumerate(traces)])
+    return owner[cKDTree(verts).query(rc)[1]]
 
 
 def _kept(grid: _Grid, tr: Trace2D, std_cells: float, n_views: int, support: float):
@@ -383,10 +397,10 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
             uncovered += 1
             full_tree = cKDTree(cloud.points) if full_tree is None else full_tree
             out = _measure_instance(inst, cloud, votes, views, full_tree, params, spacing)
-        if out is _UNSUPPORTED:
-            unsupported += 1
-        elif out is not None:
-            found.append((inst, *_kept(*out)))
+        if out is not None:
+            measured, dropped = out
+            unsupported += dropped
+            found += [(inst[member], *_kept(*r)) for *r, member in measured]
         if progress is not None:
             progress(i + 1, len(instances))
     found.sort(key=lambda f: -f[2].length * f[1].cell)
