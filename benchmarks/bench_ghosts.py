@@ -29,23 +29,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def plate_depths(views, centre, normal, half: float) -> None:
-    """Render the square plate into every view's z-depth map where it lies in front (in place)."""
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    a = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
-    a /= np.linalg.norm(a)
-    b = np.cross(n, a)
-    for k, cam in enumerate(views.cameras):
-        o, d = cam.rays(cam.pixel_centers().reshape(-1, 2))  # unit optical-axis component: t is z-depth
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((centre - o) @ n) / (d @ n)
-        p = o + t[:, None] * d - centre
-        z = views.depths[k].reshape(-1).copy()
-        front = (t > 0) & (np.abs(p @ a) <= half) & (np.abs(p @ b) <= half) & ((z <= 0) | (t < z))
-        z[front] = t[front]
-        views.depths[k] = z.reshape(views.depths[k].shape)
-
-
 def plates_for(truth: list[dict], cloud, gap: float, tilt_deg: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """(centre, normal) of one plate per true crack: ``gap`` in front of its middle, turned."""
     from scipy.spatial import cKDTree
@@ -73,6 +56,7 @@ def main() -> None:
     from damagemap.measure import MeasureParams, measure_cracks
     from damagemap.scene import load_scene
     from damagemap.synth import make_scene
+    from damagemap.synth.floaters import add_plate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cache", type=Path, default=None, help="folder for the scene (made once)")
@@ -94,7 +78,7 @@ def main() -> None:
         views = load_views(load_scene(folder))
         if gap > 0:
             for centre, normal in plates_for(truth, base, gap, a.tilt):
-                plate_depths(views, centre, normal, half)
+                add_plate(views, centre, normal, half)
         cloud = points_from_depth(views)
         votes = vote(cloud.points, cloud.normals, views)
         for name, params in (("off", off), ("on", on)):

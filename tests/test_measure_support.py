@@ -16,6 +16,7 @@ from hypothesis import given, settings, strategies as st
 
 from damagemap.measure import MeasureParams, measure_cracks
 from damagemap.measure.ghosts import path_support
+from damagemap.synth.floaters import add_plate
 
 from test_measure_3d import corner_views
 
@@ -52,31 +53,13 @@ def test_support_weights_vertices_by_arc_length():
     assert path_support(path, np.zeros((0, 2)), 1.0) == 0.0
 
 
-def add_floater(views, centre, normal, half: float):
-    """Render a square plate (side ``2 half`` m, ``centre`` (3,), ``normal`` (3,)) into every
-    view's z-depth map where it lies in front of the surface; the masks stay as they are."""
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    a = np.cross(n, [0.0, 0.0, 1.0])
-    a /= np.linalg.norm(a)
-    b = np.cross(n, a)
-    for k, cam in enumerate(views.cameras):
-        o, d = cam.rays(cam.pixel_centers().reshape(-1, 2))  # unit optical-axis component: t is z-depth
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((centre - o) @ n) / (d @ n)
-        p = o + t[:, None] * d - centre
-        z = views.depths[k].reshape(-1).copy()
-        front = (t > 0) & (np.abs(p @ a) <= half) & (np.abs(p @ b) <= half) & ((z <= 0) | (t < z))
-        z[front] = t[front]
-        views.depths[k] = z.reshape(views.depths[k].shape)
-
-
 @pytest.fixture(scope="module")
 def floater_scene():
     """A 6 mm crack on face A (0.18 m) and a 40 mm plate 30 mm in front of its middle, 45 deg off."""
     from damagemap.fusion import points_from_depth, vote
 
     views = corner_views(np.array([[0.15, 0.2], [0.25, 0.05]]), np.array([0.006, 0.006]), n_views=6)
-    add_floater(views, np.array([0.03, -0.125, 0.2]), [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0], 0.02)
+    add_plate(views, np.array([0.03, -0.125, 0.2]), [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0], 0.02)
     cloud = points_from_depth(views)
     return cloud, vote(cloud.points, cloud.normals, views), views
 
