@@ -206,9 +206,9 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
             summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
                        "scale_source": scene.scale_source, "n_points": binned.n_points,
                        "spacing_m": float(binned.spacing_m), "n_crack_points": n_crack,
-                       "n_cracks": len(cracks), "n_unsupported": dropped[0],
-                       "n_ghosts": dropped[1], "settings": settings,
-                       "timings_s": timings, "spatial_bins": {"bins": len(plan.boxes), "estimated_points": plan.est_points,
+                       "n_cracks": len(cracks), "n_unsupported": dropped[0], "n_ghosts": dropped[1],
+                       "settings": settings, "timings_s": timings,
+                       "spatial_bins": {"bins": len(plan.boxes), "estimated_points": plan.est_points,
                                         "neighbourhood_points": n_nb, "measure_mb_estimate": round(need / 1e6, 1)}}
             write_json(stage / "summary.json", summary)
     finally:

@@ -112,7 +112,7 @@ class CrackSet:
     #: instances whose surface grid reached beyond the candidates' neighbourhood and were measured
     #: again on the whole cloud (see :func:`measure_cracks`); 0 in every scene measured so far
     uncovered: int = 0
-    #: instances dropped because their trace ran mostly away from their points (``min_path_support``)
+    #: traces dropped because they ran mostly away from their instance's points (``min_path_support``)
     unsupported: int = 0
     #: cracks dropped as ghosts of a longer crack (``ghost_share``, :func:`~damagemap.measure.ghosts.find_ghosts`)
     ghosts: int = 0
@@ -168,7 +168,6 @@ class _Grid:
 
 
 _UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neighbourhood
-
 
 
 def _surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None, refine=None,

@@ -9,9 +9,9 @@ crack behind it, and the measure stage may trace a second, "ghost" crack on it. 
   the real crack, where the views agree, and the trace then runs far past the floater's few
   points (the demo field of session 10: 21 points under an 81 mm trace, support 0.27; every real
   crack measured so far: 0.98-1.0).
-- :func:`find_ghosts` (per crack, 3-D): a crack whose polyline, in the views whose masks mark it, falls on
-  the image of a longer crack is that crack's ghost: a second real crack lines up with another
-  in every view only where it is the same curve, however the two lie in depth.
+- :func:`find_ghosts` (per crack, 3-D): a crack whose polyline, in the views whose masks mark it,
+  falls on the image of a longer crack is that crack's ghost: a second real crack lines up with
+  another in every view only where it is the same curve, however the two lie in depth.
 
 Frames: polylines in the scene frame (metres in a metric scene), as the cameras'.
 """

@@ -40,8 +40,8 @@ class MeasureParams:
     #: ``cluster_radius`` of its instance's cloud points; 0 = off. A path the views trace where
     #: the cloud shows no crack is a ghost (a floater's grid re-voting a real crack behind it)
     min_path_support: float = 0.5
-    #: a crack is a longer crack's ghost (dropped) when in this share of the views that see it, this
-    #: share of its polyline projects onto that crack's image (measure/ghosts.py); None = off
+    #: a crack is a longer crack's ghost (dropped) when in this share of the views whose masks mark
+    #: it, this share of its polyline projects onto that crack's image (measure/ghosts.py); None = off
     ghost_share: float | None = 0.8
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
