@@ -55,6 +55,12 @@ def extract_cmd(
     sweep_rel: Optional[float] = typer.Option(None, help="Move each crack's measurement plane along its normal, within "
                                               "this fraction of the camera distance, to where the views' masks agree "
                                               "(0 = off) [default: 0.03 with --run, else off]."),
+    min_path_support: float = typer.Option(0.5, min=0.0, max=1.0, help="Drop a crack whose traced path lies on "
+                                           "its own cloud points over less than this share of its length (a "
+                                           "field floater's ghost; 0 = off; summary.json: n_unsupported)."),
+    ghost_share: float = typer.Option(0.8, min=0.0, max=1.0, help="Drop a crack that falls on a longer crack's "
+                                      "image in this share of the views whose masks mark it (that crack seen "
+                                      "through a floater; 0 = off; summary.json: n_ghosts)."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract
@@ -66,7 +72,8 @@ def extract_cmd(
                             max_memory_mb=max_memory_mb, consensus=consensus)
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
-                      measure_params=MeasureParams(sweep_rel=sweep_rel), progress=progress)
+                      measure_params=MeasureParams(sweep_rel=sweep_rel, min_path_support=min_path_support,
+                                                   ghost_share=ghost_share or None), progress=progress)
     echo_extract(res, out)
 
 

@@ -148,3 +148,30 @@ def test_damagemap_main_usage_error_exits_2(capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["mesh"])
     assert exit_.value.code == 2 and "Missing argument 'cloud'" in capsys.readouterr().err
+
+
+def test_extract_passes_the_ghost_rules_and_checks_their_range(monkeypatch, capsys):
+    import dataclasses
+
+    import damagemap.cli as cli
+    import damagemap.extract
+    from damagemap.measure import MeasureParams
+
+    seen = []
+
+    def fake_extract(scene, out, *, measure_params, **kwargs):
+        seen.append(measure_params)
+        raise typer.Exit(0)
+
+    monkeypatch.setattr(damagemap.extract, "extract", fake_extract)
+    defaults = {f.name: f.default for f in dataclasses.fields(MeasureParams)}
+    for extra, support, share in [([], defaults["min_path_support"], defaults["ghost_share"]),
+                                  (["--min-path-support", "0", "--ghost-share", "0"], 0.0, None),
+                                  (["--ghost-share", "0.9"], defaults["min_path_support"], 0.9)]:
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["extract", "scene", "--out", "out", *extra])
+        assert exit_.value.code == 0
+        assert (seen[-1].min_path_support, seen[-1].ghost_share) == (support, share)
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["extract", "scene", "--out", "out", "--ghost-share", "1.5"])
+    assert exit_.value.code == 2 and "--ghost-share" in capsys.readouterr().err
