@@ -17,15 +17,6 @@ from pathlib import Path
 import numpy as np
 
 
-def _densify(polyline: np.ndarray, step: float) -> np.ndarray:
-    pts = [polyline[:1]]
-    for a, b in zip(polyline[:-1], polyline[1:]):
-        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
-        t = np.arange(1, n + 1)[:, None] / n
-        pts.append(a + (b - a) * t)
-    return np.vstack(pts)
-
-
 def polyline_distance(measured: np.ndarray, true: np.ndarray, *, step: float = 5e-4) -> float:
     """Median distance (scene units) from ``measured`` (K, 3) vertices to the ``true`` (M, 3) polyline."""
     from scipy.spatial import cKDTree
@@ -33,7 +24,9 @@ def polyline_distance(measured: np.ndarray, true: np.ndarray, *, step: float = 5
     measured, true = np.asarray(measured, float), np.asarray(true, float)
     if len(measured) == 0 or len(true) == 0:
         return float("inf")
-    d, _ = cKDTree(_densify(true, step)).query(measured)
+    from damagemap.measure.surface import densify_polyline
+
+    d, _ = cKDTree(densify_polyline(true, step)).query(measured)
     return float(np.median(d))
 
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from damagemap.measure.surface import densify_polyline
+
 
 def path_support(path: np.ndarray, points: np.ndarray, radius: float) -> float:
     """Fraction (0..1) of the length of the polyline ``path`` (K, 2) within ``radius`` of one of
@@ -39,18 +41,6 @@ def path_support(path: np.ndarray, points: np.ndarray, radius: float) -> float:
     if weight.sum() <= 0:
         return float(near.mean())
     return float(weight[near].sum() / weight.sum())
-
-
-def _densified(poly: np.ndarray, step: float) -> np.ndarray:
-    """(K, 3) polyline resampled every ``step`` or finer (vertices kept)."""
-    poly = np.asarray(poly, dtype=np.float64)
-    if len(poly) < 2:
-        return poly
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    n = np.maximum(1, np.ceil(seg / step).astype(int))
-    t = np.concatenate([np.arange(k) / k for k in n])
-    start = np.repeat(np.arange(len(seg)), n)
-    return np.concatenate([poly[start] + t[:, None] * (poly[start + 1] - poly[start]), poly[-1:]])
 
 
 def _in_view(cam, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,7 +101,7 @@ def find_ghosts(polylines: list[np.ndarray], widths_m: list[float], views, *, sh
                 reach = tol_px + 0.5 * widths_m[j] / gsd
                 if np.any(boxes[i][0] > boxes[j][1] + reach) or np.any(boxes[i][1] < boxes[j][0] - reach):
                     continue
-                ouv, _, oin = _in_view(cam, _densified(polys[j], 0.5 * gsd))
+                ouv, _, oin = _in_view(cam, densify_polyline(polys[j], 0.5 * gsd))
                 d, _ = cKDTree(ouv[oin]).query(uv[inside])
                 agree[i, j] += float(np.mean(d <= reach)) >= share
     ghosts: dict[int, int] = {}

@@ -186,6 +186,18 @@ def _two_facets(planes, points, labels) -> Patch | None:
 CELLS_PER_QUERY = 250_000
 
 
+def densify_polyline(poly: np.ndarray, step: float) -> np.ndarray:
+    """(K, D) polyline resampled every ``step`` or finer along each segment, its vertices kept."""
+    poly = np.asarray(poly, dtype=np.float64)
+    if len(poly) < 2:
+        return poly
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    n = np.maximum(1, np.ceil(seg / step).astype(int))
+    t = np.concatenate([np.arange(k) / k for k in n])
+    start = np.repeat(np.arange(len(seg)), n)
+    return np.concatenate([poly[start] + t[:, None] * (poly[start + 1] - poly[start]), poly[-1:]])
+
+
 def cells_near(uv_points: np.ndarray, *, cell: float, reach: float, max_cells: int):
     """The cells of a ``cell``-spaced (u, v) grid over the bounding box of (N, 2) ``uv_points``
     (grown by ``reach``) whose centre lies within ``reach`` of a point.
