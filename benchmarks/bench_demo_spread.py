@@ -1,7 +1,7 @@
 """Run-to-run spread of the demo's field: the same scene and masks, fields trained with different seeds.
 
     .venv/bin/python benchmarks/bench_demo_spread.py [--seeds 0,1,2] [--iters 1400] [--cache DIR]
-        [--quality standard] [--threads 2] [--scene pier|wall]
+        [--quality standard] [--threads 2] [--scene pier|wall] [--set KEY=VALUE ...]
 
 ``make demo`` trains its field for a wall-clock budget (240 s, ~1,400 steps on a quiet 2-core
 host) and measures the cracks on it, so one demo run is one draw. Here the demo's scene (pier seed
@@ -35,7 +35,8 @@ def scene_and_masks(cache: Path, kind: str = "pier") -> tuple[Path, Path]:
     return scene, masks
 
 
-def one_field(scene: Path, masks: Path, run: Path, out: Path, *, seed: int, iters: int, quality: str) -> dict:
+def one_field(scene: Path, masks: Path, run: Path, out: Path, *, seed: int, iters: int, quality: str,
+              overrides: dict | None = None) -> dict:
     from damagemap.demo import FIELD_DEPTH_SCALE
     from damagemap.evaluate import evaluate_files
     from damagemap.extract import extract
@@ -44,7 +45,8 @@ def one_field(scene: Path, masks: Path, run: Path, out: Path, *, seed: int, iter
 
     t0 = time.perf_counter()
     # the demo's schedule decays over its 240 s; here over exactly ``iters`` steps (no time budget)
-    metrics = train(scene, run, preset="auto", iters=iters, overrides={"seed": seed, "max_time_s": 0.0}, eval_views=1)
+    metrics = train(scene, run, preset="auto", iters=iters, overrides={**(overrides or {}), "seed": seed, "max_time_s": 0.0},
+                    eval_views=1)
     t_train = time.perf_counter() - t0
     params = dataclasses.replace(extract_params(preset(quality)), field_depth_scale=FIELD_DEPTH_SCALE)
     extract(scene, out, masks_dir=masks, run_dir=run, params=params, log=lambda s: None)
@@ -63,7 +65,12 @@ def main() -> None:
     ap.add_argument("--cache", default=None, help="keep the scene, masks and runs here")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--scene", default="pier", choices=("pier", "wall"), help="toy scene kind (seed 0)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="field config override for every field, e.g. --set background=random")
     a = ap.parse_args()
+    from damagemap.cli_support import key_values
+
+    overrides = key_values(a.set, "--set")
     torch.set_num_threads(a.threads)
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(a.cache or tmp)
@@ -71,7 +78,7 @@ def main() -> None:
         rows = []
         for seed in (int(s) for s in a.seeds.split(",")):
             r = one_field(scene, masks, cache / f"run{seed}", cache / f"extract{seed}", seed=seed, iters=a.iters,
-                          quality=a.quality)
+                          quality=a.quality, overrides=overrides)
             rows.append(r)
             ev = r["eval"]
             per = " / ".join("miss" if m.measured_id is None else f"{100 * m.length_error_rel:+.1f}" for m in ev.matches)
