@@ -58,6 +58,9 @@ def extract_cmd(
     min_path_support: float = typer.Option(0.5, min=0.0, max=1.0, help="Drop a crack whose traced path lies on "
                                            "its own cloud points over less than this share of its length (a "
                                            "field floater's ghost; 0 = off; summary.json: n_unsupported)."),
+    min_views: int = typer.Option(3, min=0, help="Drop a crack that fewer views see on its own grid (cracks.json "
+                                  "n_views: a floater that one or two views put in front of a surface; 0 = off; "
+                                  "summary.json: n_unsupported)."),
     ghost_share: float = typer.Option(0.8, min=0.0, max=1.0, help="Drop a crack that falls on a longer crack's "
                                       "image in this share of the views whose masks mark it (that crack seen "
                                       "through a floater; 0 = off; summary.json: n_ghosts)."),
@@ -73,7 +76,7 @@ def extract_cmd(
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
                       measure_params=MeasureParams(sweep_rel=sweep_rel, min_path_support=min_path_support,
-                                                   ghost_share=ghost_share or None), progress=progress)
+                                                   min_views=min_views, ghost_share=ghost_share or None), progress=progress)
     echo_extract(res, out)
 
 

@@ -158,8 +158,8 @@ def echo_extract(res, out) -> None:
     typer.echo(f"{res.n_points:,} points, {res.n_crack_points:,} crack points, {len(res.cracks)} cracks -> {out}")
     unsupported, ghosts = res.dropped
     if unsupported or ghosts:
-        typer.echo(f"  dropped: {unsupported} trace(s) off their own points, {ghosts} ghost(s) of a longer crack "
-                   "(--min-path-support, --ghost-share)")
+        typer.echo(f"  dropped: {unsupported} trace(s) off their own points or seen by too few views, {ghosts} "
+                   "ghost(s) of a longer crack (--min-path-support, --min-views, --ghost-share)")
     for c in res.cracks:
         typer.echo(f"  crack {c['id']}: length {c['length_m'] * k:.1f} {unit}, mean width {c['mean_width_m'] * k:.2f}"
                    f" {unit}, max {c['max_width_m'] * k:.2f} {unit}, class {c['width_class']}")

@@ -73,12 +73,19 @@ class Evaluation:
         return float(np.median(e)) if e else float("nan")
 
     def to_dict(self) -> dict:
+        """JSON-ready: a figure that does not exist (a median over no found crack, a missed crack's
+        error or distance) is None (null), not NaN or inf."""
+        def finite(x):
+            return x if not isinstance(x, float) or np.isfinite(x) else None
+
+        matches = [{k: finite(v) for k, v in (asdict(m) | {"length_error_rel": m.length_error_rel,
+                                                             "mean_width_error_m": m.mean_width_error_m}).items()}
+                   for m in self.matches]
         return {"found": self.found, "missed": self.missed, "false": len(self.false_ids),
                 "false_ids": self.false_ids,
-                "median_abs_length_error_rel": self.median_abs_length_error_rel(),
-                "median_abs_mean_width_error_m": self.median_abs_mean_width_error_m(),
-                "matches": [asdict(m) | {"length_error_rel": m.length_error_rel,
-                                         "mean_width_error_m": m.mean_width_error_m} for m in self.matches]}
+                "median_abs_length_error_rel": finite(self.median_abs_length_error_rel()),
+                "median_abs_mean_width_error_m": finite(self.median_abs_mean_width_error_m()),
+                "matches": matches}
 
 
 def evaluate_cracks(measured: list[dict], truth: list[dict], *, max_distance_m: float = 0.01) -> Evaluation:

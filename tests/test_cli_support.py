@@ -81,8 +81,8 @@ def test_summaries_print_mm_for_metric_scenes(capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "72,472 points, 723 crack points, 1 cracks -> ex"
     assert out[1] == "  crack 0: length 415.9 mm, mean width 7.16 mm, max 9.05 mm, class >0.4 mm"
-    assert out[3] == ("  dropped: 2 trace(s) off their own points, 1 ghost(s) of a longer crack "
-                      "(--min-path-support, --ghost-share)")
+    assert out[3] == ("  dropped: 2 trace(s) off their own points or seen by too few views, 1 ghost(s) of a "
+                      "longer crack (--min-path-support, --min-views, --ghost-share)")
     assert out[4] == "  crack 0: length 0.4 scene units, mean width 0.01 scene units, max 0.01 scene units, class >0.4 mm"
     res = SimpleNamespace(units="m", n_vertices=4002, n_faces=8000, depth=7, spacing=0.009136, normals_estimated=False,
                           faces_low_support=0, faces_small_components=0, two_manifold=True, boundary_edges=0,
@@ -167,13 +167,14 @@ def test_extract_passes_the_ghost_rules_and_checks_their_range(monkeypatch, caps
 
     monkeypatch.setattr(damagemap.extract, "extract", fake_extract)
     defaults = {f.name: f.default for f in dataclasses.fields(MeasureParams)}
-    for extra, support, share in [([], defaults["min_path_support"], defaults["ghost_share"]),
-                                  (["--min-path-support", "0", "--ghost-share", "0"], 0.0, None),
-                                  (["--ghost-share", "0.9"], defaults["min_path_support"], 0.9)]:
+    for extra, support, share, views in [([], defaults["min_path_support"], defaults["ghost_share"], defaults["min_views"]),
+                                         (["--min-path-support", "0", "--ghost-share", "0", "--min-views", "0"], 0.0,
+                                          None, 0),
+                                         (["--ghost-share", "0.9"], defaults["min_path_support"], 0.9, 3)]:
         with pytest.raises(SystemExit) as exit_:
             cli.main(["extract", "scene", "--out", "out", *extra])
         assert exit_.value.code == 0
-        assert (seen[-1].min_path_support, seen[-1].ghost_share) == (support, share)
+        assert (seen[-1].min_path_support, seen[-1].ghost_share, seen[-1].min_views) == (support, share, views)
     with pytest.raises(SystemExit) as exit_:
         cli.main(["extract", "scene", "--out", "out", "--ghost-share", "1.5"])
     assert exit_.value.code == 2 and "--ghost-share" in capsys.readouterr().err

@@ -36,6 +36,17 @@ def test_matching_errors_false_and_missed():
     assert "MISSED" in text and "found 2/3, false 1" in text
 
 
+def test_an_evaluation_that_found_nothing_is_written_as_json(tmp_path):
+    from damagemap.atomic import write_json
+
+    ev = evaluate_cracks([], [_crack(0, 0.0)])
+    assert ev.found == 0 and np.isnan(ev.median_abs_length_error_rel())
+    d = ev.to_dict()
+    assert d["median_abs_length_error_rel"] is None and d["median_abs_mean_width_error_m"] is None
+    write_json(tmp_path / "evaluation.json", d)  # strict JSON: a NaN would raise
+    assert json.loads((tmp_path / "evaluation.json").read_text())["missed"] == 1
+
+
 def test_tables_round_trip(tmp_path):
     cracks = [_crack(0, 0.0), _crack(1, 0.1)]
     cracks[1]["max_width_m"] = float("nan")  # non-finite -> null in JSON, empty in CSV

@@ -110,3 +110,36 @@ def test_two_close_parallel_cracks_are_two_cracks_not_ghosts(apart):
     assert long.mean_width_m == pytest.approx(0.004, abs=0.0004) and short.mean_width_m == pytest.approx(0.003, abs=0.0004)
     assert [c.path_support for c in res.cracks] == [1.0, 1.0]
     assert (res.point_crack_id == 0).sum() == long.n_points and (res.point_crack_id == 1).sum() == short.n_points
+
+
+@pytest.mark.parametrize("in_views", [(0,), (2,), (0, 1)])
+def test_a_floater_that_one_or_two_views_hold_traces_no_crack(in_views):
+    """A field's floater is often in the depth of only the view or two that made it: here the plate
+    of ``floater_scene`` is rendered into those views alone. Its ghost (path support and ghost
+    test off) is seen by fewer views than ``views_floor`` asks (3, or a fifth of the real
+    crack's 6), so it is dropped and counted; the real crack is kept as it was."""
+    from types import SimpleNamespace
+
+    from damagemap.fusion import points_from_depth, vote
+
+    views = corner_views(np.array([[0.15, 0.2], [0.25, 0.05]]), np.array([0.006, 0.006]), n_views=6)
+    for k in in_views:
+        one = SimpleNamespace(cameras=[views.cameras[k]], depths=[views.depths[k].copy()])
+        add_plate(one, np.array([0.03, -0.125, 0.2]), [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0], 0.02)
+        views.depths[k] = one.depths[0]
+    cloud = points_from_depth(views)
+    votes = vote(cloud.points, cloud.normals, views)
+    rules_off = dict(sweep_rel=0.03, min_path_support=0.0, ghost_share=None)
+    every = measure_cracks(cloud, votes, views, params=MeasureParams(**rules_off, min_views=0))
+    real, ghost = every.cracks
+    assert real.n_views == 6 and ghost.n_views < 2 and ghost.centroid[0] > 0.01
+    res = measure_cracks(cloud, votes, views, params=MeasureParams(**rules_off))
+    assert [c.length_m for c in res.cracks] == [real.length_m] and res.unsupported == every.unsupported + 1
+
+
+def test_views_floor_is_min_views_or_a_fifth_of_the_best_seen_crack():
+    from damagemap.measure.cracks import views_floor
+
+    assert views_floor(3, [31, 14, 2, 0]) == 3.0  # a wall field's floaters (0-3 views) against 14-31
+    assert views_floor(3, [2, 1, 1]) == pytest.approx(0.4)  # small images: nothing is dropped
+    assert views_floor(0, [31, 0]) == 0.0 and views_floor(3, []) == 0.0

@@ -73,7 +73,7 @@ def test_report_html_is_self_contained_with_one_row_per_crack(report):
     # two overviews + histogram + per crack close-up and profile
     assert len(re.findall(r'src="data:image/png;base64,', text)) == 3 + 2 * 2
     assert "markers" in text and "35" in text  # scene summary, with the override applied
-    assert "1 off their own points (path support), 3 ghosts of a longer crack" in text
+    assert "1 off their own points or seen by too few views, 3 ghosts of a longer crack" in text
     row0 = re.search(r'<tr class="crack-row" id="row-0">(.*?)</tr>', text).group(1)
     cells = re.findall(r"<td[^>]*>(.*?)</td>", row0)
     assert cells[1] == f"{np.hypot(0.35, 0.10) * 1000:.1f}"  # length in mm

@@ -169,7 +169,7 @@ def _scene_section(summary: dict, cracks_doc: dict, units: str) -> str:
     if summary.get("spacing_m") is not None:
         facts["point spacing"] = f"{summary['spacing_m'] * 1e3:.2f} mm" if units == "m" else summary["spacing_m"]
     if "n_unsupported" in summary or "n_ghosts" in summary:  # the measure stage's ghost rules
-        facts["traces dropped"] = (f"{summary.get('n_unsupported', 0)} off their own points (path support), "
+        facts["traces dropped"] = (f"{summary.get('n_unsupported', 0)} off their own points or seen by too few views, "
                                    f"{summary.get('n_ghosts', 0)} ghosts of a longer crack")
     timings = summary.get("timings_s") or {}
     settings = summary.get("settings") or cracks_doc.get("params") or {}

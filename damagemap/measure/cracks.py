@@ -29,7 +29,7 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    than ``cluster_radius`` are one instance, and the grid's vote parts them again; the points go
    to the nearest trace), and only when ``min_path_support`` of its main path's length lies
    within ``cluster_radius`` of the instance's points (``path_support``): the cloud must show the
-   crack where the views trace it. A crack whose polyline falls, in the views whose masks mark
+   crack where the views trace it, and enough views must see its path (:func:`views_floor`). A crack whose polyline falls, in the views whose masks mark
    it, on the image of a longer crack is that crack's ghost (seen through a floater) and is
    dropped (``ghost_share``, :mod:`damagemap.measure.ghosts`).
 4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
@@ -114,6 +114,7 @@ class CrackSet:
     #: again on the whole cloud (see :func:`measure_cracks`); 0 in every scene measured so far
     uncovered: int = 0
     #: traces dropped because they ran mostly away from their instance's points (``min_path_support``)
+    #: or too few views see them (``min_views``, :func:`views_floor`)
     unsupported: int = 0
     #: cracks dropped as ghosts of a longer crack (``ghost_share``, :func:`~damagemap.measure.ghosts.find_ghosts`)
     ghosts: int = 0
@@ -224,6 +225,21 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     return [(*r, members == k) for k, r in enumerate(results)], unsupported
 
 
+#: see :func:`views_floor`
+VIEWS_SHARE = 0.2
+
+
+def views_floor(min_views: int, n_views: list[int]) -> float:
+    """The views a crack needs (its ``n_views``: views that see its path on its own grid):
+    ``min_views``, but never more than ``VIEWS_SHARE`` of the best-seen crack's. A field's floater
+    in front of a wall is seen by the one or two views that made it (toy wall fields: 0-3 views,
+    its real cracks 13-33); in small images, where real cracks too reach one or two views' grid
+    cells (10 views at 240x180: 1-2), nothing is dropped."""
+    if min_views <= 0 or not n_views:
+        return 0.0
+    return min(float(min_views), VIEWS_SHARE * max(n_views))
+
+
 def _nearest_trace(rc: np.ndarray, traces: list[Trace2D]) -> np.ndarray:
     """(P,) index into ``traces`` of the trace whose paths pass nearest each (P, 2) cell."""
     from scipy.spatial import cKDTree
@@ -315,6 +331,9 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
             found += [(inst[member], *_kept(*r)) for *r, member in measured]
         if progress is not None:
             progress(i + 1, len(instances))
+    floor = views_floor(params.min_views, [f[4] for f in found])
+    unsupported += sum(f[4] < floor for f in found)
+    found = [f for f in found if f[4] >= floor]
     found.sort(key=lambda f: -f[2].length * f[1].cell)
     cracks: list[Crack] = []
     members: list[list[np.ndarray]] = []  # each crack's instances (a twin adds to its crack's)

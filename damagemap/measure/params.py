@@ -43,6 +43,10 @@ class MeasureParams:
     #: a crack is a longer crack's ghost (dropped) when in this share of the views whose masks mark
     #: it, this share of its polyline projects onto that crack's image (measure/ghosts.py); None = off
     ghost_share: float | None = 0.8
+    #: a crack is kept only when at least this many views see its path on its own grid (its
+    #: ``n_views``), or a fifth of the best-seen crack's when that is fewer (cracks.views_floor); 0 = off.
+    #: A field's floater in front of a wall is seen by the one or two views that made it
+    min_views: int = 3
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
         """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""
