@@ -29,9 +29,10 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    than ``cluster_radius`` are one instance, and the grid's vote parts them again; the points go
    to the nearest trace), and only when ``min_path_support`` of its main path's length lies
    within ``cluster_radius`` of the instance's points (``path_support``): the cloud must show the
-   crack where the views trace it, and enough views must see its path (:func:`views_floor`). A crack whose polyline falls, in the views whose masks mark
-   it, on the image of a longer crack is that crack's ghost (seen through a floater) and is
-   dropped (``ghost_share``, :mod:`damagemap.measure.ghosts`).
+   crack where the views trace it, and enough views must see its path (:func:`views_floor`). A
+   crack whose polyline falls, in the views whose masks mark it, on the image of a longer crack is
+   that crack's ghost (seen through a floater) and is dropped (``ghost_share``,
+   :mod:`damagemap.measure.ghosts`).
 4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
    record of the vote); ``width_uncertainty_m = sqrt(std_views^2 / n + (step * cell)^2 / 12)``
    where ``std_views`` is the spread of the mean widths of the ``n`` views that each saw >= 30 %
