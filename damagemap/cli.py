@@ -59,7 +59,8 @@ def extract_cmd(
                                            "its own cloud points over less than this share of its length (a "
                                            "field floater's ghost; 0 = off; summary.json: n_unsupported)."),
     min_views: int = typer.Option(3, min=0, help="Drop a crack that fewer views see on its own grid (cracks.json "
-                                  "n_views: a floater that one or two views put in front of a surface; 0 = off; "
+                                  "n_views: a floater that one or two views put in front of a surface), or fewer "
+                                  "than a fifth of the best-seen crack's views where that is less; 0 = off; "
                                   "summary.json: n_unsupported)."),
     ghost_share: float = typer.Option(0.8, min=0.0, max=1.0, help="Drop a crack that falls on a longer crack's "
                                       "image in this share of the views whose masks mark it (that crack seen "
