@@ -65,6 +65,9 @@ def extract_cmd(
     ghost_share: float = typer.Option(0.8, min=0.0, max=1.0, help="Drop a crack that falls on a longer crack's "
                                       "image in this share of the views whose masks mark it (that crack seen "
                                       "through a floater; 0 = off; summary.json: n_ghosts)."),
+    link_gap_mm: float = typer.Option(40.0, min=0.0, help="Link two cracks whose ends lie within this (mm, scene "
+                                      "units x 1000 when not metric) end to end: pieces of one crack that a gap in "
+                                      "its masks parted (cracks.json pieces, bridged_m; 0 = off)."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract
@@ -77,7 +80,8 @@ def extract_cmd(
     with _stage_bars() as progress:
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
                       measure_params=MeasureParams(sweep_rel=sweep_rel, min_path_support=min_path_support,
-                                                   min_views=min_views, ghost_share=ghost_share or None), progress=progress)
+                                                   min_views=min_views, ghost_share=ghost_share or None,
+                                                   link_gap_m=link_gap_mm / 1000.0), progress=progress)
     echo_extract(res, out)
 
 

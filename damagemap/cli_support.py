@@ -162,7 +162,9 @@ def echo_extract(res, out) -> None:
                    "ghost(s) of a longer crack (--min-path-support, --min-views, --ghost-share)")
     for c in res.cracks:
         typer.echo(f"  crack {c['id']}: length {c['length_m'] * k:.1f} {unit}, mean width {c['mean_width_m'] * k:.2f}"
-                   f" {unit}, max {c['max_width_m'] * k:.2f} {unit}, class {c['width_class']}")
+                   f" {unit}, max {c['max_width_m'] * k:.2f} {unit}, class {c['width_class']}"
+                   + (f" ({c['pieces']} pieces, {c['bridged_m'] * k:.1f} {unit} of gaps bridged)"
+                      if c.get("pieces", 1) > 1 else ""))
 
 
 def echo_mesh(res, out) -> None:

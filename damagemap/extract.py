@@ -201,6 +201,7 @@ def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure
                    "scale_source": scene.scale_source, "n_points": int(len(cloud.points)),
                    "spacing_m": float(cloud.spacing_m), "n_crack_points": int(sel.sum()),
                    "n_cracks": len(cracks), "n_unsupported": result.unsupported, "n_ghosts": result.ghosts,
+                   "n_linked": result.linked,
                    "settings": settings, "timings_s": timings}
         write_json(stage / "summary.json", summary)
     return ExtractResult(Path(out_dir), int(len(cloud.points)), int(sel.sum()), cracks, units, timings,

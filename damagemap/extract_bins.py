@@ -183,6 +183,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
         crack_id = np.asarray(result.point_crack_id, dtype=np.int32)
         sel = crack_id >= 0
         n_nb, n_crack, dropped = len(cloud.points), int(sel.sum()), (result.unsupported, result.ghosts)
+        n_linked = result.linked
         t0 = time.perf_counter()
         if log:
             log("write")
@@ -207,6 +208,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
                        "scale_source": scene.scale_source, "n_points": binned.n_points,
                        "spacing_m": float(binned.spacing_m), "n_crack_points": n_crack,
                        "n_cracks": len(cracks), "n_unsupported": dropped[0], "n_ghosts": dropped[1],
+                       "n_linked": n_linked,
                        "settings": settings, "timings_s": timings,
                        "spatial_bins": {"bins": len(plan.boxes), "estimated_points": plan.est_points,
                                         "neighbourhood_points": n_nb, "measure_mb_estimate": round(need / 1e6, 1)}}

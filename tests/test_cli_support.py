@@ -84,6 +84,9 @@ def test_summaries_print_mm_for_metric_scenes(capsys):
     assert out[3] == ("  dropped: 2 trace(s) off their own points or seen by too few views, 1 ghost(s) of a "
                       "longer crack (--min-path-support, --min-views, --ghost-share)")
     assert out[4] == "  crack 0: length 0.4 scene units, mean width 0.01 scene units, max 0.01 scene units, class >0.4 mm"
+    linked = {**crack, "pieces": 3, "bridged_m": 0.0792}
+    echo_extract(SimpleNamespace(units="m", n_points=1, n_crack_points=1, cracks=[linked], dropped=(0, 0)), "ex")
+    assert capsys.readouterr().out.splitlines()[1].endswith("class >0.4 mm (3 pieces, 79.2 mm of gaps bridged)")
     res = SimpleNamespace(units="m", n_vertices=4002, n_faces=8000, depth=7, spacing=0.009136, normals_estimated=False,
                           faces_low_support=0, faces_small_components=0, two_manifold=True, boundary_edges=0,
                           area=1.058, crack_area=0.0122151, crack_area_thresholded=0.0121758)
@@ -175,6 +178,10 @@ def test_extract_passes_the_ghost_rules_and_checks_their_range(monkeypatch, caps
             cli.main(["extract", "scene", "--out", "out", *extra])
         assert exit_.value.code == 0
         assert (seen[-1].min_path_support, seen[-1].ghost_share, seen[-1].min_views) == (support, share, views)
+    assert seen[-1].link_gap_m == defaults["link_gap_m"] == 0.04
+    with pytest.raises(SystemExit):
+        cli.main(["extract", "scene", "--out", "out", "--link-gap-mm", "25"])
+    assert seen[-1].link_gap_m == pytest.approx(0.025)
     with pytest.raises(SystemExit) as exit_:
         cli.main(["extract", "scene", "--out", "out", "--ghost-share", "1.5"])
     assert exit_.value.code == 2 and "--ghost-share" in capsys.readouterr().err

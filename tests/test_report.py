@@ -84,6 +84,19 @@ def test_report_html_is_self_contained_with_one_row_per_crack(report):
     assert re.findall(r"<td[^>]*>(.*?)</td>", row1)[6] == "within"
 
 
+def test_a_linked_crack_says_so_and_its_profile_breaks_at_the_gap():
+    from damagemap.export.report import _crack_rows
+    from damagemap.export.report_figures import width_profile_png
+
+    c = {**_crack(0, STRIPES[0]), "pieces": 2, "bridged_m": 0.0251, "gap_starts": [6]}
+    row = _crack_rows([c], units="m", limit=0.3e-3, mesh_area={})
+    assert "2 pieces, 25.1 bridged" in row
+    png = width_profile_png(c, units="m")
+    assert png is not None and png[:4] == b"\x89PNG"
+    # out-of-range gap indices (a hand-edited file) are ignored, not an error
+    assert width_profile_png({**c, "gap_starts": [-1, 99]}, units="m")[:4] == b"\x89PNG"
+
+
 def test_a_crack_away_from_every_point_gets_no_closeup():
     """A crack whose box holds no point of the cloud (a swept trace off the toy wall's half-transparent
     field) gets no close-up picture; cropping to an empty box gives an empty part, not pyvista's

@@ -124,8 +124,11 @@ def _crack_rows(cracks: list[dict], *, units: str, limit: float, mesh_area: dict
         pm = "" if unc is None else f" ± {_fmt(unc, k, nd_w)}"
         cen = ", ".join(f"{v:.3f}" for v in c["centroid"])
         area = mesh_area.get(int(c["id"]))
+        pieces = int(c.get("pieces") or 1)
+        linked = (f'<br><small>{pieces} pieces, {_fmt(c.get("bridged_m") or 0.0, k, nd_len)} bridged</small>'
+                  if pieces > 1 else "")
         rows.append(
-            f'<tr class="crack-row" id="row-{c["id"]}"><td>{c["id"]}</td><td>{_fmt(c["length_m"], k, nd_len)}</td>'
+            f'<tr class="crack-row" id="row-{c["id"]}"><td>{c["id"]}</td><td>{_fmt(c["length_m"], k, nd_len)}{linked}</td>'
             f'<td>{_fmt(c["max_width_m"], k, nd_w)}{pm}</td><td>{_fmt(c["mean_width_m"], k, nd_w)}{pm}</td>'
             f'<td>{_fmt(c.get("orientation_deg"), 1.0, 0)}°</td>'
             f'<td>{html.escape(str(c.get("width_class", "–")))}</td><td class="cls-{cls.split()[0]}">{cls}</td>'
@@ -171,6 +174,8 @@ def _scene_section(summary: dict, cracks_doc: dict, units: str) -> str:
     if "n_unsupported" in summary or "n_ghosts" in summary:  # the measure stage's ghost rules
         facts["traces dropped"] = (f"{summary.get('n_unsupported', 0)} off their own points or seen by too few views, "
                                    f"{summary.get('n_ghosts', 0)} ghosts of a longer crack")
+    if summary.get("n_linked"):
+        facts["pieces linked"] = f"{summary['n_linked']} gap(s) bridged between pieces of one crack"
     timings = summary.get("timings_s") or {}
     settings = summary.get("settings") or cracks_doc.get("params") or {}
     parts = [_kv_table(facts)]

@@ -136,6 +136,9 @@ def width_profile_png(crack: dict, *, units: str, limit_m: float | None = None, 
     s = arc_length(crack.get("polyline") or [])
     if len(s) != len(widths):
         s = np.linspace(0.0, float(crack.get("length_m") or 0.0), len(widths))
+    gaps = [g + 1 for g in crack.get("gap_starts") or [] if 0 <= g < len(widths) - 1]
+    if gaps:  # a linked crack: no line across the gaps no mask marked
+        s, widths = np.insert(s, gaps, np.nan), np.insert(widths, gaps, np.nan)
     fig = Figure(figsize=(5.2, 2.4))
     ax = fig.add_subplot()
     ax.plot(s * k, widths * k, color="#c02020", lw=1.5, label="width")

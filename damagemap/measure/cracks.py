@@ -39,6 +39,9 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    of the main path (each rescaled over the vertices it saw: the standard error of the fused
    mean), and ``step * cell / sqrt(12)`` the quantisation of the cross-section integral (samples
    ``step = 0.25`` cell apart).
+5. **Linking**: cracks that lie end to end across a gap under ``link_gap_m`` are pieces of one
+   crack (a gap in its masks) and are merged (:mod:`damagemap.measure.link`: ``pieces``,
+   ``bridged_m``); the cracks are then sorted by decreasing length and numbered.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ import numpy as np
 from damagemap.fusion.points import DenseCloud
 from damagemap.measure.ghosts import find_ghosts, path_support
 from damagemap.measure.grid import UNCOVERED, Grid, cell_index, surface_grid
+from damagemap.measure.link import link_pieces
 from damagemap.measure.near import near_candidates, neighbourhood_radius
 from damagemap.measure.params import MeasureParams, width_class
 from damagemap.measure.surface import orientation_deg
@@ -88,6 +92,12 @@ class Crack:
     faces: int
     #: fraction (0..1) of the main path's length within ``cluster_radius`` of the instance's points
     path_support: float = 1.0
+    #: measured pieces linked into this crack across gaps in its masks (:mod:`damagemap.measure.link`)
+    pieces: int = 1
+    #: the part of ``length_m`` that bridges those gaps (no mask marks it; 0 for one piece)
+    bridged_m: float = 0.0
+    #: polyline vertices after which a bridged gap's straight segment starts
+    gap_starts: tuple[int, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: DESIGN.md's cracks.json keys plus the extras."""
@@ -99,6 +109,8 @@ class Crack:
                 out[key] = float(value)
             elif isinstance(value, (np.integer, int)):
                 out[key] = int(value)
+            elif isinstance(value, tuple):
+                out[key] = [int(v) for v in value]
             else:
                 out[key] = value
         return out
@@ -119,6 +131,8 @@ class CrackSet:
     unsupported: int = 0
     #: cracks dropped as ghosts of a longer crack (``ghost_share``, :func:`~damagemap.measure.ghosts.find_ghosts`)
     ghosts: int = 0
+    #: links made between pieces of one crack (``link_gap_m``, :mod:`damagemap.measure.link`)
+    linked: int = 0
 
 
 def find_instances(points: np.ndarray, prob: np.ndarray, *, radius: float, seed: float, low: float) -> list[np.ndarray]:
@@ -348,15 +362,16 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
         members.append([inst])
     ghosts = {} if params.ghost_share is None or len(cracks) < 2 else find_ghosts(
         [c.polyline for c in cracks], [c.max_width_m for c in cracks], views, share=params.ghost_share)
+    real = [k for k, crack in enumerate(cracks) if crack.id not in ghosts]  # a ghost's points stay -1
+    cracks, members, linked = link_pieces([cracks[k] for k in real], [members[k] for k in real],
+                                          gap_m=params.link_gap_m, angle_deg=params.link_angle_deg,
+                                          cell=params.grid_cell(spacing), thresholds_mm=params.width_thresholds_mm)
     kept: list[Crack] = []
-    for crack, insts in zip(cracks, members):
-        if crack.id in ghosts:  # its points stay -1: a floater's, not a crack's
-            continue
-        for inst in insts:
+    for k in sorted(range(len(cracks)), key=lambda k: -cracks[k].length_m):
+        for inst in members[k]:
             point_id[inst] = len(kept)
-        kept.append(replace(crack, id=len(kept)))
-    cracks = kept
-    return CrackSet(cracks, point_id, uncovered=uncovered, unsupported=unsupported, ghosts=len(ghosts))
+        kept.append(replace(cracks[k], id=len(kept)))
+    return CrackSet(kept, point_id, uncovered=uncovered, unsupported=unsupported, ghosts=len(ghosts), linked=linked)
 
 
 def _duplicate_of(crack: Crack, kept: list[Crack], *, tol: float) -> int | None:

@@ -47,6 +47,11 @@ class MeasureParams:
     #: ``n_views``), or a fifth of the best-seen crack's when that is fewer (cracks.views_floor); 0 = off.
     #: A field's floater in front of a wall is seen by the one or two views that made it
     min_views: int = 3
+    #: two cracks whose ends lie within this (m) of each other, end to end (``link_angle_deg``), are
+    #: pieces of one crack parted by a gap in its masks, and are linked (measure/link.py); 0 = off
+    link_gap_m: float = 0.04
+    #: the chord across such a gap leaves each piece within this angle (degrees) of its end tangent
+    link_angle_deg: float = 35.0
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
         """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""
