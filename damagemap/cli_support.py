@@ -197,6 +197,8 @@ def echo_train(metrics: dict, out) -> None:
     if "eval" in metrics:
         e = metrics["eval"]
         msg += f"; held-out PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f} on {e['views']} views"
+    if "sparse_depth" in metrics:
+        msg += f"; sparse depth prior on {metrics['sparse_depth']['rows']:,} rays"
     typer.echo(f"{msg} -> {out}")
 
 

@@ -95,9 +95,11 @@ def test_summaries_print_mm_for_metric_scenes(capsys):
         "area 1.058 m²; crack area 12215.1 mm² (probability-weighted), 12175.8 mm² (crack_prob >= 0.5)")
     echo_train({"step": 2000, "train_time_s": 612.4, "rays_per_s": 10503.2}, "run")
     echo_train({"step": 5, "train_time_s": 1.0, "rays_per_s": 99.0, "eval": {"psnr": 22.91, "ssim": 0.8123, "views": 5}}, "r")
+    echo_train({"step": 9, "train_time_s": 2.0, "rays_per_s": 9.0, "sparse_depth": {"rows": 24460, "time_s": 2.5}}, "r")
     assert capsys.readouterr().out.splitlines() == [
         "2000 steps in 612 s (10,503 rays/s) -> run",
-        "5 steps in 1 s (99 rays/s); held-out PSNR 22.91 dB, SSIM 0.812 on 5 views -> r"]
+        "5 steps in 1 s (99 rays/s); held-out PSNR 22.91 dB, SSIM 0.812 on 5 views -> r",
+        "9 steps in 2 s (9 rays/s); sparse depth prior on 24,460 rays -> r"]
 
 
 def _app() -> typer.Typer:

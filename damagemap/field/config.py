@@ -71,6 +71,12 @@ class FieldConfig:
     proposal_max_res_2: int = 128
     proposal_hidden: int = 16
     background: str = "learned"  # "learned" | "black" | "white" | "last_sample" | "random" (model.BACKGROUNDS)
+    # sparse depth prior (trainer.SparseRays): the rays through triangulated SIFT matches must turn
+    # opaque within +- depth_window_rel of the point's distance; loss weight (0 = off), rays per step
+    depth_weight: float = 0.0
+    depth_window_rel: float = 0.02
+    depth_rays: int = 512
+    depth_samples: int = 8
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -140,6 +146,7 @@ def preset_config(name: str) -> FieldConfig:
 #: expected-depth error; docs/benchmarks/field.md, "Levers").
 AUTO_MAX_RES = 512
 AUTO_NEAR_FRACTION = 0.8
+AUTO_DEPTH_WEIGHT = 0.02  # the sparse depth prior's weight (losses.opacity_loss + free_space_loss)
 AUTO_FAR_UNBOUNDED = 1000.0  # normalised units: nerfacto's far plane, the contracted shell at infinity
 
 
@@ -162,6 +169,12 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
       camera's own ``far`` (1.5x the farthest surface): held-out views saw ground-coloured
       background through the sky (docs/benchmarks/field.md, third session).
     - appearance embedding only when exposure varies between images.
+    - the sparse depth prior (``depth_weight`` ``AUTO_DEPTH_WEIGHT``): rays through triangulated SIFT
+      matches opaque at their points and empty in front of them. Without it a wall that fills every
+      view trained half transparent (the ``last_sample`` background takes the wall's own colour, so
+      transparency costs nothing): toy wall fields 5/5 found with 2 false and two cracks 80-90 %
+      short, 27.4 dB; with it 5/5, 0 false, every crack within 4 %, 28.1 dB (docs/benchmarks/field.md,
+      session 15).
     """
     near, far = depth_range_field
     span = 2.0 if bounded else 4.0
@@ -177,6 +190,7 @@ def resolve_auto(cfg: FieldConfig, *, gsd_field: float, depth_range_field: tuple
         # per-view "screens" (floaters) memorise its pixels (0.5x: 20 % depth error, 0.8x: 17 %)
         near=float(near) if bounded else max(0.02, float(near) * AUTO_NEAR_FRACTION),
         far=float(far) if bounded else AUTO_FAR_UNBOUNDED,
+        depth_weight=AUTO_DEPTH_WEIGHT,
     )
     if not bounded:
         changes["background"] = "last_sample"

@@ -5,6 +5,12 @@
   bins ``(R, S + 1)`` and weights ``(R, S)``; the NeRF side is detached.
 - :func:`distortion_loss`: mip-NeRF 360's distortion on the NeRF bins (s-space), pulls weight into
   one compact interval along each ray.
+- :func:`opacity_loss`: the sparse depth prior. Densities ``(R, S)`` at ``S`` points spread over a
+  segment of length ``δ`` (``(R,)``) around each ray's sparse surface point: the mean squared
+  transmittance ``exp(-Σ σ δ / S)²`` through the segment (0 when the ray turns opaque there, 1 when
+  the field is transparent at the point).
+- :func:`free_space_loss`: its other half, the mean opacity of the stretch in front of each sparse
+  point (DS-NeRF's and Urban Radiance Fields' empty space: the camera saw the point through it).
 - :func:`psnr`, :func:`ssim`, ``mse``: the seed's eqs. 17, 19, 20 on images in [0, 1]
   (``PSNR = 10 log10(1 / MSE)``; SSIM with an 11×11 Gaussian window, σ = 1.5, C1 = 0.01², C2 = 0.03²).
 """
@@ -66,3 +72,23 @@ def ssim(pred: np.ndarray, target: np.ndarray) -> float:
     cov = blur(a * b) - mu_a * mu_b
     s = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
     return float(s.mean())
+
+
+#: optical depth at which the sparse depth prior is met (transmittance e^-3 = 5 %): beyond it the
+#: loss is 0 and pulls no further. Unbounded, it drove the density at the toy wall's points to
+#: ~6e5, the hash grid carried it 15 % in front of the wall, and the field turned into a screen there
+OPACITY_TAU = 3.0
+
+
+def opacity_loss(density: torch.Tensor, segment: torch.Tensor) -> torch.Tensor:
+    """Mean of ``T² - e^(-2 OPACITY_TAU)`` with ``T = exp(-min(Σ_j σ_j δ / S, OPACITY_TAU))`` the
+    transmittance through each ray's segment: 0 once the segment is opaque enough."""
+    tau = torch.nan_to_num(density, nan=0.0, posinf=1e30).clamp_min(0.0).mean(dim=-1) * segment
+    return (torch.exp(-2.0 * tau.clamp_max(OPACITY_TAU)) - float(np.exp(-2.0 * OPACITY_TAU))).mean()
+
+
+def free_space_loss(density: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
+    """Mean opacity ``1 - exp(-Σ_j σ_j L / S)`` of each ray's free stretch of length ``L`` (``(R,)``)
+    in front of its sparse point, from densities ``(R, S)`` sampled over it: 0 when empty."""
+    tau = torch.nan_to_num(density, nan=0.0, posinf=1e30).clamp_min(0.0).mean(dim=-1) * length
+    return (1.0 - torch.exp(-tau.clamp_max(1e4))).mean()

@@ -67,6 +67,10 @@ class FieldModel(nn.Module):
             return (contract(points) + 2.0) / 4.0
         return (points + 1.0) / 2.0
 
+    def density_at(self, points: torch.Tensor) -> torch.Tensor:
+        """DANN-A's density ``(R, S)`` at normalised-frame points ``(R, S, 3)``."""
+        return self.field.density(self.to_grid(points))[0]
+
     def ray_range(self, origins: torch.Tensor, dirs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         near = torch.full_like(origins[:, :1], self.cfg.near)
         far = torch.full_like(origins[:, :1], self.cfg.far)

@@ -3,7 +3,8 @@
 The run folder gets ``config.json`` (the resolved config), ``frame.json`` (scene -> field
 similarity), ``checkpoint.pt`` (every ``checkpoint_every`` steps and at the end; ``resume=True``
 continues from it with the same step count) and ``metrics.json`` (held-out PSNR / SSIM / MSE when
-the scene has a ``test/`` folder, training throughput). Rays come from
+the scene has a ``test/`` folder, training throughput, and with the sparse depth prior
+(``depth_weight`` > 0, on in ``auto``) how many rays it had). Rays come from
 :meth:`damagemap.cameras.Camera.rays` (unit directions) and are moved to the field frame.
 
 Everything is checked before the run folder is touched: one image, identical images, NaN poses
@@ -62,6 +63,57 @@ class RayBatcher:
         return o, d, rgb, torch.from_numpy(img.astype(np.int64))
 
 
+class SparseRays:
+    """Rays through the scene's triangulated SIFT matches (:mod:`damagemap.sfm.sparse_depth`) in the
+    field frame, for the sparse depth prior: ``sample(n)`` gives ``(R, S, 3)`` points spread evenly
+    over ``+- window_rel`` of each ray's distance ``t`` to its point and the ``(R,)`` segment
+    lengths, then the same for the free space in front of it (``FREE_FROM`` x t to the segment)."""
+
+    #: free space is asked for from this fraction of the point's distance to its segment
+    FREE_FROM = 0.25
+
+    def __init__(self, sparse, cameras, frame, *, window_rel: float, samples: int, seed: int):
+        centres = np.array([cameras[k].center for k in sparse.camera]).reshape(-1, 3)
+        d = np.asarray(sparse.points) - centres
+        self.dirs = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        self.origins = frame.points_to_field(centres)
+        self.t = np.asarray(sparse.t, np.float64) * frame.scale
+        self.offsets = np.linspace(-window_rel, window_rel, samples)
+        self.window_rel = window_rel
+        self.rng = np.random.default_rng(seed + 7919)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def sample(self, n: int):
+        import torch
+
+        k = self.rng.integers(0, len(self.t), n)
+        s = len(self.offsets)
+        end = 1.0 - self.window_rel
+        free = self.FREE_FROM + (end - self.FREE_FROM) * (np.arange(s) + self.rng.random((n, s))) / s
+        t = self.t[k, None] * np.concatenate([1.0 + self.offsets[None, :].repeat(n, 0), free], axis=1)
+        pts = self.origins[k, None, :] + self.dirs[k, None, :] * t[..., None]
+        seg = np.stack([2.0 * self.window_rel * self.t[k], (end - self.FREE_FROM) * self.t[k]])
+        pts, seg = torch.from_numpy(pts.astype(np.float32)), torch.from_numpy(seg.astype(np.float32))
+        return pts[:, :s], seg[0], pts[:, s:], seg[1]
+
+
+def _sparse_rays(scene, images, frame, cfg, log=None):
+    """:class:`SparseRays` of the scene when the depth prior is on (None when off or nothing matched)."""
+    if cfg.depth_weight <= 0:
+        return None, {}
+    from damagemap.sfm.sparse_depth import sparse_points
+
+    t0 = time.perf_counter()
+    sparse = sparse_points(scene.cameras, images)
+    info = {"rows": len(sparse), "time_s": round(time.perf_counter() - t0, 2)}
+    if len(sparse) == 0:
+        return None, info
+    return SparseRays(sparse, scene.cameras, frame, window_rel=cfg.depth_window_rel, samples=cfg.depth_samples,
+                      seed=cfg.seed), info
+
+
 def _load_images(scene) -> list[np.ndarray]:
     from damagemap.scene import read_image
 
@@ -109,8 +161,10 @@ def _anneal(step: int, cfg: FieldConfig) -> float:
     return (10.0 * x) / (9.0 * x + 1.0)
 
 
-def _step_loss(model, batch, cfg: FieldConfig, step: int):
-    from damagemap.field.losses import distortion_loss, interlevel_loss
+def _step_loss(model, batch, cfg: FieldConfig, step: int, sparse=None):
+    import torch
+
+    from damagemap.field.losses import distortion_loss, free_space_loss, interlevel_loss, opacity_loss
 
     o, d, rgb, idx = batch
     out = model(o, d, idx, training=True, anneal=_anneal(step, cfg))
@@ -121,6 +175,11 @@ def _step_loss(model, batch, cfg: FieldConfig, step: int):
                                                               out["proposal_weights"])
     if cfg.distortion_weight > 0:
         loss = loss + cfg.distortion_weight * distortion_loss(out["bins"], out["weights"])
+    if sparse is not None:  # opaque at the sparse points, empty in front of them
+        pts, seg, free, free_len = sparse
+        density = model.density_at(torch.cat([pts, free], dim=1))
+        s = pts.shape[1]
+        loss = loss + cfg.depth_weight * (opacity_loss(density[:, :s], seg) + free_space_loss(density[:, s:], free_len))
     return loss, mse
 
 
@@ -226,6 +285,7 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
                                                "bounded": bool(stats.bounded), "exposure_varies": bool(stats.exposure_varies)})
 
     batcher = RayBatcher(scene.cameras, images, stats.frame, seed=cfg.seed + step)
+    sparse_rays, sparse_info = _sparse_rays(scene, images, stats.frame, cfg)
     model.train()
     test_dir = scene_dir / "test"
     has_test = (test_dir / "transforms.json").exists()
@@ -242,7 +302,8 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
         for g in optim.param_groups:
             g["lr"] = lr
         o, d, rgb, idx = (t.to(device) for t in batcher.sample(cfg.rays_per_batch))
-        loss, mse = _step_loss(model, (o, d, rgb, idx), cfg, step)
+        sparse = None if sparse_rays is None else tuple(t.to(device) for t in sparse_rays.sample(cfg.depth_rays))
+        loss, mse = _step_loss(model, (o, d, rgb, idx), cfg, step, sparse)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
@@ -274,6 +335,8 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
     metrics: dict[str, Any] = {"preset": cfg.preset, "step": step, "train_time_s": elapsed_before + train_time,
                                "rays_per_s": rays_done / max(train_time, 1e-9), "device": device,
                                "threads": torch.get_num_threads(), "history": history, "periodic_eval": periodic}
+    if sparse_info:
+        metrics["sparse_depth"] = sparse_info
     if has_test:
         t_eval = time.perf_counter()
         metrics["eval"] = evaluate(Run(model, cfg, stats.frame, step, device), test_dir, max_views=eval_views)
