@@ -99,7 +99,7 @@ class SparseRays:
         return pts[:, :s], seg[0], pts[:, s:], seg[1]
 
 
-def _sparse_rays(scene, images, frame, cfg, log=None):
+def _sparse_rays(scene, images, frame, cfg):
     """:class:`SparseRays` of the scene when the depth prior is on (None when off or nothing matched)."""
     if cfg.depth_weight <= 0:
         return None, {}

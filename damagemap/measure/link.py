@@ -38,11 +38,10 @@ CLOSE_CELLS = 4.0
 def end_tangent(polyline: np.ndarray, end: int, arc: float = TANGENT_ARC) -> tuple[np.ndarray, np.ndarray]:
     """(point, outward unit tangent) at ``end`` (0 = first vertex, 1 = last) of a (K, 3) polyline."""
     q = np.asarray(polyline, dtype=np.float64)
-    q = q[::-1] if end == 0 else q  # q[-1] is the end
-    back = q[::-1]
+    back = q if end == 0 else q[::-1]  # from the end inwards
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(back, axis=0), axis=1))])
     arc = min(arc, s[-1] / 3.0)
-    j = int(np.clip(np.searchsorted(s, arc), 1, len(q) - 1)) if len(q) > 1 else 0
+    j = int(np.clip(np.searchsorted(s, arc), 1, len(back) - 1)) if len(back) > 1 else 0
     t = back[0] - back[j]
     n = float(np.linalg.norm(t))
     return back[0], (t / n if n > 0 else np.zeros(3))
