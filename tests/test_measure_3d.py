@@ -249,3 +249,21 @@ def test_tiny_pier_unseen_gaps_split_cracks_but_nothing_is_invented(tiny_pier):
         pieces = [c.length_m for c in res.cracks
                   if polyline_distance(c.polyline, np.asarray(t["polyline"])) < 0.002]
         assert sum(pieces) < 1.03 * t["length_m"]
+
+
+@pytest.mark.parametrize("on_b, facets", [(6, 1), (30, 2)])
+def test_a_second_facet_needs_a_share_of_the_crack(on_b, facets):
+    """A crack of 1,500 points on face A that ends at the edge: 6 of its points on face B (a
+    field's noise at the edge; 0.4 %) do not make face B a facet of it, 30 (2 %) do."""
+    rng = np.random.default_rng(5)
+    a = np.stack([np.zeros(3000), -rng.uniform(0, 0.2, 3000), rng.uniform(0.05, 0.3, 3000)], axis=1)
+    b = np.stack([-rng.uniform(0, 0.2, 3000), np.zeros(3000), rng.uniform(0.05, 0.3, 3000)], axis=1)
+    nrm = np.concatenate([np.tile([1.0, 0, 0], (3000, 1)), np.tile([0, 1.0, 0], (3000, 1))])
+    s = np.linspace(0.002, 0.15, 1500 - on_b)
+    crack = np.concatenate([np.stack([np.zeros_like(s), -s, np.full_like(s, 0.2)], axis=1),
+                            np.stack([-np.linspace(0.001, 0.004, on_b), np.zeros(on_b), np.full(on_b, 0.2)], axis=1)])
+    patch = fit_patch(np.concatenate([a, b]), nrm, crack_points=crack)
+    assert patch.n_facets == facets
+    assert patch.normals[0] @ [1.0, 0, 0] > 0.999
+    # the old rule (3 points, no share) took face B in both cases
+    assert fit_patch(np.concatenate([a, b]), nrm, crack_points=crack, min_crack_share=0.0).n_facets == 2

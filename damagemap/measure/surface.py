@@ -124,15 +124,22 @@ def _single(points: np.ndarray, normal_hint: np.ndarray) -> Patch:
                  v_axis1=np.cross(n, horiz))
 
 
+#: a crack's second facet must hold this share of its points (see :func:`fit_patch`)
+MIN_CRACK_SHARE = 0.01
+
+
 def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarray | None = None,
               min_angle_deg: float = 25.0, min_share: float = 0.02, min_count: int = 20,
-              align_deg: float = 15.0, min_crack_points: int = 3) -> Patch:
+              align_deg: float = 15.0, min_crack_points: int = 3, min_crack_share: float | None = None) -> Patch:
     """Fit one or two facets to (N, 3) points with (N, 3) normals (see the module docstring).
 
     Two facets need two normal clusters ``min_angle_deg`` apart, each with ``min_count`` points
     within ``align_deg`` of its mean normal (and ``min_share`` of all points); with
-    ``crack_points`` (M, 3) each facet must also hold ``min_crack_points`` of them (a ground or
-    side plane next to a one-face crack is not a facet of it), and facet 0 is the one holding more.
+    ``crack_points`` (M, 3) each facet must also hold ``min_crack_points`` of them and
+    ``min_crack_share`` (None: ``MIN_CRACK_SHARE``) of all (a ground or side plane next to a
+    one-face crack is not a facet of it: a crack of a field ending 5 mm below the pier's top edge
+    had 6 of its 1,499 points on the top face, and its trace went onto it), and facet 0 is the one
+    holding more.
     """
     points = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
@@ -158,7 +165,8 @@ def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarr
         return _single(points, hint)
     if crack_points is not None:
         counts = np.bincount(patch.facet_of(patch.to_2d(crack_points)), minlength=2)
-        if counts.min() < min_crack_points:
+        share = MIN_CRACK_SHARE if min_crack_share is None else min_crack_share
+        if counts.min() < max(min_crack_points, share * counts.sum()):
             keep = int(np.argmax(counts))
             return _single(points[aligned[keep]], planes[keep][1])
         if counts[1] > counts[0]:
