@@ -78,7 +78,11 @@ def _pairs(cameras, neighbours: int) -> list[tuple[int, int]]:
 
 
 def triangulate_midpoint(o1, d1, o2, d2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Midpoints (K, 3) of the closest approach of rays ``o + t d`` (unit ``d``), and ``t1``, ``t2``."""
+    """Midpoints (K, 3) of the closest approach of rays ``o + t d`` (unit ``d``), and ``t1``, ``t2``.
+
+    The two-view case of :func:`damagemap.sfm.markers.triangulate_point`'s least squares (for two
+    rays the point nearest both is this midpoint), for K matches at once; that one takes any number
+    of views of one marker corner and drops outlier views."""
     w = o1 - o2
     b = np.sum(d1 * d2, axis=1)
     dd, e = np.sum(d1 * w, axis=1), np.sum(d2 * w, axis=1)
