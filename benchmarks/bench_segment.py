@@ -176,7 +176,7 @@ def rows(imgs, trues, a, *, tta: bool) -> None:
         accuracy("STRNet", imgs, trues, weights=a.weights)
     for m in (m for m in a.methods.split(",") if m.startswith("up")):  # e.g. up1.5: --upscale 1.5
         u = parse_upscale(m[2:])
-        accuracy(f"STRNet, input {u if u == 'auto' else f'x{u:g}'}", imgs, trues, weights=a.weights, upscale=u)
+        accuracy(f"STRNet, input {u if isinstance(u, str) else f'x{u:g}'}", imgs, trues, weights=a.weights, upscale=u)
     if tta:
         sub, subt = imgs[::a.tta_every], trues[::a.tta_every]
         if a.tta_every > 1:

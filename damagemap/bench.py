@@ -2,7 +2,7 @@
 
 For N toy scenes (:mod:`damagemap.synth`, seeds ``seed0 ...``) and each *setting* (a small dict,
 :mod:`damagemap.quality`: ``stride`` / ``voxel_mm`` point density, ``max_views`` views used,
-``masks`` truth / strnet / strnet_tta / classical, ``depth`` truth or field with ``field_preset``
+``masks`` truth / strnet[_tta][_fine] / classical, ``depth`` truth or field with ``field_preset``
 and ``field_iters``) every costly step runs in a fresh child process (``python -m
 damagemap.bench --child ...``, one thread): segmentation of the views used (cached per scene and
 method), field training (cached per scene, preset and iterations) and extract. Recorded per run:
@@ -76,6 +76,7 @@ def child_segment(scene: str, method: str, out: str, max_views: str = "all") -> 
     from damagemap.atomic import staged_dir
     from damagemap.extract import select_frames
     from damagemap.scene import load_scene, write_probability_png
+    from damagemap.quality import strnet_options
     from damagemap.segment import DEFAULT_WEIGHTS, segment_images
 
     frames = select_frames(load_scene(scene), None if max_views == "all" else int(max_views)).frames
@@ -84,7 +85,8 @@ def child_segment(scene: str, method: str, out: str, max_views: str = "all") -> 
     t0, c0 = time.perf_counter(), time.process_time()
     with staged_dir(out) as stage:
         for f in frames:
-            prob = segment_images([f.image_path], method=kind, tta=method == "strnet_tta", threads=1)[0]
+            opts = strnet_options(method) if kind == "strnet" else {}
+            prob = segment_images([f.image_path], method=kind, threads=1, **opts)[0]
             write_probability_png(stage / f"{f.name}.png", prob)
     n = max(len(frames), 1)
     return {"per_image_wall_s": (time.perf_counter() - t0) / n, "per_image_cpu_s": (time.process_time() - c0) / n,
@@ -171,7 +173,7 @@ def masks_for(work: Path, scene: Path, method: str, max_views: int | None) -> tu
     """Masks of the views used (all of them, shared by every setting, except for STRNet+TTA)."""
     if method == "truth":
         return scene / "masks", {"per_image_wall_s": 0.0, "per_image_cpu_s": 0.0}
-    subset = "all" if method != "strnet_tta" or max_views is None else str(max_views)
+    subset = "all" if "_tta" not in method or max_views is None else str(max_views)
     out = work / "masks" / scene.name / (method if subset == "all" else f"{method}_v{subset}")
     meta = out.parent / f"{out.name}.json"
     if not meta.exists():
@@ -286,7 +288,8 @@ def plot(summary: list[dict], path: Path) -> None:
               ("false cracks per scene", np.array([s["false"] / s["scenes"] for s in summary]))]
     field = np.array([s["setting"].get("depth") == "field" for s in summary])
     fig, axes = plt.subplots(1, 4 + field.any(), figsize=(21 + 5 * field.any(), 5))
-    colors = {"truth": "tab:green", "strnet": "tab:blue", "strnet_tta": "tab:purple", "classical": "tab:orange"}
+    colors = {"truth": "tab:green", "strnet": "tab:blue", "strnet_fine": "tab:cyan", "strnet_tta": "tab:purple",
+              "strnet_tta_fine": "tab:pink", "classical": "tab:orange"}
     oracle = np.array([s["setting"].get("masks") == "truth" for s in summary])
     for ax, (title, err) in zip(axes[:4], panels):
         for s, x, y in zip(summary, t, err):

@@ -243,7 +243,7 @@ def segment_cmd(
     workers: int = typer.Option(1, help="Images segmented at once, one torch thread each (e.g. one per core)."),
     bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
-    upscale: str = typer.Option("auto", "--upscale", help="auto: x1, or x0.5/x0.35 when a quarter-size probe finds cracks wider than ~10 px. A number: predict at that many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest, ~3x the CPU time)."),
+    upscale: str = typer.Option("auto", "--upscale", help="auto: x1, or x0.5/x0.35 when a quarter-size probe finds cracks wider than ~10 px. fine: as auto, and cracks <= 4 px wide at x1 are predicted again at x2 (widths closer to the truth, ~5x the CPU on those images). A number: predict at that many times the image size (1.5: cracks 1-4 px wide, e.g. CrackForest, ~3x the CPU time)."),
 ) -> None:
     """Crack probability per pixel (STRNet) for every image: OUT/<image stem>.png."""
     import time
@@ -263,7 +263,7 @@ def segment_cmd(
     if method == "strnet":
         counts = {s: chosen.count(s) for s in sorted(set(chosen), reverse=True)}
         typer.echo("input scale: " + ", ".join(f"x{s:g} for {c} image{'s' * (c != 1)}" for s, c in counts.items())
-                   + (" (auto)" if scale == "auto" else ""))
+                   + (f" ({scale})" if scale in ("auto", "fine") else ""))
 
 
 @app.command("segment-train")
@@ -297,19 +297,20 @@ def segment_train_cmd(
     calibrate_only: bool = typer.Option(False, "--calibrate-only", help="Only calibrate the existing OUT."),
     calibrate_width: bool = typer.Option(False, "--calibrate-width", help="Cut where the toy pairs' (--toy-pairs) predicted crack area equals the true area (unbiased widths for extract), not at the best F1."),
     calibrate_upscale: list[float] = typer.Option([], "--calibrate-upscale", help="Also fit the threshold of `segment --upscale S` for this S (repeatable)."),
+    calibrate_upscale_width: list[float] = typer.Option([], "--calibrate-upscale-width", help="Also fit the threshold of `segment --upscale S` for this S where the toy pairs' (--toy-pairs) predicted crack area equals the true area (repeatable; 2 is the pass of `--upscale fine`)."),
 ) -> None:
     """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
-    from damagemap.segment.train import TrainConfig, calibrate_threshold, calibrate_upscale_threshold, train_strnet
+    from damagemap.segment.train import TrainConfig, calibrate_threshold, train_strnet
 
-    if calibrate_width and not toy_pairs:
-        raise typer.BadParameter("needs --toy-pairs: their exact masks define the true crack width", param_hint="--calibrate-width")
+    if (calibrate_width or calibrate_upscale_width) and not toy_pairs:
+        raise typer.BadParameter("needs --toy-pairs: their exact masks define the true crack width",
+                                 param_hint="--calibrate-width / --calibrate-upscale-width")
     if min(tversky_weight, bce_weight) < 0 or tversky_weight == bce_weight == 0:
         raise typer.BadParameter(f"loss weights must be >= 0 and not both 0 (got {tversky_weight:g}, {bce_weight:g})",
                                  param_hint="--tversky-weight / --bce-weight")
     if calibrate_only:
         calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, for_width=calibrate_width, log=typer.echo)
-        for s in calibrate_upscale:
-            calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
+        _calibrate_upscales(out, data, stems, toy_pairs, calibrate_upscale, calibrate_upscale_width)
         return
 
     cfg = TrainConfig(stems=stems, textures=[str(t) for t in textures], toy_seeds=toy_seeds, epochs=epochs,
@@ -325,8 +326,16 @@ def segment_train_cmd(
     typer.echo(f"{len(history)} epochs, final loss {history[-1]:.4f} -> {out}" if history else f"nothing to do -> {out}")
     if calibrate:
         calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, for_width=calibrate_width, log=typer.echo)
-        for s in calibrate_upscale:
-            calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
+        _calibrate_upscales(out, data, stems, toy_pairs, calibrate_upscale, calibrate_upscale_width)
+
+
+def _calibrate_upscales(out, data, stems, toy_pairs, for_f1: list[float], for_width: list[float]) -> None:
+    from damagemap.segment.train import calibrate_upscale_threshold
+
+    for s in for_f1:
+        calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)
+    for s in for_width:
+        calibrate_upscale_threshold(out, data, upscale=s, toy_pairs=toy_pairs, for_width=True, log=typer.echo)
 
 
 @app.command("segment-eval")

@@ -39,7 +39,7 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     from damagemap.export.mesh import make_mesh_isolated
     from damagemap.export.report import write_report
     from damagemap.extract import extract
-    from damagemap.quality import extract_params, preset
+    from damagemap.quality import extract_params, preset, strnet_options
     from damagemap.synth import make_scene
 
     setting = preset(quality)  # ValueError for an unknown name
@@ -70,11 +70,11 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
     run_dir, masks_dir, depth_dir = None, scene / "masks", scene / "depth"
     if masks == "strnet":
         masks_dir = out / "masks_strnet"
-        tta = setting["masks"] == "strnet_tta"
+        opts = strnet_options(setting["masks"])  # every preset's masks are STRNet's
         n_used = len(_used_frames(scene, params.max_views))
-        stage("segment", f"STRNet crack probabilities{' (8-fold TTA)' if tta else ''} for {n_used} of {views} images"
-                         f" -> {masks_dir}")
-        _segment_used(scene, masks_dir, max_views=params.max_views, tta=tta)
+        how = ", ".join([f"--upscale {opts['upscale']}"] + ["8-fold TTA"] * opts["tta"])
+        stage("segment", f"STRNet crack probabilities ({how}) for {n_used} of {views} images -> {masks_dir}")
+        _segment_used(scene, masks_dir, max_views=params.max_views, **opts)
         done("segment")
     field_note = ""
     if depth == "field":
@@ -130,7 +130,7 @@ def _used_frames(scene: Path, max_views: int | None) -> list:
     return select_frames(load_scene(scene), max_views).frames
 
 
-def _segment_used(scene: Path, out: Path, *, max_views: int | None, tta: bool) -> None:
+def _segment_used(scene: Path, out: Path, *, max_views: int | None, tta: bool, upscale: str) -> None:
     """STRNet masks (shipped weights) of the frames extract will use, written together (staged)."""
     from damagemap.atomic import staged_dir
     from damagemap.scene import write_probability_png
@@ -138,4 +138,4 @@ def _segment_used(scene: Path, out: Path, *, max_views: int | None, tta: bool) -
 
     with staged_dir(out) as stage:
         for frame in _used_frames(scene, max_views):
-            write_probability_png(stage / f"{frame.name}.png", segment_images([frame.image_path], tta=tta)[0])
+            write_probability_png(stage / f"{frame.name}.png", segment_images([frame.image_path], tta=tta, upscale=upscale)[0])

@@ -5,8 +5,10 @@ A *setting* is a small flat dict; every key is optional and missing keys take th
 - ``stride`` (int, 1): back-project every stride-th depth pixel (``ExtractParams.stride``);
 - ``voxel_mm`` (float | None): voxel of the cloud in mm (None = median GSD x stride);
 - ``max_views`` (int | None): views used, evenly spaced over the scene (None = all);
-- ``masks``: "truth" | "strnet" | "strnet_tta" | "classical" -- which crack probabilities are
-  fused (``demo`` and the benchmark make them; ``extract`` fuses the masks it is given);
+- ``masks``: "truth" | "strnet" | "strnet_fine" | "strnet_tta" | "strnet_tta_fine" | "classical"
+  -- which crack probabilities are fused (``demo`` and the benchmark make them; ``extract`` fuses
+  the masks it is given). ``_tta``: 8-fold test-time augmentation; ``_fine``: ``segment --upscale
+  fine`` (thin cracks from a x2 pass, for their widths); plain "strnet" is ``--upscale auto``;
 - ``depth``: "truth" | "field" (``demo`` and the benchmark);
 - ``field_preset`` (str, "auto") and ``field_iters`` (int, 300): only with ``depth: "field"``, the
   field the benchmark trains on the scene (``damagemap bench trade``, :mod:`damagemap.bench`).
@@ -22,22 +24,29 @@ from __future__ import annotations
 from typing import Any, Literal
 
 Quality = Literal["draft", "standard", "survey"]
-MASK_SOURCES = ("truth", "strnet", "strnet_tta", "classical")
+MASK_SOURCES = ("truth", "strnet", "strnet_fine", "strnet_tta", "strnet_tta_fine", "classical")
 DEPTH_SOURCES = ("truth", "field")
 KEYS = ("stride", "voxel_mm", "max_views", "masks", "depth", "field_preset", "field_iters")
 FIELD_KEYS = ("field_preset", "field_iters")
 
 #: The named presets (chosen on the measured front, docs/benchmarks/trade.md). Measured on unseen
-#: toy piers (35 views 480x360, 2 mm/px, seeds 40-42, true depth) with the STRNet weights shipped
-#: at 15:19 UTC 2026-12-13, CPU s per scene (extract + segmentation): draft 8.3 CPU s, 3D IoU
-#: 0.98, no false crack, |length err| 3.5 %, |mean-width err| 0.77 mm; standard 33.5 CPU s, IoU
-#: 0.99, no false crack, 3.0 %, 0.59 mm; survey (8-fold TTA) 41 CPU s, IoU 0.99, 2.7 %, 0.53 mm.
-#: With true masks the same extract settings give 1.5 % / 0.06 mm (draft) and 0.95 % / 0.036 mm.
+#: toy piers (35 views 480x360, 2 mm/px, seeds 60-62, true depth) with the STRNet weights of
+#: session 16 (x2 width cut), CPU s per scene (extract + segmentation), session 16:
+#: draft 8.5 CPU s, 3D IoU 0.996, no false crack, |length err| 1.89 %, |mean-width err| 0.31 mm;
+#: standard 31.8 CPU s, IoU 0.997, 1.58 %, 0.30 mm; survey (8-fold TTA) 138 CPU s, IoU 0.998,
+#: 1.52 %, 0.21 mm. Every preset segments with ``--upscale fine`` (thin cracks from a x2 pass):
+#: with ``auto`` masks the same settings gave 2.96 % / 0.63 mm (3.4 s), 2.98 % / 0.42 mm (17.7 s)
+#: and 2.80 % / 0.35 mm (33 s). With true masks they give 1.5 % / 0.06 mm (draft) and 0.95 % / 0.036 mm.
 PRESETS: dict[str, dict[str, Any]] = {
-    "draft": {"stride": 2, "max_views": 12, "masks": "strnet"},  # a quarter of standard's CPU time
-    "standard": {"stride": 1, "max_views": None, "masks": "strnet"},  # the default before presets
-    "survey": {"stride": 1, "max_views": None, "masks": "strnet_tta"},  # for a GPU: TTA is 8 passes an image
+    "draft": {"stride": 2, "max_views": 12, "masks": "strnet_fine"},  # a quarter of standard's CPU time
+    "standard": {"stride": 1, "max_views": None, "masks": "strnet_fine"},
+    "survey": {"stride": 1, "max_views": None, "masks": "strnet_tta_fine"},  # for a GPU: TTA is 8 passes an image
 }
+
+
+def strnet_options(masks: str) -> dict[str, Any]:
+    """``segment_images`` options (``tta``, ``upscale``) of a STRNet mask source, e.g. "strnet_tta_fine"."""
+    return {"tta": "_tta" in masks, "upscale": "fine" if masks.endswith("_fine") else "auto"}
 
 
 def check_setting(setting: dict[str, Any]) -> dict[str, Any]:

@@ -29,6 +29,17 @@ def test_presets_map_to_extract_params():
     assert (preset("draft")["max_views"] or 10**9) <= (preset("standard")["max_views"] or 10**9)
 
 
+@pytest.mark.parametrize("masks, options", [("strnet", {"tta": False, "upscale": "auto"}),
+                                            ("strnet_fine", {"tta": False, "upscale": "fine"}),
+                                            ("strnet_tta", {"tta": True, "upscale": "auto"}),
+                                            ("strnet_tta_fine", {"tta": True, "upscale": "fine"})])
+def test_strnet_mask_sources_name_their_segment_options(masks, options):
+    from damagemap.quality import MASK_SOURCES, check_setting, strnet_options
+
+    assert masks in MASK_SOURCES and check_setting({"masks": masks})["masks"] == masks
+    assert strnet_options(masks) == options
+
+
 @pytest.mark.parametrize("bad", [{"strid": 2}, {"stride": 0}, {"masks": "oracle"}, {"max_views": 0},
                                  {"voxel_mm": -1.0}, {"depth": "lidar"}])
 def test_bad_settings_are_refused(bad):

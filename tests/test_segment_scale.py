@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from damagemap.errors import InputError
-from damagemap.segment.scale import (FUSE_WIDE_PX, MIN_SKELETON_PX, THIN_PX, choose_scale, crack_width_px, fuse_scales,
-                                    parse_upscale)
+from damagemap.segment.scale import (FINE_PX, FUSE_REACH_PX, FUSE_WIDE_PX, MIN_SKELETON_PX, THIN_PX, choose_scale,
+                                    crack_width_px, fuse_fine, fuse_scales, parse_upscale, thin_cracks)
 
 
 def _bar(width: int, length: int, angle_deg: float = 0.0, size: int = 400) -> np.ndarray:
@@ -56,7 +56,8 @@ def test_the_rule_shrinks_more_for_wider_cracks_and_never_enlarges(a, b):
     assert choose_scale(min(lo, THIN_PX)) == 1.0
 
 
-@pytest.mark.parametrize("value, expected", [("auto", "auto"), (" AUTO ", "auto"), ("1.5", 1.5), (0.5, 0.5),
+@pytest.mark.parametrize("value, expected", [("auto", "auto"), (" AUTO ", "auto"), ("fine", "fine"), (" Fine", "fine"),
+                                             ("1.5", 1.5), (0.5, 0.5),
                                              ("0.25", 0.25), (4, 4.0)])
 def test_parse_upscale_accepts_auto_and_numbers_in_range(value, expected):
     assert parse_upscale(value) == expected
@@ -64,7 +65,7 @@ def test_parse_upscale_accepts_auto_and_numbers_in_range(value, expected):
 
 @pytest.mark.parametrize("value", ["abc", "", "0.1", "5", None, "nan"])
 def test_parse_upscale_rejects_the_rest(value):
-    with pytest.raises(InputError, match="upscale must be 'auto' or a number within 0.25..4"):
+    with pytest.raises(InputError, match="upscale must be 'auto', 'fine' or a number within 0.25..4"):
         parse_upscale(value)
 
 
@@ -209,3 +210,114 @@ def test_fusion_keeps_hairlines_beside_a_wide_crack_on_real_maps(very_wide, tmp_
     f1 = {(n, side): round(f1_strict(n, side), 3) for n in probs for side in ("thin", "wide")}
     assert f1["fused", "thin"] >= f1["x1", "thin"] - 0.01 and f1["fused", "thin"] > f1["x0.5", "thin"] + 0.1, f1
     assert f1["fused", "wide"] >= f1["x0.5", "wide"] - 0.01 and f1["fused", "wide"] > f1["x1", "wide"] + 0.1, f1
+
+
+# ---- fine: thin cracks from the x2 pass --------------------------------------------------------
+def test_thin_cracks_picks_the_thin_components_only():
+    full = np.zeros((200, 300), np.float32)
+    full[40:43, 20:280] = 0.9                                   # 3 px: thin
+    full[100:112, 20:280] = 0.9                                 # 12 px: not thin
+    full[160, 150] = 0.7                                        # a speck: too short to measure, counts as thin
+    thin = thin_cracks(full)
+    assert thin[40:43, 20:280].all() and not thin[100:112].any() and thin[160, 150]
+    assert thin.sum() == 3 * 260 + 1
+    assert not thin_cracks(np.zeros((50, 50), np.float32)).any()
+
+
+def test_fine_fusion_takes_the_x2_map_over_thin_cracks_and_what_continues_them():
+    """x1 draws a 1.5 px crack 3 px wide and stops at column 200; x2 draws it 2 px wide and
+    follows it to 260 (one component): both come from x2. A x2 crack touching no thin x1 crack
+    (x2's false crack in enlarged texture) and the wide x1 crack keep the x1 map."""
+    full, fine = np.zeros((200, 300), np.float32), np.zeros((200, 300), np.float32)
+    full[39:42, 20:200] = 0.9
+    fine[40:42, 20:260] = 0.9
+    full[100:112, 20:280] = 0.9                                 # wide: x2 halves its border mass
+    fine[102:110, 20:280] = 0.9
+    fine[160:162, 50:250] = 0.8                                 # x2 only
+    out = fuse_fine(full, fine, thin_cracks(full))
+    np.testing.assert_array_equal(out[30:50], fine[30:50])
+    np.testing.assert_array_equal(out[95:200], full[95:200])
+    assert out.dtype == np.float32
+    assert abs((out[30:50] >= 0.5).sum() / (full[30:50] >= 0.5).sum() - 480 / 540) < 1e-9
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 1.0, None]))
+def test_fine_fusion_is_bounded_by_its_inputs(seed, const):
+    """Every value is one of the two maps'; exact 0 and 1 survive; no thin crack: x1 unchanged."""
+    rng = np.random.default_rng(seed)
+    full = rng.random((64, 96), dtype=np.float32) ** 3
+    fine = rng.random((64, 96), dtype=np.float32) ** 3 if const is None else np.full((64, 96), const, np.float32)
+    thin = thin_cracks(full)
+    out = fuse_fine(full, fine, thin)
+    assert ((out == full) | (out == fine)).all()
+    assert np.isfinite(out).all() and out.min() >= 0 and out.max() <= 1
+    np.testing.assert_array_equal(fuse_fine(full, fine, np.zeros_like(thin)), full)
+
+
+def _crack_mass_errors(prob: np.ndarray, true: np.ndarray, reach: float = 6.0) -> list[tuple[float, float]]:
+    """(true mass, |log(predicted / true mass)|) of each crack of a view: a connected piece of the
+    true coverage, with the pixels within ``reach`` px of it (nearest piece)."""
+    from scipy import ndimage
+
+    lab, n = ndimage.label(ndimage.binary_dilation(true >= 0.05, iterations=3))
+    dist, idx = ndimage.distance_transform_edt(lab == 0, return_indices=True)
+    near = lab[idx[0], idx[1]] * (dist <= reach)
+    out = []
+    for c in range(1, n + 1):
+        t = float(true[near == c].sum())
+        if t >= 30:
+            out.append((t, abs(float(np.log(prob[near == c].sum() / t)))))
+    return out
+
+
+def test_fine_measures_thin_cracks_closer_to_their_true_width(tmp_path):
+    """The pipeline's views of an unseen pier (480x360, ~2 mm/px: cracks 1.5-3.5 px). The x1 net
+    draws strokes no thinner than ~2.5 px, so thin cracks hold too much probability and wide ones
+    a little too little; the x2 pass of ``fine`` is closer for each crack. Measured when written
+    (3 views, 8 cracks, mass-weighted mean |log(predicted / true mass)|): auto 0.173, fine 0.088;
+    seeds 104-106: 0.129 / 0.045, 0.174 / 0.082, 0.143 / 0.099 (docs/benchmarks/segment.md,
+    "Sixteenth session")."""
+    from damagemap.scene import read_probability_png
+    from damagemap.segment import segment_images
+    from damagemap.synth import make_scene
+
+    d = make_scene(tmp_path / "pier", kind="pier", seed=103, views=3, size=(480, 360), test_views=0)
+    images = sorted((d / "images").glob("*.png"))
+    trues = [read_probability_png(d / "masks" / p.name) for p in images]
+    chosen = []
+    fine = segment_images(images, upscale="fine", chosen=chosen)
+    auto = segment_images(images)
+    assert chosen == [2.0] * len(images)
+
+    def error(probs):
+        r = np.array([e for p, t in zip(probs, trues) for e in _crack_mass_errors(p, t)])
+        assert len(r) >= 6
+        return float(np.average(r[:, 1], weights=r[:, 0]))
+
+    e_auto, e_fine = error(auto), error(fine)
+    assert e_fine < 0.75 * e_auto, (e_auto, e_fine)
+
+
+def test_fine_leaves_wide_crack_images_alone(very_wide):
+    """Shrunk images: the wide cracks keep the shrunk map (the x1 map's thin cracks get x2)."""
+    from damagemap.segment import segment_images
+
+    _, images, _ = very_wide
+    chosen = []
+    fine = segment_images(images[:1], upscale="fine", chosen=chosen)[0]
+    auto = segment_images(images[:1])[0]
+    assert chosen[0] < 1
+    wide = auto >= 0.5
+    assert np.abs(fine[wide] - auto[wide]).max() < 0.5 and ((fine >= 0.5) == wide).mean() > 0.99
+
+
+def test_the_shipped_file_has_a_width_cut_for_the_fine_pass():
+    from damagemap.segment.infer import upscale_bias
+    from damagemap.segment.scale import FINE_SCALE
+    from damagemap.segment.weights import load_model, weights_meta
+    from damagemap.segment import DEFAULT_WEIGHTS
+
+    assert "area = true area" in weights_meta(DEFAULT_WEIGHTS)["upscale_calibrated_on"][f"{FINE_SCALE:g}"]
+    assert abs(upscale_bias(load_model(None), FINE_SCALE)) < 1.0  # ~ the x1 cut's (fitted: -0.08)
+    assert FINE_PX * FINE_SCALE <= 10.0 and FUSE_REACH_PX >= 1    # enlarged thin cracks stay in range

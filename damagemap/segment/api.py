@@ -44,7 +44,9 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
 
     ``upscale`` (STRNet only): ``"auto"`` (default) predicts at x1 unless a cheap quarter-size probe
     finds cracks wider than the network was trained on, then at x0.5 or x0.35
-    (:mod:`damagemap.segment.scale`). A number predicts at that many times the image size and
+    (:mod:`damagemap.segment.scale`). ``"fine"``: as auto, and the thin cracks (<= 4 px at x1) of an
+    image are taken from a x2 pass, whose widths are closer to the truth (~4x the network time on
+    images holding such cracks). A number predicts at that many times the image size and
     averages back, with the threshold fitted for it (:mod:`damagemap.segment.infer`); 1.5 suits
     images whose cracks are 1-4 px wide, like CrackForest's 480x320 (docs/segment.md), at ~3x the
     CPU time. ``chosen``, when given, receives the scale used for each image, in order.
@@ -73,8 +75,8 @@ def segment_images(images: Sequence, *, weights: str | Path | None = None, tta: 
 
             return classical_probability(rgb), 1.0
         kw = dict(tile=tile, overlap=overlap, batch=batch, tta=tta, device=device)
-        if upscale == "auto":
-            return predict_auto(model, rgb, **kw)
+        if upscale in ("auto", "fine"):
+            return predict_auto(model, rgb, fine=upscale == "fine", **kw)
         return predict_strnet(model, rgb, upscale=upscale, **kw), upscale
 
     out = []

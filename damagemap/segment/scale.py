@@ -18,6 +18,16 @@ traces the two dark borders of the crack instead of the crack (docs/benchmarks/s
    the network's range at x1) takes the x1 map within ``FUSE_REACH_PX`` of it. Everywhere else the
    shrunk map stands, so x1's false cracks in enlarged texture stay out. That result is returned.
 
+``fine=True`` (``upscale="fine"``): also enlarge thin cracks. The net's strokes are at least
+~2-2.5 px wide at x1, so cracks thinner than ~3 px come out too wide: on the toy pier's views,
+cracks 1.5-2.5 px wide held 1.1-2.2x their true probability mass, those over 3 px 0.9-1.0x
+(docs/benchmarks/segment.md, "Sixteenth session"). With ``fine`` every crack of the x1 map
+(``>= 0.5``, one connected component) that is at most ``FINE_PX`` wide (area / length) takes the
+map predicted at ``FINE_SCALE`` (x2, its own cut ``upscale_bias["2"]``, fitted for width) over
+the x2 map's own crack pixels that touch it, and within ``FUSE_REACH_PX`` of either. x2 cracks
+touching no thin x1 crack stay out, so x2's false cracks in enlarged texture do too. The x2 pass
+runs only on images that hold such a crack: ~4x the network time on those images (x1 + x2: 5x).
+
 The probe's widths are biased (it sees the image at a quarter of its size), so the cuts are in
 the probe's own units. They were chosen on the CrackForest validation stems enlarged x1-x10 and
 the close toy views (``benchmarks/fit_auto_scale.py``), then checked on the test stems
@@ -43,6 +53,8 @@ WIDE_PX = 16.0        # probe width up to which x0.5 is used; x0.35 above
 MIN_SKELETON_PX = 20  # less crack skeleton than this (image px) says nothing about the width
 FUSE_WIDE_PX = 10.0   # a crack of the shrunk map wider than this (px, area / length) keeps that map
 FUSE_REACH_PX = 3     # a shrunk-pass crack's choice of map holds this far (px) around it
+FINE_PX = 4.0         # fine: an x1 crack at most this wide (px, area / length) takes the x2 map
+FINE_SCALE = 2.0      # fine: the enlarged pass's scale
 
 
 def crack_width_px(mask: np.ndarray, *, min_skeleton: int = MIN_SKELETON_PX) -> float:
@@ -80,18 +92,21 @@ def choose_scale(probe_width_px: float) -> float:
     return 0.5 if probe_width_px <= WIDE_PX else 0.35
 
 
+AUTO_MODES = ("auto", "fine")
+
+
 def parse_upscale(value) -> float | str:
-    """``"auto"`` or a float scale within 0.25..4 from a CLI/API value; InputError otherwise."""
+    """``"auto"``, ``"fine"`` or a float scale within 0.25..4 from a CLI/API value; InputError otherwise."""
     from damagemap.errors import InputError
 
-    if isinstance(value, str) and value.strip().lower() == "auto":
-        return "auto"
+    if isinstance(value, str) and value.strip().lower() in AUTO_MODES:
+        return value.strip().lower()
     try:
         s = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"upscale must be 'auto' or a number within 0.25..4, got {value!r}") from None
+        raise InputError(f"upscale must be 'auto', 'fine' or a number within 0.25..4, got {value!r}") from None
     if not 0.25 <= s <= 4.0:
-        raise InputError(f"upscale must be 'auto' or a number within 0.25..4, got {value!r}")
+        raise InputError(f"upscale must be 'auto', 'fine' or a number within 0.25..4, got {value!r}")
     return s
 
 
@@ -117,10 +132,56 @@ def fuse_scales(full: np.ndarray, shrunk: np.ndarray) -> np.ndarray:
     return out
 
 
-def predict_auto(model, rgb: np.ndarray, *, fuse: bool = True, **kw) -> tuple[np.ndarray, float]:
+def thin_cracks(full: np.ndarray, *, max_width_px: float = FINE_PX) -> np.ndarray:
+    """(H, W) bool: the cracks (``>= 0.5``, 8-connected components) of the x1 map ``full`` that are
+    at most ``max_width_px`` wide (area / skeleton length; a component too short to measure counts
+    as thin)."""
+    import cv2
+
+    cracks = (full >= 0.5).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(cracks, connectivity=8)
+    thin = np.zeros(full.shape, bool)
+    for c in range(1, n):
+        x, y, w, h = stats[c, :4]
+        comp = labels[y:y + h, x:x + w] == c
+        if crack_width_px(comp, min_skeleton=1) <= max_width_px:
+            thin[y:y + h, x:x + w] |= comp
+    return thin
+
+
+def fuse_fine(full: np.ndarray, fine: np.ndarray, thin: np.ndarray) -> np.ndarray:
+    """``full`` (x1) with ``fine`` (the enlarged pass, at the image's size) over each thin x1 crack:
+    the x2 map's crack pixels (``>= 0.5``) connected to a ``thin`` pixel, and everything within
+    ``FUSE_REACH_PX`` of those or of ``thin``. A new float32 (H, W) map."""
+    import cv2
+
+    big = (fine >= 0.5).astype(np.uint8)
+    n, labels = cv2.connectedComponents(big, connectivity=8)
+    touched = np.unique(labels[thin & (big > 0)])
+    keep = np.isin(labels, touched[touched > 0]) | thin
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FUSE_REACH_PX + 1,) * 2)
+    region = cv2.dilate(keep.astype(np.uint8), disk) > 0
+    out = full.astype(np.float32, copy=True)
+    out[region] = fine[region]
+    return out
+
+
+def _refine_thin(model, rgb: np.ndarray, full: np.ndarray, kw: dict) -> tuple[np.ndarray, bool]:
+    """``fine``: the x1 map with its thin cracks taken from the x2 pass (run only when there are any)."""
+    from damagemap.segment.infer import predict_strnet
+
+    thin = thin_cracks(full)
+    if not thin.any():
+        return full, False
+    return fuse_fine(full, predict_strnet(model, rgb, upscale=FINE_SCALE, **kw), thin), True
+
+
+def predict_auto(model, rgb: np.ndarray, *, fuse: bool = True, fine: bool = False, **kw) -> tuple[np.ndarray, float]:
     """(probability (H, W) float32, chosen scale) for an (H, W, 3) float RGB image; ``kw`` as
     :func:`damagemap.segment.infer.predict_strnet` (tile, overlap, batch, tta, device).
-    ``fuse=False``: the shrunk map alone for the whole image (the eighth session's rule)."""
+    ``fuse=False``: the shrunk map alone for the whole image (the eighth session's rule).
+    ``fine``: thin cracks from the x2 pass (module docstring); the chosen scale is then
+    ``FINE_SCALE`` for an image that got it (and not shrunk)."""
     from damagemap.segment.infer import predict_strnet
 
     if not getattr(model, "trained_wide", False):
@@ -128,6 +189,12 @@ def predict_auto(model, rgb: np.ndarray, *, fuse: bool = True, **kw) -> tuple[np
     probe = predict_strnet(model, rgb, upscale=PROBE, **{**kw, "tta": False})
     s = choose_scale(crack_width_px(probe >= 0.5))
     prob = predict_strnet(model, rgb, upscale=s, **kw)
+    if s == 1 and fine:
+        prob, enlarged = _refine_thin(model, rgb, prob, kw)
+        return prob, FINE_SCALE if enlarged else 1.0
     if s < 1 and fuse:
-        prob = fuse_scales(predict_strnet(model, rgb, **kw), prob)
+        full = predict_strnet(model, rgb, **kw)
+        if fine:
+            full = _refine_thin(model, rgb, full, kw)[0]
+        prob = fuse_scales(full, prob)
     return prob, s

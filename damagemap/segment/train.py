@@ -306,13 +306,17 @@ def area_ratio(c: dict[str, int]) -> float:
 
 
 def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscale: float, stems: str | None = None,
-                                thresholds=None, log: Callable[[str], None] | None = print) -> float:
-    """Fit the cut of ``predict_strnet(..., upscale=upscale)`` on the *training* images ``data``/``stems``.
+                                toy_pairs: str | None = None, for_width: bool = False, thresholds=None,
+                                log: Callable[[str], None] | None = print) -> float:
+    """Fit the cut of ``predict_strnet(..., upscale=upscale)`` on *training* images.
 
     The upscaled maps (calibrated probabilities of :func:`calibrate_threshold`, area-averaged back)
-    are thresholded at each t; the t maximising strict F1 + 2-px F1 is stored as
-    ``meta["upscale_bias"]["<upscale>"] = logit(t)``, so that 0.5 is the cut at that upscale too.
-    Only ``data`` is used (the option is for images like it: cracks a few pixels wide). Returns t.
+    are thresholded at each t and ``meta["upscale_bias"]["<upscale>"] = logit(t)`` is stored, so
+    that 0.5 is the cut at that upscale too. By default t maximises strict F1 + 2-px F1 over
+    ``data``/``stems`` (the option is for images like it: cracks a few pixels wide). ``for_width``
+    (needs ``toy_pairs``): t is where the toy pairs' predicted crack area equals their true area,
+    as :func:`calibrate_threshold` does for x1 (``segment --upscale fine`` takes thin cracks from
+    the x2 pass for their widths). Returns t.
     """
     import numpy as np
     import torch
@@ -323,23 +327,34 @@ def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscal
     from damagemap.segment.metrics import _near, add, counts, scores
     from damagemap.segment.weights import load_model, save_weights, weights_meta
 
+    if for_width and not toy_pairs:
+        raise ValueError("for_width needs toy_pairs (their exact masks define the true width)")
     model = load_model(weights)
     fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
     thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.02, 0.901, 0.02)]
+    if for_width:
+        pairs, source = iter(render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs)))), f"toy pairs {toy_pairs}"
+    else:
+        pairs = ((read_image(i), read_probability_png(m) > 0.5) for i, m in D.list_pairs(data, stems=D.parse_stems(stems)))
+        source = f"{data} {stems or 'all'}"
     totals = {t: {} for t in thresholds}
-    for image, mask in D.list_pairs(data, stems=D.parse_stems(stems)):
-        true = read_probability_png(mask) > 0.5
-        prob, near = _predict_upscaled(fast, as_rgb(read_image(image)), upscale, bias=0.0), _near(true, 2.0)
+    for image, true in pairs:
+        prob, near = _predict_upscaled(fast, as_rgb(image), upscale, bias=0.0), _near(true, 2.0)
         for t in thresholds:
             totals[t] = add(totals[t], counts(prob >= t, true, near_true=near))
-    best = float(max(thresholds, key=lambda t: scores(totals[t]).f1 + scores(totals[t]).f1_tol))
+    if for_width:
+        best = float(min(thresholds, key=lambda t: abs(area_ratio(totals[t]) - 1.0)))
+    else:
+        best = float(max(thresholds, key=lambda t: scores(totals[t]).f1 + scores(totals[t]).f1_tol))
     meta = weights_meta(weights)
-    meta.setdefault("upscale_bias", {})[f"{float(upscale):g}"] = float(np.log(best / (1 - best)))
-    meta.setdefault("upscale_calibrated_on", {})[f"{float(upscale):g}"] = f"{data} {stems or 'all'}"
+    key = f"{float(upscale):g}"
+    meta.setdefault("upscale_bias", {})[key] = float(np.log(best / (1 - best)))
+    meta.setdefault("upscale_calibrated_on", {})[key] = source + (" (area = true area)" if for_width else "")
     save_weights(model, weights, meta=meta)
     if log:
         sc = scores(totals[best])
-        log(f"upscale {upscale:g}: threshold {best:.2f}: F1 {sc.f1:.3f}, F1@2px {sc.f1_tol:.3f} (training images) -> {weights}")
+        log(f"upscale {upscale:g}: threshold {best:.2f}: F1 {sc.f1:.3f}, F1@2px {sc.f1_tol:.3f}, predicted / true "
+            f"area {area_ratio(totals[best]):.3f} ({source}) -> {weights}")
     return best
 
 
