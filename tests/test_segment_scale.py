@@ -133,6 +133,9 @@ def test_cli_reports_the_chosen_scales_and_rejects_a_bad_one(very_wide, tmp_path
     assert info.value.code == 0 and "(auto)" in out and "x1 for" not in out, out
     assert sorted(p.name for p in (tmp_path / "m").glob("*.png")) == [p.name for p in images]
     with pytest.raises(SystemExit) as info:
+        main(["segment", str(d / "images"), "--out", str(tmp_path / "f"), "--upscale", "fine"])
+    assert info.value.code == 0 and "(fine)" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as info:
         main(["segment", str(d / "images"), "--out", str(tmp_path / "n"), "--upscale", "big"])
     assert info.value.code == 2 and "upscale must be 'auto'" in capsys.readouterr().err
     assert not (tmp_path / "n").exists()
