@@ -267,3 +267,20 @@ def test_a_second_facet_needs_a_share_of_the_crack(on_b, facets):
     assert patch.normals[0] @ [1.0, 0, 0] > 0.999
     # the old rule (3 points, no share) took face B in both cases
     assert fit_patch(np.concatenate([a, b]), nrm, crack_points=crack, min_crack_share=0.0).n_facets == 2
+
+
+@pytest.mark.parametrize("reach_b, facets", [(0.004, 1), (0.05, 2)])
+def test_a_second_facet_needs_the_crack_to_reach_into_it(reach_b, facets):
+    """Session 16: a crack ending 7 mm from a field's rounded edge had 25 of its points (1.6 %, over
+    the share) within 4.2 mm of the edge line on the other side. 30 points of 1,500 that reach 4 mm
+    into face B are not a facet at a 10 mm minimum reach; 30 that reach 50 mm into it are."""
+    rng = np.random.default_rng(5)
+    a = np.stack([np.zeros(3000), -rng.uniform(0, 0.2, 3000), rng.uniform(0.05, 0.3, 3000)], axis=1)
+    b = np.stack([-rng.uniform(0, 0.2, 3000), np.zeros(3000), rng.uniform(0.05, 0.3, 3000)], axis=1)
+    nrm = np.concatenate([np.tile([1.0, 0, 0], (3000, 1)), np.tile([0, 1.0, 0], (3000, 1))])
+    s = np.linspace(0.002, 0.15, 1470)
+    crack = np.concatenate([np.stack([np.zeros_like(s), -s, np.full_like(s, 0.2)], axis=1),
+                            np.stack([-np.linspace(0.001, reach_b, 30), np.zeros(30), np.full(30, 0.2)], axis=1)])
+    pts = np.concatenate([a, b])
+    assert fit_patch(pts, nrm, crack_points=crack, min_crack_extent=0.01).n_facets == facets
+    assert fit_patch(pts, nrm, crack_points=crack).n_facets == 2  # the share rule alone takes face B

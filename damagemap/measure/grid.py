@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from damagemap.measure.near import near_indices
-from damagemap.measure.surface import Patch, cells_near, fill_gaps, fit_patch
+from damagemap.measure.surface import MIN_CRACK_EXTENT_SPACINGS, Patch, cells_near, fill_gaps, fit_patch
 
 
 #: largest surface grid (cells of the bounding box) built for one crack
@@ -66,7 +66,8 @@ def surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=No
     ``cover`` = (tree, radius): :data:`UNCOVERED` when a cell lies farther than ``radius`` from
     that tree's points (it would read cloud outside the loaded neighbourhood)."""
     idx = near_indices(cloud_tree, cloud.points, inst_pts, margin)
-    patch = fitted = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts)
+    patch = fitted = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts,
+                               min_crack_extent=MIN_CRACK_EXTENT_SPACINGS * spacing)
     if refine is not None:  # e.g. the plane sweep: the patch moved to where the views agree
         patch = refine(patch)
     asked = cell

@@ -126,11 +126,15 @@ def _single(points: np.ndarray, normal_hint: np.ndarray) -> Patch:
 
 #: a crack's second facet must hold this share of its points (see :func:`fit_patch`)
 MIN_CRACK_SHARE = 0.01
+#: ... and its crack points must reach this many cloud spacings past the edge line (90th
+#: percentile; :func:`damagemap.measure.grid.surface_grid` passes it as ``min_crack_extent``)
+MIN_CRACK_EXTENT_SPACINGS = 5.0
 
 
 def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarray | None = None,
               min_angle_deg: float = 25.0, min_share: float = 0.02, min_count: int = 20,
-              align_deg: float = 15.0, min_crack_points: int = 3, min_crack_share: float | None = None) -> Patch:
+              align_deg: float = 15.0, min_crack_points: int = 3, min_crack_share: float | None = None,
+              min_crack_extent: float = 0.0) -> Patch:
     """Fit one or two facets to (N, 3) points with (N, 3) normals (see the module docstring).
 
     Two facets need two normal clusters ``min_angle_deg`` apart, each with ``min_count`` points
@@ -139,7 +143,11 @@ def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarr
     ``min_crack_share`` (None: ``MIN_CRACK_SHARE``) of all (a ground or side plane next to a
     one-face crack is not a facet of it: a crack of a field ending 5 mm below the pier's top edge
     had 6 of its 1,499 points on the top face, and its trace went onto it), and facet 0 is the one
-    holding more.
+    holding more. Each facet's crack points must also reach ``min_crack_extent`` (scene units; 90th
+    percentile of their distance from the edge line) into it: a crack ending 7 mm from a field's
+    rounded edge had 25 points (1.6 %) within 4.2 mm of the edge line on the other side, and its
+    trace went onto that facet, 12 mm off the surface; the facets of the toy piers' cracks that do
+    cross an edge reach 88-169 mm into it.
     """
     points = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
@@ -164,9 +172,12 @@ def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarr
     if patch is None:
         return _single(points, hint)
     if crack_points is not None:
-        counts = np.bincount(patch.facet_of(patch.to_2d(crack_points)), minlength=2)
+        uv = patch.to_2d(np.asarray(crack_points, dtype=np.float64))
+        facet = patch.facet_of(uv)
+        counts = np.bincount(facet, minlength=2)
         share = MIN_CRACK_SHARE if min_crack_share is None else min_crack_share
-        if counts.min() < max(min_crack_points, share * counts.sum()):
+        reach = [float(np.percentile(np.abs(uv[facet == k, 1]), 90)) if counts[k] else 0.0 for k in range(2)]
+        if counts.min() < max(min_crack_points, share * counts.sum()) or min(reach) < min_crack_extent:
             keep = int(np.argmax(counts))
             return _single(points[aligned[keep]], planes[keep][1])
         if counts[1] > counts[0]:
