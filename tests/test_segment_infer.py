@@ -291,3 +291,40 @@ def test_parallel_workers_give_the_same_maps_in_order(tmp_path):
     back = np.asarray(Image.open(tmp_path / "m" / "v2.png"), np.float32) / 255
     ref = segment_images([d / "v2.png"])[0]
     assert np.abs(back - ref).max() <= 1 / 255 + 1e-6
+
+
+class _Pointwise(torch.nn.Module):
+    """A network without spatial context (1x1 conv): its map does not depend on tiles or bands."""
+
+    def __init__(self):
+        super().__init__()
+        self.conv = torch.nn.Conv2d(3, 1, 1)
+        with torch.no_grad():
+            self.conv.weight.copy_(torch.tensor([-6.0, -6.0, -6.0]).view(1, 3, 1, 1))
+            self.conv.bias.fill_(7.0)
+
+    def forward(self, x):
+        return self.conv(x)
+
+
+def test_an_upscaled_pass_of_a_tall_image_runs_in_bounded_bands(monkeypatch):
+    """Past ``BAND_PIXELS`` (at the enlarged size) the image is enlarged band by band (row bands
+    overlapping by ``BAND_OVERLAP``): no resize is larger than the bound, and for a network
+    without spatial context the blended bands give the whole-image map (up to the bicubic rows at
+    each band's edge, which get the ramp's floor weight)."""
+    import damagemap.segment.infer as infer
+
+    rng = np.random.default_rng(3)
+    rgb = rng.random((700, 96, 3), dtype=np.float32)
+    rgb[:, 40:43] = 0.05                                        # dark lines across and along the bands
+    rgb[186:189] = rgb[400:402] = 0.05
+    model = _Pointwise().eval()
+    whole = infer._predict_upscaled(model, rgb, 2.0, bias=0.0)
+    sizes = []
+    real = infer._resized_pass
+    monkeypatch.setattr(infer, "_resized_pass", lambda m, x, s, **kw: sizes.append(x.shape[0]) or real(m, x, s, **kw))
+    monkeypatch.setattr(infer, "BAND_PIXELS", 256 * 96 * 4)
+    banded = infer._predict_upscaled(model, rgb, 2.0, bias=0.0)
+    assert len(sizes) == 4 and max(sizes) <= 256, sizes   # 4 bands of 223 rows (overlaps of 64), not one of 700
+    assert banded.shape == whole.shape and banded.dtype == np.float32
+    assert np.abs(banded - whole).max() < 0.02 and ((banded >= 0.5) == (whole >= 0.5)).mean() > 0.999

@@ -18,6 +18,8 @@ CrackForest: docs/benchmarks/segment.md). The net's probabilities at s differ fr
 so the decision threshold fitted for s on training images (weights meta ``upscale_bias``,
 :func:`damagemap.segment.train.calibrate_upscale`) is applied as a logit shift after the
 averaging: 0.5 stays the cut. Costs about s^2 the network time (x1.5: 3.3x the CPU per 480x320 image, resizing included).
+An image whose enlarged copy would exceed ``BAND_PIXELS`` is enlarged and predicted in row bands
+(``BAND_OVERLAP`` rows of overlap, linear ramps), so memory stays bounded whatever the photo's size.
 """
 
 from __future__ import annotations
@@ -149,15 +151,39 @@ def upscale_bias(model, upscale: float) -> float:
     return float(table.get(f"{float(upscale):g}", 0.0))
 
 
-def _predict_upscaled(model, rgb: np.ndarray, upscale: float, *, bias: float | None = None, **kw) -> np.ndarray:
+#: an upscaled pass resizes at most this many pixels (at the enlarged size) at once: taller images
+#: go in row bands overlapping by ``BAND_OVERLAP`` image rows, blended with linear ramps as tiles are
+BAND_PIXELS = 1 << 24
+BAND_OVERLAP = 64
+
+
+def _resized_pass(model, rgb: np.ndarray, upscale: float, **kw) -> np.ndarray:
+    """The network's map of ``rgb`` resized by ``upscale`` (bicubic), area-averaged back to its size."""
     import cv2
 
-    if not 0.25 <= upscale <= 4.0:
-        raise ValueError(f"upscale must be within 0.25..4, got {upscale}")
     H, W = rgb.shape[:2]
     size = (max(1, round(W * upscale)), max(1, round(H * upscale)))
     big = np.clip(cv2.resize(rgb, size, interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
-    prob = cv2.resize(predict_strnet(model, big, **kw), (W, H), interpolation=cv2.INTER_AREA)
+    return cv2.resize(predict_strnet(model, big, **kw), (W, H), interpolation=cv2.INTER_AREA)
+
+
+def _predict_upscaled(model, rgb: np.ndarray, upscale: float, *, bias: float | None = None, **kw) -> np.ndarray:
+    if not 0.25 <= upscale <= 4.0:
+        raise ValueError(f"upscale must be within 0.25..4, got {upscale}")
+    H, W = rgb.shape[:2]
+    rows = max(4 * BAND_OVERLAP, int(BAND_PIXELS / (W * upscale * upscale)))
+    if H > rows:  # the fewest bands of that height, then evened out so that they overlap by BAND_OVERLAP only
+        n = -(-(H - BAND_OVERLAP) // (rows - BAND_OVERLAP))
+        rows = -(-(H + (n - 1) * BAND_OVERLAP) // n)
+    if H <= rows:
+        prob = _resized_pass(model, rgb, upscale, **kw)
+    else:  # the enlarged copy of a large photo would not fit the tiles' bound: one band at a time
+        acc, wsum = np.zeros((H, W), np.float32), np.zeros((H, 1), np.float32)
+        for y in _starts(H, rows, rows - BAND_OVERLAP):
+            w = _ramp(rows, BAND_OVERLAP, y == 0, y + rows >= H)[:, None]
+            acc[y:y + rows] += _resized_pass(model, rgb[y:y + rows], upscale, **kw) * w
+            wsum[y:y + rows] += w
+        prob = acc / np.maximum(wsum, 1e-6)
     b = upscale_bias(model, upscale) if bias is None else bias
     if b:
         p = np.clip(prob, 1e-7, 1 - 1e-7)
