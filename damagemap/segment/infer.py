@@ -172,12 +172,11 @@ def _predict_upscaled(model, rgb: np.ndarray, upscale: float, *, bias: float | N
         raise ValueError(f"upscale must be within 0.25..4, got {upscale}")
     H, W = rgb.shape[:2]
     rows = max(4 * BAND_OVERLAP, int(BAND_PIXELS / (W * upscale * upscale)))
-    if H > rows:  # the fewest bands of that height, then evened out so that they overlap by BAND_OVERLAP only
-        n = -(-(H - BAND_OVERLAP) // (rows - BAND_OVERLAP))
-        rows = -(-(H + (n - 1) * BAND_OVERLAP) // n)
     if H <= rows:
         prob = _resized_pass(model, rgb, upscale, **kw)
     else:  # the enlarged copy of a large photo would not fit the tiles' bound: one band at a time
+        n = -(-(H - BAND_OVERLAP) // (rows - BAND_OVERLAP))  # the fewest bands of that height,
+        rows = -(-(H + (n - 1) * BAND_OVERLAP) // n)          # evened out to overlap by BAND_OVERLAP only
         acc, wsum = np.zeros((H, W), np.float32), np.zeros((H, 1), np.float32)
         for y in _starts(H, rows, rows - BAND_OVERLAP):
             w = _ramp(rows, BAND_OVERLAP, y == 0, y + rows >= H)[:, None]
