@@ -1,6 +1,6 @@
 """How tile placement changes STRNet's maps on large images, and an experimental fix (session 16).
 
-    .venv/bin/python benchmarks/bench_segment_tiles.py [--local-se] [--cache DIR]
+    .venv/bin/python benchmarks/bench_segment_tiles.py [--local-se exact|coarse] [--cache DIR]
 
 Renders toy views (cached in ``--cache``): 6 at 2992x2000, 1.2 mm/px (piers 110, 112, wall 111)
 and 6 at 1280x720, 1 mm/px (pier 113, wall 114), all with exact masks. It then prints strict F1 and
@@ -8,8 +8,13 @@ and 6 at 1280x720, 1 mm/px (pier 113, wall 114), all with exact masks. It then p
 
 ``--local-se`` is an experiment and is not shipped. Each squeeze-and-excitation block averages its
 input over a window of 160 input pixels (the training crop) around each pixel, not over the whole
-window. The average uses cumulative sums, O(1) per pixel. The output then no longer depends on
-where the tiles fall. Results are in docs/benchmarks/segment.md, "Sixteenth session".
+window, so the output no longer depends on where the tiles fall. There are two versions:
+- ``exact``: a box mean by cumulative sums, O(1) per pixel but 1.7x the network time;
+- ``coarse``: average-pooled at a quarter of the window, a 5x5 box on that grid, and the gate
+  upsampled bilinearly, at 1.13x the network time.
+Windows no larger than the context keep the global average. Results are in
+docs/benchmarks/segment.md, "Sixteenth session". Use
+``benchmarks/bench_segment.py`` with the same patch for the standard sets.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 SE_CONTEXT_PX = 160  # the training crop
 
 
-def patch_local_se() -> None:
+def patch_local_se(kind: str = "coarse") -> None:
     """Make every SqueezeExcite average over ``SE_CONTEXT_PX`` input pixels (the experiment)."""
     import torch
     import torch.nn.functional as F
@@ -53,8 +58,18 @@ def patch_local_se() -> None:
 
     def se_forward(self, x):
         k = max(1, round(SE_CONTEXT_PX * x.shape[-2] / height["in"]))
-        s = F.adaptive_avg_pool2d(x, 1) if max(x.shape[-2:]) <= k else box_mean(x, k)
-        return x * self.gate(self.fc2(F.relu(self.fc1(s), inplace=True)))
+        if max(x.shape[-2:]) <= k:
+            s = F.adaptive_avg_pool2d(x, 1)
+        elif kind == "exact":
+            s = box_mean(x, k)
+        else:  # coarse: pool at a quarter of the window, a 5x5 box there; the gate is upsampled
+            q = max(1, k // 4)
+            s = F.avg_pool2d(F.avg_pool2d(x, q, stride=q, ceil_mode=True), 5, stride=1, padding=2,
+                             count_include_pad=False)
+        g = self.gate(self.fc2(F.relu(self.fc1(s), inplace=True)))
+        if g.shape[-2:] != x.shape[-2:] and g.shape[-2:] != (1, 1):
+            g = F.interpolate(g, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        return x * g
 
     model.STRNet.forward = strnet_forward
     blocks.SqueezeExcite.forward = se_forward
@@ -77,14 +92,15 @@ def views(cache: Path, specs) -> list:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--local-se", action="store_true", help="the experiment: SE over 160 input px, not the window")
+    ap.add_argument("--local-se", choices=("exact", "coarse"), default=None,
+                    help="the experiment: SE over 160 input px, not the window")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/damagemap_tiles"))
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     import torch
 
     if a.local_se:
-        patch_local_se()
+        patch_local_se(a.local_se)
     from damagemap.segment.infer import fuse_batchnorm, predict_strnet
     from damagemap.segment.metrics import _near, add, counts, scores
     from damagemap.segment.weights import load_model
@@ -94,7 +110,7 @@ def main() -> None:
     sets = {"2992x2000": ([("pier", 110, (2992, 2000), 0.0012), ("wall", 111, (2992, 2000), 0.0012),
                            ("pier", 112, (2992, 2000), 0.0012)], (256, 512, 1024)),
             "1280x720": ([("pier", 113, (1280, 720), 0.001), ("wall", 114, (1280, 720), 0.001)], (256, 512, 1280))}
-    print(f"SE: {'local (160 px)' if a.local_se else 'global (shipped)'}\n| views | tile | grid shift | F1 | F1@2px | per-view F1 |\n|---|---|---|---|---|---|")
+    print(f"SE: {f'local (160 px, {a.local_se})' if a.local_se else 'global (shipped)'}\n| views | tile | grid shift | F1 | F1@2px | per-view F1 |\n|---|---|---|---|---|---|")
     for name, (specs, tiles) in sets.items():
         data = views(a.cache, specs)
         for tile in tiles:
