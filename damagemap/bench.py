@@ -75,17 +75,17 @@ def child_segment(scene: str, method: str, out: str, max_views: str = "all") -> 
 
     from damagemap.atomic import staged_dir
     from damagemap.extract import select_frames
-    from damagemap.scene import load_scene, write_probability_png
     from damagemap.quality import strnet_options
+    from damagemap.scene import load_scene, write_probability_png
     from damagemap.segment import DEFAULT_WEIGHTS, segment_images
 
     frames = select_frames(load_scene(scene), None if max_views == "all" else int(max_views)).frames
     kind = "classical" if method == "classical" else "strnet"
     weights = hashlib.sha1(Path(DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12] if kind == "strnet" else None
+    opts = strnet_options(method) if kind == "strnet" else {}
     t0, c0 = time.perf_counter(), time.process_time()
     with staged_dir(out) as stage:
         for f in frames:
-            opts = strnet_options(method) if kind == "strnet" else {}
             prob = segment_images([f.image_path], method=kind, threads=1, **opts)[0]
             write_probability_png(stage / f"{f.name}.png", prob)
     n = max(len(frames), 1)

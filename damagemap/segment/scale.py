@@ -115,32 +115,31 @@ def fuse_scales(full: np.ndarray, shrunk: np.ndarray) -> np.ndarray:
     image's size) per crack, as the module docstring says; returns a new float32 (H, W) map."""
     import cv2
 
-    cracks = (shrunk >= 0.5).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(cracks, connectivity=8)
-    wide, thin = np.zeros_like(cracks), np.zeros_like(cracks)
-    for c in range(1, n):
-        x, y, w, h = stats[c, :4]
-        box = (slice(y, y + h), slice(x, x + w))
-        comp = labels[box] == c
-        target = wide if crack_width_px(comp, min_skeleton=1) > FUSE_WIDE_PX else thin
-        target[box][comp] = 1
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FUSE_REACH_PX + 1,) * 2)
-    wide = cv2.dilate(wide, disk) > 0
-    thin = (cv2.dilate(thin, disk) > 0) & ~wide
+    thin = thin_cracks(shrunk, max_width_px=FUSE_WIDE_PX)
+    wide = (shrunk >= 0.5) & ~thin
+    wide = cv2.dilate(wide.astype(np.uint8), _reach_disk()) > 0
+    thin = (cv2.dilate(thin.astype(np.uint8), _reach_disk()) > 0) & ~wide
     out = shrunk.astype(np.float32, copy=True)
     out[thin] = full[thin]
     return out
 
 
-def thin_cracks(full: np.ndarray, *, max_width_px: float = FINE_PX) -> np.ndarray:
-    """(H, W) bool: the cracks (``>= 0.5``, 8-connected components) of the x1 map ``full`` that are
+def _reach_disk() -> np.ndarray:
+    """The structuring element of ``FUSE_REACH_PX``: how far a crack's choice of map holds."""
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FUSE_REACH_PX + 1,) * 2)
+
+
+def thin_cracks(prob: np.ndarray, *, max_width_px: float = FINE_PX) -> np.ndarray:
+    """(H, W) bool: the cracks (``>= 0.5``, 8-connected components) of the map ``prob`` that are
     at most ``max_width_px`` wide (area / skeleton length; a component too short to measure counts
     as thin)."""
     import cv2
 
-    cracks = (full >= 0.5).astype(np.uint8)
+    cracks = (prob >= 0.5).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cracks, connectivity=8)
-    thin = np.zeros(full.shape, bool)
+    thin = np.zeros(prob.shape, bool)
     for c in range(1, n):
         x, y, w, h = stats[c, :4]
         comp = labels[y:y + h, x:x + w] == c
@@ -159,8 +158,7 @@ def fuse_fine(full: np.ndarray, fine: np.ndarray, thin: np.ndarray) -> np.ndarra
     n, labels = cv2.connectedComponents(big, connectivity=8)
     touched = np.unique(labels[thin & (big > 0)])
     keep = np.isin(labels, touched[touched > 0]) | thin
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * FUSE_REACH_PX + 1,) * 2)
-    region = cv2.dilate(keep.astype(np.uint8), disk) > 0
+    region = cv2.dilate(keep.astype(np.uint8), _reach_disk()) > 0
     out = full.astype(np.float32, copy=True)
     out[region] = fine[region]
     return out

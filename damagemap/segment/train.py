@@ -258,7 +258,6 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     import numpy as np
     import torch
 
-    from damagemap.scene import read_image, read_probability_png
     from damagemap.segment import data as D
     from damagemap.segment.infer import as_rgb, fuse_batchnorm, predict_strnet
     from damagemap.segment.metrics import _near, add, counts, scores
@@ -270,10 +269,9 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
     fast.logit_bias = 0.0
     thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.1, 0.981, 0.02)]
-    sets = {"data": ((read_image(i), read_probability_png(m) > 0.5)
-                     for i, m in D.list_pairs(data, stems=D.parse_stems(stems)))}
+    sets = {"data": D.load_pairs(data, stems=D.parse_stems(stems))}
     if toy_pairs:
-        sets["toy"] = iter(render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs))))
+        sets["toy"] = render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs)))
     totals = {name: {t: {} for t in thresholds} for name in sets}
     for name, pairs in sets.items():
         for img, true in pairs:
@@ -321,7 +319,6 @@ def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscal
     import numpy as np
     import torch
 
-    from damagemap.scene import read_image, read_probability_png
     from damagemap.segment import data as D
     from damagemap.segment.infer import _predict_upscaled, as_rgb, fuse_batchnorm
     from damagemap.segment.metrics import _near, add, counts, scores
@@ -333,9 +330,9 @@ def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscal
     fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
     thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.02, 0.901, 0.02)]
     if for_width:
-        pairs, source = iter(render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs)))), f"toy pairs {toy_pairs}"
+        pairs, source = render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs))), f"toy pairs {toy_pairs}"
     else:
-        pairs = ((read_image(i), read_probability_png(m) > 0.5) for i, m in D.list_pairs(data, stems=D.parse_stems(stems)))
+        pairs = D.load_pairs(data, stems=D.parse_stems(stems))
         source = f"{data} {stems or 'all'}"
     totals = {t: {} for t in thresholds}
     for image, true in pairs:
