@@ -6,8 +6,8 @@
 
 Accuracy at threshold 0.5 (the shipped default; the best threshold is printed for reference,
 never used to pick the reported row). Toy scenes are rendered with seeds the training never used.
-Speed: images/s at 1280x720 (untiled, the default tile of 512 would tile it: here tile=1280) and
-one tiled 2992x2000 image; peak resident memory sampled every 10 ms.
+Speed: images/s at 1280x720, untiled (tile=1280) and at the default tile of 512, and one tiled
+2992x2000 image; peak resident memory sampled every 10 ms.
 """
 
 from __future__ import annotations
@@ -102,6 +102,12 @@ def speed(weights, threads: int, *, label: str = "", tiled: bool = True, classic
     print(f"| {label}1280x720 untiled | {threads} | {n / dt:.2f} images/s ({dt / n:.3f} s/image; {cpu / n:.3f} CPU-s/image, "
           f"i.e. <= {threads * n / cpu:.2f} images/s on {threads} idle cores) | {mem.peak:.0f} MiB | "
           f"{os.getloadavg()[0]:.1f} |", flush=True)
+    with PeakRSS() as mem:  # what `damagemap segment` does by default: tile 512 (2 x 3 windows of 400 x 480)
+        t0, c0 = time.perf_counter(), time.process_time()
+        segment_images([hd] * n, weights=weights, upscale=upscale)
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"| {label}1280x720 default tile (512) | {threads} | {n / dt:.2f} images/s ({dt / n:.3f} s/image; "
+          f"{cpu / n:.3f} CPU-s/image) | {mem.peak:.0f} MiB | {os.getloadavg()[0]:.1f} |", flush=True)
     if threads == 1 and workers > 1:  # the same images, one per core
         with PeakRSS() as mem:
             t0, c0 = time.perf_counter(), time.process_time()

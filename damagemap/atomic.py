@@ -2,6 +2,7 @@
 
 ``atomic_path(dest)`` yields a temporary path in the same folder; on success it is renamed over
 ``dest`` (``os.replace`` is atomic on POSIX within a filesystem); on any exception it is removed.
+The file gets the mode a plain ``open`` would give it (0o666 less the umask), not mkstemp's 0600.
 ``staged_dir(dest)`` does the same for a set of files written together (the outputs of one verb).
 """
 
@@ -23,6 +24,7 @@ def atomic_path(dest: str | Path, suffix: str | None = None) -> Iterator[Path]:
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=suffix or dest.suffix, dir=dest.parent)
+    os.fchmod(fd, new_file_mode())  # mkstemp's 0600 would make every output private to its writer
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -31,6 +33,20 @@ def atomic_path(dest: str | Path, suffix: str | None = None) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def new_file_mode() -> int:
+    """The mode ``open(path, "w")`` gives a new file: 0o666 less the process umask (read from
+    /proc on Linux, so that the umask is never changed, even for a moment, under other threads)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def write_text(dest: str | Path, text: str) -> None:

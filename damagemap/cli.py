@@ -239,7 +239,7 @@ def segment_cmd(
     method: str = typer.Option("strnet", help="strnet or classical (multi-scale black-top-hat baseline)."),
     tta: bool = typer.Option(False, "--tta", help="Average the 8 flips/rotations (8x slower)."),
     batch: int = typer.Option(4, help="Tiles per forward pass."),
-    tile: int = typer.Option(512, help="Tile size in px (multiple of 16); larger images are tiled with overlap."),
+    tile: int = typer.Option(512, help="Largest window in px (multiple of 16): larger images are cut into the fewest such windows, overlapping by 64 px and blended. Memory grows with it; the map hardly changes (the net's attention averages over 160 px)."),
     workers: int = typer.Option(1, help="Images segmented at once, one torch thread each (e.g. one per core)."),
     bits: int = typer.Option(8, help="PNG bit depth: 8 or 16."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
@@ -289,6 +289,7 @@ def segment_train_cmd(
     wide_toy: bool = typer.Option(False, "--wide-toy", help="Zoom the --wide-fraction share of the toy-pair windows too."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
+    se_context: int = typer.Option(160, "--se-context", help="Input px each attention (SE) block averages over at inference, stored in OUT (0: the whole window, as in the paper; the map then depends on the tiling). With --calibrate-only it is set on OUT before the cuts are fitted."),
     fullres: int = typer.Option(0, "--fullres", help="Add STRNet's full-resolution residual refiner with this many channels (0: none)."),
     train_only: Optional[str] = typer.Option(None, "--train-only", help="Train only parameters whose names start with this (e.g. refine); freeze the rest."),
     device: str = typer.Option("cpu"),
@@ -308,8 +309,11 @@ def segment_train_cmd(
     if min(tversky_weight, bce_weight) < 0 or tversky_weight == bce_weight == 0:
         raise typer.BadParameter(f"loss weights must be >= 0 and not both 0 (got {tversky_weight:g}, {bce_weight:g})",
                                  param_hint="--tversky-weight / --bce-weight")
+    if se_context < 0:
+        raise typer.BadParameter(f"must be >= 0 (got {se_context})", param_hint="--se-context")
     if calibrate_only:
-        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, for_width=calibrate_width, log=typer.echo)
+        calibrate_threshold(out, data, stems=stems, toy_pairs=toy_pairs, for_width=calibrate_width,
+                            se_context=se_context, log=typer.echo)
         _calibrate_upscales(out, data, stems, toy_pairs, calibrate_upscale, calibrate_upscale_width)
         return
 
@@ -318,7 +322,7 @@ def segment_train_cmd(
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
                       tversky_alpha=tversky_alpha, tversky_weight=tversky_weight, bce_weight=bce_weight,
-                      fullres=fullres, train_only=train_only,
+                      fullres=fullres, train_only=train_only, se_context=se_context,
                       pair_scale=_float_pair(pair_scale, "--pair-scale"), wide_fraction=wide_fraction,
                       wide_scale=_float_pair(wide_scale, "--wide-scale"), wide_toy=wide_toy)
     with task_bar("segment-train", epochs * steps, transient=False) as bar:

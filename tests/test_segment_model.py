@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from damagemap.errors import InputError
 from damagemap.segment.losses import focal_tversky_loss, tversky_index
-from damagemap.segment.model import STRIDE, HSigmoid, HSwish, STRModule, STRNet, Swish, count_parameters
+from damagemap.segment.model import SE_CONTEXT, STRIDE, HSigmoid, HSwish, STRModule, STRNet, Swish, count_parameters
 from damagemap.segment.weights import load_model, save_weights
 
 torch.set_num_threads(1)
@@ -153,6 +153,7 @@ def test_train_strnet_writes_loadable_fp16_weights(tmp_path):
     assert all(v.dtype == torch.float16 for v in blob["state_dict"].values() if v.is_floating_point())
     assert blob["meta"]["epoch"] == 2
     assert isinstance(load_model(out), STRNet)
+    assert blob["meta"]["se_context"] == TrainConfig().se_context == SE_CONTEXT == load_model(out).se_context
     # resume continues from the saved epoch
     hist2 = train_strnet(tmp_path / "d", out, log=None, config=TrainConfig(
         epochs=3, steps_per_epoch=2, batch=2, crop=32, threads=1, resume=True))
@@ -163,6 +164,17 @@ def test_train_strnet_writes_loadable_fp16_weights(tmp_path):
     t = calibrate_threshold(out, tmp_path / "d", thresholds=[0.3, 0.5, 0.7], log=None)
     assert t in (0.3, 0.5, 0.7)
     assert load_model(out).logit_bias == pytest.approx(np.log(t / (1 - t)))
+    # the cut is stored with the SE context it was fitted under, and the file then runs under it
+    calibrate_threshold(out, tmp_path / "d", thresholds=[0.3, 0.5, 0.7], se_context=0, log=None)
+    assert torch.load(out, weights_only=True)["meta"]["se_context"] == 0 == load_model(out).se_context
+
+
+def test_files_made_before_the_se_context_run_with_the_whole_window(tmp_path):
+    save_weights(STRNet(), tmp_path / "old.pt", meta={"logit_bias": 0.1})        # no "se_context": pre-session 17
+    save_weights(STRNet(), tmp_path / "new.pt", meta={"se_context": 160})
+    assert load_model(tmp_path / "old.pt").se_context == 0
+    assert load_model(tmp_path / "new.pt").se_context == 160
+    assert load_model(None).se_context == SE_CONTEXT  # the shipped file was calibrated with it
 
 
 def test_weights_round_trip_is_fp16_exact(tmp_path):

@@ -57,19 +57,38 @@ def conv_bn(cin: int, cout: int, k: int, *, stride: int = 1, groups: int = 1) ->
 
 
 class SqueezeExcite(nn.Module):
-    """Channel attention: global average -> FC (C/2) -> ReLU -> FC (C) -> H-sigmoid gate, ``x * s``."""
+    """Channel attention: average -> FC (C/2) -> ReLU -> FC (C) -> H-sigmoid gate, ``x * s``.
 
-    def __init__(self, channels: int, reduction: int = 2):
+    ``context`` (feature pixels; 0, the default, = the global average of the paper): on a map
+    larger than ``context`` the average is taken around each pixel instead, so that a pixel's gate
+    depends on what lies near it, not on the size of the window or where its edges fall. That
+    local average is coarse, to stay cheap: the map is average-pooled in cells of
+    ``q = max(2, context // 4)`` pixels, a box mean of ``n`` cells (odd, ``n q`` ~ ``context``:
+    1.0-1.25x it) is taken over the cells, the gate is computed per cell (the FCs run on the cell
+    grid) and upsampled bilinearly. A map no larger than ``context`` takes the global average, so
+    a network trained on crops of that size computes exactly the same there.
+    """
+
+    def __init__(self, channels: int, reduction: int = 2, *, context: int = 0):
         super().__init__()
         hidden = max(8, channels // reduction)
         self.fc1 = nn.Conv2d(channels, hidden, 1)
         self.fc2 = nn.Conv2d(hidden, channels, 1)
         self.gate = HSigmoid()
+        self.context = int(context)
+
+    def _gate(self, s: torch.Tensor) -> torch.Tensor:
+        return self.gate(self.fc2(F.relu(self.fc1(s), inplace=True)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s = F.adaptive_avg_pool2d(x, 1)
-        s = self.gate(self.fc2(F.relu(self.fc1(s), inplace=True)))
-        return x * s
+        k = self.context
+        if k <= 0 or max(x.shape[-2:]) <= k:
+            return x * self._gate(F.adaptive_avg_pool2d(x, 1))
+        q = max(2, k // 4)
+        n = max(3, round(k / q) | 1)
+        cells = F.avg_pool2d(x, q, stride=q, ceil_mode=True)
+        g = self._gate(F.avg_pool2d(cells, n, stride=1, padding=n // 2, count_include_pad=False))
+        return x * F.interpolate(g, size=x.shape[-2:], mode="bilinear", align_corners=False)
 
 
 class STRModule(nn.Module):

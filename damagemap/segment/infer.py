@@ -5,10 +5,13 @@ dropped); uint8, uint16 (scaled by 1/65535) or float in 0..1; or a path read wit
 :func:`damagemap.scene.read_image`. Images smaller than the network's stride or not a multiple
 of it are edge-padded and the output cropped back.
 
-Tiling: images larger than ``tile`` are cut into ``tile`` x ``tile`` windows overlapping by
-``overlap`` px; each window's probabilities are weighted by a separable ramp (1 in the middle,
-falling towards the window's inner edges) and the weighted mean is taken, so memory is bounded by
-``batch`` windows whatever the image size. TTA averages the probabilities of the 8 dihedral
+Tiling: images larger than ``tile`` are cut into the fewest windows of at most ``tile`` x ``tile``
+that overlap by at least ``overlap`` px, their size evened out (:func:`_windows`: 1280x720 at tile
+512 is 2 x 3 windows of 400 x 480, not of 512 x 512); each window's probabilities are weighted by a
+separable ramp (1 in the middle, falling towards the window's inner edges) and the weighted mean is
+taken, so memory is bounded by ``batch`` windows whatever the image size. The network's SE blocks
+average over 160 px around each pixel (:mod:`damagemap.segment.model`), so the map hardly depends
+on where the windows fall. TTA averages the probabilities of the 8 dihedral
 transforms (4 rotations x optional horizontal flip), each mapped back.
 
 Upscaled input (``upscale`` = s > 1): the image is resized by s (bicubic) and predicted at that
@@ -86,6 +89,21 @@ def _starts(n: int, tile: int, step: int) -> list[int]:
     return sorted(set(s))
 
 
+def _windows(n: int, most: int, overlap: int, multiple: int = 1) -> tuple[int, list[int]]:
+    """(size, starts) of the fewest windows of at most ``most`` px that cover ``n`` px with
+    ``overlap`` px shared between neighbours: their size is evened out (rounded up to
+    ``multiple``), so that the last one does not overlap its neighbour by most of its width."""
+    if n <= most:
+        return n, [0]
+    k = _ceil_div(n - overlap, most - overlap)
+    size = min(most, _ceil_div(_ceil_div(n + (k - 1) * overlap, k), multiple) * multiple)
+    return size, _starts(n, size, size - overlap)
+
+
+def _ceil_div(a: int, b: int) -> int:
+    return -(-a // b)
+
+
 def _forward(model, windows: list[np.ndarray], *, tta: bool, device: str) -> list[np.ndarray]:
     """Probabilities (h, w) for equally sized (h, w, 3) windows, h, w multiples of the stride."""
     import torch
@@ -126,10 +144,9 @@ def predict_strnet(model, rgb: np.ndarray, *, tile: int = 512, overlap: int = 64
     up = lambda n: max(STRIDE * 2, -(-n // STRIDE) * STRIDE)  # noqa: E731
     if H <= tile and W <= tile:
         return _forward(model, [_pad_to(rgb, up(H), up(W))], tta=tta, device=device)[0][:H, :W]
-    th, tw = min(tile, up(H)), min(tile, up(W))  # a thin image gets thin tiles
-    img = _pad_to(rgb, max(H, th), max(W, tw))
+    img = _pad_to(rgb, up(H), up(W))  # a thin image gets thin tiles
     Hp, Wp = img.shape[:2]
-    ys, xs = _starts(Hp, th, th - overlap), _starts(Wp, tw, tw - overlap)
+    (th, ys), (tw, xs) = _windows(Hp, tile, overlap, STRIDE), _windows(Wp, tile, overlap, STRIDE)
     acc = np.zeros((Hp, Wp), np.float32)
     wsum = np.zeros((Hp, Wp), np.float32)
     jobs = [(y, x) for y in ys for x in xs]
@@ -175,10 +192,9 @@ def _predict_upscaled(model, rgb: np.ndarray, upscale: float, *, bias: float | N
     if H <= rows:
         prob = _resized_pass(model, rgb, upscale, **kw)
     else:  # the enlarged copy of a large photo would not fit the tiles' bound: one band at a time
-        n = -(-(H - BAND_OVERLAP) // (rows - BAND_OVERLAP))  # the fewest bands of that height,
-        rows = -(-(H + (n - 1) * BAND_OVERLAP) // n)          # evened out to overlap by BAND_OVERLAP only
+        rows, starts = _windows(H, rows, BAND_OVERLAP)
         acc, wsum = np.zeros((H, W), np.float32), np.zeros((H, 1), np.float32)
-        for y in _starts(H, rows, rows - BAND_OVERLAP):
+        for y in starts:
             w = _ramp(rows, BAND_OVERLAP, y == 0, y + rows >= H)[:, None]
             acc[y:y + rows] += _resized_pass(model, rgb[y:y + rows], upscale, **kw) * w
             wsum[y:y + rows] += w

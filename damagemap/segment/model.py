@@ -13,7 +13,11 @@ departure and its measured gain):
 * encoder: 11 STR modules over a 24-channel trunk (expanded width = 24 x ratio) in three
   configurations: ``1`` inverted residual without attention, ``2`` with squeeze-and-excitation
   (optionally strided), ``3`` "down-up": the module runs at half the resolution and the
-  result is upsampled back before the residual sum. SE gates use H-sigmoid; activations are ReLU
+  result is upsampled back before the residual sum. SE gates use H-sigmoid, and each SE block
+  averages over :data:`SE_CONTEXT` = 160 input px around each pixel (the training crop) rather than
+  over the whole window, so that a large image's map does not depend on how it is tiled
+  (:class:`~damagemap.segment.blocks.SqueezeExcite`; on 160-px crops both are the same;
+  ``set_se_context(0)`` restores the paper's global average); activations are ReLU
   (modules 1-3, 1/4 resolution), H-swish (modules 4-9, 1/8) and learnable Swish
   ``x * sigmoid(beta x)`` with ``beta`` a parameter (modules 10-11, 1/16);
 * decoder: two attention blocks (Q, K, V by pointwise conv, softmax attention over positions with
@@ -65,12 +69,13 @@ ENCODER_TABLE = (
 )
 SKIP_AFTER = {2: "quarter", 7: "eighth"}
 COARSE = 72   # coarse-upsampling width at 1/4 resolution (pixel-shuffled to COARSE // 4 at 1/2)
+SE_CONTEXT = 160  # input px each SE block averages over (the training crop; 0 = whole window)
 
 
 class STRNet(nn.Module):
     """STRNet: (B, 3, H, W) RGB 0..1 -> (B, 1, H, W) crack logits; H, W multiples of STRIDE."""
 
-    def __init__(self, *, fullres: int = 0):
+    def __init__(self, *, fullres: int = 0, se_context: int = SE_CONTEXT):
         super().__init__()
         self.fullres = int(fullres)
         self.register_buffer("mean", torch.tensor(MEAN).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
@@ -78,6 +83,7 @@ class STRNet(nn.Module):
         self.stem = nn.Sequential(_conv_bn(12, TRUNK, 3), HSwish())     # 1/2 resolution
         self.encoder = nn.ModuleList(
             STRModule(cfg, TRUNK, exp, TRUNK, k, s, act) for cfg, exp, k, s, act in ENCODER_TABLE)
+        self.set_se_context(se_context)
         self.att1 = AttentionBlock(TRUNK, 48, pool=4)                 # 1/16 -> 1/8
         self.att2 = AttentionBlock(48 + TRUNK, 48, pool=16)           # 1/8 (+ skip) -> 1/4
         self.coarse = nn.Sequential(                                  # 1/4 (+ skip) -> 1/2
@@ -89,6 +95,17 @@ class STRNet(nn.Module):
                                         nn.Conv2d(self.fullres, 1, 3, padding=1))
             nn.init.zeros_(self.refine[2].weight)
             nn.init.zeros_(self.refine[2].bias)
+
+    def set_se_context(self, px: int) -> None:
+        """Make every SE block average over ``px`` input pixels around each pixel (0: the whole
+        window); each block's context in its own pixels is ``px`` over its stride."""
+        self.se_context, stride = int(px), 2  # the stem works at 1/2
+        for module, (cfg, _, _, s, _) in zip(self.encoder, ENCODER_TABLE):
+            at = stride * (2 if cfg == 3 else s)  # config 3 runs at half resolution; SE follows the strided conv
+            for se in module.modules():
+                if isinstance(se, SqueezeExcite):
+                    se.context = max(1, self.se_context // at) if self.se_context > 0 else 0
+            stride *= s
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != 3 or x.shape[2] % STRIDE or x.shape[3] % STRIDE:
@@ -104,11 +121,20 @@ class STRNet(nn.Module):
         y = self.att1(y)
         y = self.att2(torch.cat([y, skips["eighth"]], dim=1))
         coarse = self.coarse(torch.cat([y, skips["quarter"]], dim=1))
-        logit = self.head(torch.cat([stem, coarse], dim=1))
+        logit = self.head[1](self._head_conv(stem, coarse))
         if self.fullres <= 0:
             return logit
         feats = torch.cat([(rgb - MEAN[0]) / STD[0], logit], dim=1)  # MEAN, STD equal per channel
         return logit + self.refine(feats)
+
+    def _head_conv(self, stem: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
+        """``head[0]`` on ``cat([stem, coarse])``, as the sum of its two halves: the same linear map
+        without the concatenation, which cost more than the conv itself on channels-last tensors
+        (docs/benchmarks/segment.md, "Seventeenth session")."""
+        conv = self.head[0]
+        w = conv.weight
+        return (F.conv2d(stem, w[:, :TRUNK], conv.bias, padding=1)
+                + F.conv2d(coarse, w[:, TRUNK:], None, padding=1))
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -50,6 +50,7 @@ class TrainConfig:
     device: str = "cpu"
     resume: bool = False              # continue from ``out``.state when it exists
     init: str | None = None           # warm start from these weights (tensors of the same name and shape)
+    se_context: int = 160             # STRNet(se_context=PX) (model.SE_CONTEXT; 0 = the whole window), stored in meta
     fullres: int = 0                  # STRNet(fullres=C): full-resolution residual refiner of C channels (0 = none)
     train_only: str | None = None     # train only the parameters whose names start with this (e.g. "refine");
                                       # the rest is frozen, its BatchNorm statistics included
@@ -171,7 +172,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     torch.manual_seed(cfg.seed)
     out, state_path = Path(out), Path(str(out) + ".state")
     sampler, n_pairs, n_bg, n_crops = _build_sampler(Path(data), cfg)
-    model = STRNet(fullres=cfg.fullres) if cfg.fullres else STRNet()
+    model = STRNet(fullres=cfg.fullres, se_context=cfg.se_context)
     if cfg.init:
         n_init = init_matching(model, cfg.init)
         if log:
@@ -227,6 +228,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
                 "data": str(data), "config": asdict(cfg), "parameters": count_parameters(model)}
         if cfg.fullres:
             meta["fullres"] = int(cfg.fullres)  # weights.load_model builds STRNet(fullres=C) from it
+        meta["se_context"] = int(cfg.se_context)  # ... and STRNet(se_context=PX)
         meta["elapsed_s"] = round(time.time() - t_start, 1)
         meta["lr_last"] = float(opt.param_groups[0]["lr"])
         save_weights(ema if cfg.ema else model, out, meta=meta)
@@ -241,7 +243,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
 
 def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | None = None,
                         toy_pairs: str | None = None, thresholds=None, for_width: bool = False,
-                        log: Callable[[str], None] | None = print) -> float:
+                        se_context: int | None = None, log: Callable[[str], None] | None = print) -> float:
     """Fit the decision threshold on *training* images and store it in the weights file.
 
     Focal-Tversky with alpha > beta biases probabilities upwards (misses cost more), so 0.5 is not
@@ -254,19 +256,20 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     crack area equals their true area. Their masks are exact (hand labels are wider than the
     cracks), so masks cut there measure widths without bias, which is what ``extract`` reports;
     the F1 figures are logged at that cut too.
+
+    ``se_context`` (input px; default: the file's own ``meta["se_context"]``): run the network with
+    its SE blocks averaging over that many pixels, and store it with the cut.
     """
     import numpy as np
-    import torch
 
     from damagemap.segment import data as D
-    from damagemap.segment.infer import as_rgb, fuse_batchnorm, predict_strnet
+    from damagemap.segment.infer import as_rgb, predict_strnet
     from damagemap.segment.metrics import _near, add, counts, scores
-    from damagemap.segment.weights import load_model, save_weights, weights_meta
+    from damagemap.segment.weights import save_weights, weights_meta
 
     if for_width and not toy_pairs:
         raise ValueError("for_width needs toy_pairs (their exact masks define the true width)")
-    model = load_model(weights)
-    fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
+    model, fast = _calibration_models(weights, se_context)
     fast.logit_bias = 0.0
     thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.1, 0.981, 0.02)]
     sets = {"data": D.load_pairs(data, stems=D.parse_stems(stems))}
@@ -285,7 +288,7 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
         score = {t: sum(scores(tot[t]).f1 + scores(tot[t]).f1_tol for tot in totals.values()) for t in thresholds}
         best = float(max(score, key=score.get))
     meta = weights_meta(weights)
-    meta.update(logit_bias=float(np.log(best / (1 - best))), calibrated_threshold=best,
+    meta.update(logit_bias=float(np.log(best / (1 - best))), calibrated_threshold=best, se_context=fast.se_context,
                 calibrated_for="toy crack area = true area" if for_width else "strict F1 + 2-px F1",
                 calibrated_on=f"{data} {stems or 'all'}" + (f" + toy pairs {toy_pairs}" if toy_pairs else ""))
     save_weights(model, weights, meta=meta)
@@ -298,6 +301,22 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     return best
 
 
+def _calibration_models(weights, se_context: int | None):
+    """(model to save, BatchNorm-folded copy to predict with) of a weights file, both with SE over
+    ``se_context`` input px when it is given (else the file's own)."""
+    import torch
+
+    from damagemap.segment.infer import fuse_batchnorm
+    from damagemap.segment.weights import load_model
+
+    model = load_model(weights)
+    fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
+    if se_context is not None:
+        model.set_se_context(se_context)
+        fast.set_se_context(se_context)
+    return model, fast
+
+
 def area_ratio(c: dict[str, int]) -> float:
     """Predicted over true crack pixels of :func:`damagemap.segment.metrics.counts` totals."""
     return (c["tp"] + c["fp"]) / max(c["tp"] + c["fn"], 1)
@@ -305,7 +324,7 @@ def area_ratio(c: dict[str, int]) -> float:
 
 def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscale: float, stems: str | None = None,
                                 toy_pairs: str | None = None, for_width: bool = False, thresholds=None,
-                                log: Callable[[str], None] | None = print) -> float:
+                                se_context: int | None = None, log: Callable[[str], None] | None = print) -> float:
     """Fit the cut of ``predict_strnet(..., upscale=upscale)`` on *training* images.
 
     The upscaled maps (calibrated probabilities of :func:`calibrate_threshold`, area-averaged back)
@@ -314,20 +333,18 @@ def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscal
     ``data``/``stems`` (the option is for images like it: cracks a few pixels wide). ``for_width``
     (needs ``toy_pairs``): t is where the toy pairs' predicted crack area equals their true area,
     as :func:`calibrate_threshold` does for x1 (``segment --upscale fine`` takes thin cracks from
-    the x2 pass for their widths). Returns t.
+    the x2 pass for their widths). ``se_context``: as for :func:`calibrate_threshold`. Returns t.
     """
     import numpy as np
-    import torch
 
     from damagemap.segment import data as D
-    from damagemap.segment.infer import _predict_upscaled, as_rgb, fuse_batchnorm
+    from damagemap.segment.infer import _predict_upscaled, as_rgb
     from damagemap.segment.metrics import _near, add, counts, scores
-    from damagemap.segment.weights import load_model, save_weights, weights_meta
+    from damagemap.segment.weights import save_weights, weights_meta
 
     if for_width and not toy_pairs:
         raise ValueError("for_width needs toy_pairs (their exact masks define the true width)")
-    model = load_model(weights)
-    fast = fuse_batchnorm(load_model(weights)).to(memory_format=torch.channels_last)
+    model, fast = _calibration_models(weights, se_context)
     thresholds = thresholds or [round(float(t), 2) for t in np.arange(0.02, 0.901, 0.02)]
     if for_width:
         pairs, source = render_toy_pairs(sorted(int(v) for v in D.parse_stems(toy_pairs))), f"toy pairs {toy_pairs}"
@@ -347,6 +364,7 @@ def calibrate_upscale_threshold(weights: str | Path, data: str | Path, *, upscal
     key = f"{float(upscale):g}"
     meta.setdefault("upscale_bias", {})[key] = float(np.log(best / (1 - best)))
     meta.setdefault("upscale_calibrated_on", {})[key] = source + (" (area = true area)" if for_width else "")
+    meta["se_context"] = fast.se_context
     save_weights(model, weights, meta=meta)
     if log:
         sc = scores(totals[best])

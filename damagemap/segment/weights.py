@@ -2,7 +2,9 @@
 "meta": {...}}`` written with ``torch.save`` and read with ``torch.load(weights_only=True)`` (no
 pickled code runs). ``meta["logit_bias"]`` (set by calibration on training images) is attached
 to the loaded model as ``model.logit_bias`` and subtracted from its logits at inference. ``meta["fullres"]`` (absent = 0) builds ``STRNet(fullres=C)``, the optional full-resolution
-refiner. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
+refiner. ``meta["se_context"]`` (input px each SE block averages over, set when the file is trained
+or calibrated; absent = 0, the whole window, as every file made before session 17 was calibrated)
+builds ``STRNet(se_context=PX)``. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
 command in docs/segment.md); nothing is downloaded. ``PACKAGED`` names the shipped files, so a
 ``weights`` argument may be a path or one of these names (:func:`resolve_weights`):
 
@@ -61,22 +63,26 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
     if not isinstance(blob, dict) or blob.get("format") not in (FORMAT, LEGACY_FORMAT) \
             or not isinstance(blob.get("state_dict"), dict):
         raise InputError(f"not a damagemap STRNet weights file (expected format {FORMAT})", path)
+    meta = blob.get("meta", {})
     if blob["format"] == LEGACY_FORMAT:
-        from damagemap.segment.legacy import STRNetV1 as STRNet  # noqa: N813
+        from damagemap.segment.legacy import STRNetV1
+
+        model = STRNetV1()
     else:
         from damagemap.segment.model import STRNet
-    fullres = int(blob.get("meta", {}).get("fullres", 0)) if blob["format"] == FORMAT else 0
-    model = STRNet(fullres=fullres) if fullres else STRNet()
+
+        # a file without the key predates session 17: its cut was fitted with SE over the whole window
+        model = STRNet(fullres=int(meta.get("fullres", 0)), se_context=int(meta.get("se_context", 0)))
     sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     try:
         model.load_state_dict(sd, strict=True)
     except RuntimeError as err:
         first = str(err).splitlines()[0]
         raise InputError(f"weights do not fit this STRNet ({first})", path) from None
-    model.logit_bias = float(blob.get("meta", {}).get("logit_bias", 0.0))  # see train.calibrate_threshold
-    model.upscale_bias = {str(k): float(v) for k, v in blob.get("meta", {}).get("upscale_bias", {}).items()}
+    model.logit_bias = float(meta.get("logit_bias", 0.0))  # see train.calibrate_threshold
+    model.upscale_bias = {str(k): float(v) for k, v in meta.get("upscale_bias", {}).items()}
     # trained on zoomed (wide) windows: upscale="auto" may shrink images of wide cracks (segment/scale.py)
-    model.trained_wide = float(blob.get("meta", {}).get("config", {}).get("wide_fraction", 0.0) or 0.0) > 0
+    model.trained_wide = float(meta.get("config", {}).get("wide_fraction", 0.0) or 0.0) > 0
     return model.eval().to(device)
 
 
