@@ -301,7 +301,8 @@ def segment_train_cmd(
     calibrate_upscale_width: list[float] = typer.Option([], "--calibrate-upscale-width", help="Also fit the threshold of `segment --upscale S` for this S where the toy pairs' (--toy-pairs) predicted crack area equals the true area (repeatable; 2 is the pass of `--upscale fine`)."),
 ) -> None:
     """Train STRNet (focal-Tversky + BCE) on labelled crops plus synthesised cracks on clean concrete."""
-    from damagemap.segment.train import TrainConfig, calibrate_threshold, train_strnet
+    from damagemap.segment.calibrate import calibrate_threshold
+    from damagemap.segment.train import TrainConfig, train_strnet
 
     if (calibrate_width or calibrate_upscale_width) and not toy_pairs:
         raise typer.BadParameter("needs --toy-pairs: their exact masks define the true crack width",
@@ -334,7 +335,7 @@ def segment_train_cmd(
 
 
 def _calibrate_upscales(out, data, stems, toy_pairs, for_f1: list[float], for_width: list[float]) -> None:
-    from damagemap.segment.train import calibrate_upscale_threshold
+    from damagemap.segment.calibrate import calibrate_upscale_threshold
 
     for s in for_f1:
         calibrate_upscale_threshold(out, data, upscale=s, stems=stems, log=typer.echo)

@@ -159,7 +159,7 @@ def test_train_strnet_writes_loadable_fp16_weights(tmp_path):
         epochs=3, steps_per_epoch=2, batch=2, crop=32, threads=1, resume=True))
     assert len(hist2) == 3 and hist2[:2] == hist
     # calibration stores a plain-float threshold that weights_only loading accepts
-    from damagemap.segment.train import calibrate_threshold
+    from damagemap.segment.calibrate import calibrate_threshold
 
     t = calibrate_threshold(out, tmp_path / "d", thresholds=[0.3, 0.5, 0.7], log=None)
     assert t in (0.3, 0.5, 0.7)

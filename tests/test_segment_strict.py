@@ -144,7 +144,7 @@ def test_calibrate_upscale_stores_a_threshold_that_loads(tmp_path):
     from PIL import Image
 
     from damagemap.segment.model import STRNet
-    from damagemap.segment.train import calibrate_upscale_threshold
+    from damagemap.segment.calibrate import calibrate_upscale_threshold
     from damagemap.segment.weights import load_model, save_weights, weights_meta
 
     (tmp_path / "d" / "images").mkdir(parents=True)

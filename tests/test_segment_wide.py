@@ -124,6 +124,7 @@ def _pairs_folder(root, n=3, size=48):
 def test_width_calibration_cuts_where_the_toy_area_is_true(tmp_path, monkeypatch):
     """``calibrate_threshold(for_width=True)``: among the thresholds, the one whose predicted
     crack area on the toy pairs is nearest their true area, checked against a direct count."""
+    from damagemap.segment import calibrate as C
     from damagemap.segment import train as T
     from damagemap.segment.infer import as_rgb, fuse_batchnorm, predict_strnet
     from damagemap.segment.model import STRNet
@@ -134,7 +135,7 @@ def test_width_calibration_cuts_where_the_toy_area_is_true(tmp_path, monkeypatch
     out = tmp_path / "w.pt"
     save_weights(STRNet().eval(), out)
     ths = [0.3, 0.4, 0.5, 0.6, 0.7]
-    t = T.calibrate_threshold(out, tmp_path / "d", toy_pairs="1", thresholds=ths, for_width=True, log=None)
+    t = C.calibrate_threshold(out, tmp_path / "d", toy_pairs="1", thresholds=ths, for_width=True, log=None)
     fast = fuse_batchnorm(load_model(tmp_path / "w.pt"))
     fast.logit_bias = 0.0
     probs = [predict_strnet(fast, as_rgb(i)) for i, _ in pairs]
@@ -144,7 +145,7 @@ def test_width_calibration_cuts_where_the_toy_area_is_true(tmp_path, monkeypatch
     meta = weights_meta(out)
     assert meta["calibrated_for"] == "toy crack area = true area" and meta["calibrated_threshold"] == t
     with pytest.raises(ValueError, match="toy_pairs"):
-        T.calibrate_threshold(out, tmp_path / "d", thresholds=ths, for_width=True, log=None)
+        C.calibrate_threshold(out, tmp_path / "d", thresholds=ths, for_width=True, log=None)
 
 
 def test_cli_calibrate_width_needs_toy_pairs(tmp_path):

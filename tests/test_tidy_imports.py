@@ -28,6 +28,8 @@ HOMES = {
     },
     "damagemap.segment.model": {"damagemap.segment.blocks": ["Swish", "HSigmoid", "HSwish", "STRModule",
                                                              "SqueezeExcite", "AttentionBlock"]},
+    "damagemap.segment.train": {"damagemap.segment.calibrate": ["calibrate_threshold", "calibrate_upscale_threshold",
+                                                                "area_ratio"]},
 }
 
 

@@ -1,4 +1,4 @@
-"""segment stage: STRNet crack segmentation (model, loss, training, tiled/TTA inference, metrics).
+"""segment stage: STRNet crack segmentation (model, loss, training, calibrated cuts, tiled/TTA inference, metrics).
 
 Public API: :func:`segment_images`, :func:`segment_folder`, :func:`segment_eval`,
 :func:`train_strnet` / :class:`TrainConfig`, :func:`load_model`, :data:`DEFAULT_WEIGHTS`.

@@ -79,7 +79,7 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
     except RuntimeError as err:
         first = str(err).splitlines()[0]
         raise InputError(f"weights do not fit this STRNet ({first})", path) from None
-    model.logit_bias = float(meta.get("logit_bias", 0.0))  # see train.calibrate_threshold
+    model.logit_bias = float(meta.get("logit_bias", 0.0))  # see calibrate.calibrate_threshold
     model.upscale_bias = {str(k): float(v) for k, v in meta.get("upscale_bias", {}).items()}
     # trained on zoomed (wide) windows: upscale="auto" may shrink images of wide cracks (segment/scale.py)
     model.trained_wide = float(meta.get("config", {}).get("wide_fraction", 0.0) or 0.0) > 0

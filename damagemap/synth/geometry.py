@@ -102,7 +102,7 @@ def intersect_box(box: Box, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.n
     """Slab test for rays starting outside the box. Returns ``t`` (N,) (inf on a miss) and the
     entry ``face`` (N,) index into FACES (-1 on a miss)."""
     lo, hi = np.asarray(box.lo, dtype=np.float64), np.asarray(box.hi, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a subnormal direction: inf, as 0 gives
         inv = 1.0 / dirs
         t0 = (lo - origins) * inv
         t1 = (hi - origins) * inv
@@ -124,7 +124,7 @@ def intersect_box(box: Box, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.n
 
 def intersect_ground(half_extent: float, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """``t`` (N,) where rays meet the ground square ``|x|, |y| <= half_extent`` at z = 0 from above."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t = -origins[:, 2] / dirs[:, 2]
     ok = (dirs[:, 2] < 0) & (origins[:, 2] > 0) & np.isfinite(t) & (t > 0)
     p = origins + np.where(ok, t, 0.0)[:, None] * dirs
