@@ -120,3 +120,25 @@ def test_tiles_are_evened_out_not_a_last_thin_sliver():
     prob = predict_strnet(Probe(), np.zeros((720, 1280, 3), np.float32), tile=512, overlap=64, batch=8)
     assert prob.shape == (720, 1280) and np.allclose(prob, 0.5)
     assert calls == [(6, 3, 400, 480)], calls   # 2 x 3 windows of 400 x 480 (1.25x the pixels, was 1.7x)
+
+
+def test_shipped_net_reads_a_large_view_alike_at_any_tile(tmp_path):
+    """A 1280x720 toy view (pier 113, view 1, 1 mm/px) that the whole-window average flooded with
+    false cracks at tile 512 (F1 0.07, 28x the true area; session 16): with SE over 160 px the maps
+    at tile 512 and as one window agree, and both match the truth."""
+    from damagemap.scene import read_image, read_probability_png
+    from damagemap.segment.infer import as_rgb, fuse_batchnorm
+    from damagemap.segment.metrics import _near, counts, scores
+    from damagemap.segment.weights import load_model
+    from damagemap.synth import make_scene
+
+    d = make_scene(tmp_path / "pier113", kind="pier", seed=113, views=3, size=(1280, 720), test_views=0,
+                   gsd_m=0.001)
+    name = sorted((d / "images").glob("*.png"))[1].name
+    rgb, true = as_rgb(read_image(d / "images" / name)), read_probability_png(d / "masks" / name) >= 0.5
+    model = fuse_batchnorm(load_model(None)).to(memory_format=torch.channels_last)
+    tiled, whole = (predict_strnet(model, rgb, tile=t) >= 0.5 for t in (512, 1280))
+    assert (tiled & whole).sum() / (tiled | whole).sum() > 0.85
+    for pred in (tiled, whole):
+        assert 0.8 < pred.sum() / true.sum() < 1.25
+        assert scores(counts(pred, true, near_true=_near(true, 2.0))).f1 > 0.85
