@@ -23,8 +23,9 @@ def calibrate_threshold(weights: str | Path, data: str | Path, *, stems: str | N
     Focal-Tversky with alpha > beta biases probabilities upwards (misses cost more), so 0.5 is not
     the best cut. The threshold t maximising (strict F1 + 2-px F1) over ``data``/``stems`` (plus,
     with equal weight, the same sum over the toy training pairs of the seeds ``toy_pairs``, see
-    :func:`damagemap.segment.train.render_toy_pairs`) is found and ``meta["logit_bias"] = logit(t)`` is written; inference
-    subtracts it from the logits, so the shipped probabilities are 0.5 at t. Returns t.
+    :func:`damagemap.segment.train.render_toy_pairs`) is found and ``meta["logit_bias"] = logit(t)``
+    is written; inference subtracts it from the logits, so the shipped probabilities are 0.5 at t.
+    Returns t.
 
     ``for_width`` (needs ``toy_pairs``): t is instead the cut at which the toy pairs' predicted
     crack area equals their true area. Their masks are exact (hand labels are wider than the

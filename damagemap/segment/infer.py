@@ -141,7 +141,7 @@ def predict_strnet(model, rgb: np.ndarray, *, tile: int = 512, overlap: int = 64
     if tile % STRIDE or tile < 2 * STRIDE or not 0 <= overlap < tile // 2:
         raise ValueError(f"tile must be a multiple of {STRIDE} (>= {2 * STRIDE}) and 0 <= overlap < tile/2")
     H, W = rgb.shape[:2]
-    up = lambda n: max(STRIDE * 2, -(-n // STRIDE) * STRIDE)  # noqa: E731
+    up = lambda n: max(STRIDE * 2, _ceil_div(n, STRIDE) * STRIDE)  # noqa: E731
     if H <= tile and W <= tile:
         return _forward(model, [_pad_to(rgb, up(H), up(W))], tta=tta, device=device)[0][:H, :W]
     img = _pad_to(rgb, up(H), up(W))  # a thin image gets thin tiles
