@@ -290,6 +290,7 @@ def segment_train_cmd(
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT.state."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from these weights (fine-tuning)."),
     se_context: int = typer.Option(160, "--se-context", help="Input px each attention (SE) block averages over at inference, stored in OUT (0: the whole window, as in the paper; the map then depends on the tiling). With --calibrate-only it is set on OUT before the cuts are fitted."),
+    width: float = typer.Option(1.0, "--width", min=0.25, max=8.0, help="Scale every channel count of STRNet by this (2: about 4x the parameters; stored in OUT)."),
     fullres: int = typer.Option(0, "--fullres", help="Add STRNet's full-resolution residual refiner with this many channels (0: none)."),
     train_only: Optional[str] = typer.Option(None, "--train-only", help="Train only parameters whose names start with this (e.g. refine); freeze the rest."),
     device: str = typer.Option("cpu"),
@@ -323,7 +324,7 @@ def segment_train_cmd(
                       synth_fraction=synth_fraction, resume=resume, init=str(init) if init else None, device=device,
                       toy_pairs=toy_pairs, toy_fraction=toy_fraction, max_minutes=max_minutes,
                       tversky_alpha=tversky_alpha, tversky_weight=tversky_weight, bce_weight=bce_weight,
-                      fullres=fullres, train_only=train_only, se_context=se_context,
+                      fullres=fullres, train_only=train_only, se_context=se_context, width=width,
                       pair_scale=_float_pair(pair_scale, "--pair-scale"), wide_fraction=wide_fraction,
                       wide_scale=_float_pair(wide_scale, "--wide-scale"), wide_toy=wide_toy)
     with task_bar("segment-train", epochs * steps, transient=False) as bar:

@@ -29,6 +29,11 @@ departure and its measured gain):
 
 About 2 M parameters: :func:`count_parameters` reports the exact count.
 
+Option ``STRNet(width=W)`` (default 1.0 = the network above): every channel count (trunk, expanded
+widths, decoder and coarse widths) scaled by W, for the study of a larger net (W = 2: about 4x the
+parameters and 2x the training time per step on this CPU). Weight files record W as
+``meta["width"]``.
+
 Option ``STRNet(fullres=C)`` (C > 0; default 0 = the network above, unchanged): a residual refiner at
 full resolution after the head: conv 3x3 on [normalised RGB, head logit] (4 -> C channels), H-swish,
 conv 3x3 (C -> 1), added to the head logit; the last conv starts at zero, so a warm start computes
@@ -75,21 +80,25 @@ SE_CONTEXT = 160  # input px each SE block averages over (the training crop; 0 =
 class STRNet(nn.Module):
     """STRNet: (B, 3, H, W) RGB 0..1 -> (B, 1, H, W) crack logits; H, W multiples of STRIDE."""
 
-    def __init__(self, *, fullres: int = 0, se_context: int = SE_CONTEXT):
+    def __init__(self, *, fullres: int = 0, se_context: int = SE_CONTEXT, width: float = 1.0):
         super().__init__()
-        self.fullres = int(fullres)
+        if not 0.25 <= width <= 8:
+            raise ValueError(f"width must be in [0.25, 8], got {width}")
+        self.fullres, self.width = int(fullres), float(width)
+        trunk, dec, coarse = (_scaled(c, width) for c in (TRUNK, 48, COARSE))
+        self.trunk = trunk
         self.register_buffer("mean", torch.tensor(MEAN).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).repeat_interleave(4).view(1, 12, 1, 1), persistent=False)
-        self.stem = nn.Sequential(_conv_bn(12, TRUNK, 3), HSwish())     # 1/2 resolution
-        self.encoder = nn.ModuleList(
-            STRModule(cfg, TRUNK, exp, TRUNK, k, s, act) for cfg, exp, k, s, act in ENCODER_TABLE)
+        self.stem = nn.Sequential(_conv_bn(12, trunk, 3), HSwish())     # 1/2 resolution
+        self.encoder = nn.ModuleList(STRModule(cfg, trunk, _scaled(exp, width), trunk, k, s, act)
+                                     for cfg, exp, k, s, act in ENCODER_TABLE)
         self.set_se_context(se_context)
-        self.att1 = AttentionBlock(TRUNK, 48, pool=4)                 # 1/16 -> 1/8
-        self.att2 = AttentionBlock(48 + TRUNK, 48, pool=16)           # 1/8 (+ skip) -> 1/4
+        self.att1 = AttentionBlock(trunk, dec, pool=4)                # 1/16 -> 1/8
+        self.att2 = AttentionBlock(dec + trunk, dec, pool=16)         # 1/8 (+ skip) -> 1/4
         self.coarse = nn.Sequential(                                  # 1/4 (+ skip) -> 1/2
-            _conv_bn(48 + TRUNK, 48 + TRUNK, 3, groups=48 + TRUNK), HSwish(),
-            _conv_bn(48 + TRUNK, COARSE, 1), HSwish(), nn.PixelShuffle(2))
-        self.head = nn.Sequential(nn.Conv2d(TRUNK + COARSE // 4, 4, 3, padding=1), nn.PixelShuffle(2))
+            _conv_bn(dec + trunk, dec + trunk, 3, groups=dec + trunk), HSwish(),
+            _conv_bn(dec + trunk, coarse, 1), HSwish(), nn.PixelShuffle(2))
+        self.head = nn.Sequential(nn.Conv2d(trunk + coarse // 4, 4, 3, padding=1), nn.PixelShuffle(2))
         if self.fullres > 0:  # optional full-resolution residual refiner (module docstring)
             self.refine = nn.Sequential(nn.Conv2d(4, self.fullres, 3, padding=1), HSwish(),
                                         nn.Conv2d(self.fullres, 1, 3, padding=1))
@@ -133,8 +142,13 @@ class STRNet(nn.Module):
         (docs/benchmarks/segment.md, "Seventeenth session")."""
         conv = self.head[0]
         w = conv.weight
-        return (F.conv2d(stem, w[:, :TRUNK], conv.bias, padding=1)
-                + F.conv2d(coarse, w[:, TRUNK:], None, padding=1))
+        return (F.conv2d(stem, w[:, :self.trunk], conv.bias, padding=1)
+                + F.conv2d(coarse, w[:, self.trunk:], None, padding=1))
+
+
+def _scaled(channels: int, width: float) -> int:
+    """``channels`` x ``width``, rounded to a multiple of 4 (the coarse width is pixel-shuffled x2)."""
+    return channels if width == 1 else max(4, int(round(channels * width / 4)) * 4)
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -54,6 +54,7 @@ class TrainConfig:
     resume: bool = False              # continue from ``out``.state when it exists
     init: str | None = None           # warm start from these weights (tensors of the same name and shape)
     se_context: int = 160             # STRNet(se_context=PX) (model.SE_CONTEXT; 0 = the whole window), stored in meta
+    width: float = 1.0                # STRNet(width=W): every channel count x W (a larger net), stored in meta
     fullres: int = 0                  # STRNet(fullres=C): full-resolution residual refiner of C channels (0 = none)
     train_only: str | None = None     # train only the parameters whose names start with this (e.g. "refine");
                                       # the rest is frozen, its BatchNorm statistics included
@@ -175,7 +176,7 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
     torch.manual_seed(cfg.seed)
     out, state_path = Path(out), Path(str(out) + ".state")
     sampler, n_pairs, n_bg, n_crops = _build_sampler(Path(data), cfg)
-    model = STRNet(fullres=cfg.fullres, se_context=cfg.se_context)
+    model = STRNet(fullres=cfg.fullres, se_context=cfg.se_context, width=cfg.width)
     if cfg.init:
         n_init = init_matching(model, cfg.init)
         if log:
@@ -232,6 +233,8 @@ def train_strnet(data: str | Path, out: str | Path, *, config: TrainConfig | Non
         if cfg.fullres:
             meta["fullres"] = int(cfg.fullres)  # weights.load_model builds STRNet(fullres=C) from it
         meta["se_context"] = int(cfg.se_context)  # ... and STRNet(se_context=PX)
+        if cfg.width != 1:
+            meta["width"] = float(cfg.width)  # ... and STRNet(width=W)
         meta["elapsed_s"] = round(time.time() - t_start, 1)
         meta["lr_last"] = float(opt.param_groups[0]["lr"])
         save_weights(ema if cfg.ema else model, out, meta=meta)

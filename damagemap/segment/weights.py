@@ -4,7 +4,7 @@ pickled code runs). ``meta["logit_bias"]`` (set by calibration on training image
 to the loaded model as ``model.logit_bias`` and subtracted from its logits at inference. ``meta["fullres"]`` (absent = 0) builds ``STRNet(fullres=C)``, the optional full-resolution
 refiner. ``meta["se_context"]`` (input px each SE block averages over, set when the file is trained
 or calibrated; absent = 0, the whole window, as every file made before session 17 was calibrated)
-builds ``STRNet(se_context=PX)``. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
+builds ``STRNet(se_context=PX)``, and ``meta["width"]`` (absent = 1) ``STRNet(width=W)``. ``DEFAULT_WEIGHTS`` is the file shipped with the package (trained by the
 command in docs/segment.md); nothing is downloaded. ``PACKAGED`` names the shipped files, so a
 ``weights`` argument may be a path or one of these names (:func:`resolve_weights`):
 
@@ -72,7 +72,8 @@ def load_model(path: str | Path | None = None, *, device: str = "cpu"):
         from damagemap.segment.model import STRNet
 
         # a file without the key predates session 17: its cut was fitted with SE over the whole window
-        model = STRNet(fullres=int(meta.get("fullres", 0)), se_context=int(meta.get("se_context", 0)))
+        model = STRNet(fullres=int(meta.get("fullres", 0)), se_context=int(meta.get("se_context", 0)),
+                       width=float(meta.get("width", 1.0)))
     sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     try:
         model.load_state_dict(sd, strict=True)
