@@ -11,7 +11,6 @@ own). Prints a markdown table; ``--md FILE`` also writes it.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import platform
 import resource
@@ -20,16 +19,18 @@ import time
 from pathlib import Path
 
 
-def _extract_child(scene: str, out: str, queue) -> None:
+def _extract_child(scene: str, out: str, queue, gsd_power: float | None) -> None:
     from damagemap.extract import extract
+    from damagemap.measure import MeasureParams
 
     t = time.perf_counter()
-    res = extract(scene, out)
+    res = extract(scene, out, measure_params=None if gsd_power is None else MeasureParams(gsd_power=gsd_power))
     queue.put({"wall_s": time.perf_counter() - t, "timings_s": res.timings_s, "n_points": res.n_points,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
 
 
-def run_one(kind: str, seed: int, work: Path, views: int, size: tuple[int, int]) -> dict:
+def run_one(kind: str, seed: int, work: Path, views: int, size: tuple[int, int],
+            gsd_power: float | None = None) -> dict:
     from damagemap.evaluate import evaluate_files
     from damagemap.synth import make_scene
 
@@ -39,7 +40,7 @@ def run_one(kind: str, seed: int, work: Path, views: int, size: tuple[int, int])
     synth_s = time.perf_counter() - t
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_extract_child, args=(str(scene), str(scene / "out"), queue))
+    proc = ctx.Process(target=_extract_child, args=(str(scene), str(scene / "out"), queue, gsd_power))
     proc.start()
     stats = queue.get()
     proc.join()
@@ -53,6 +54,8 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", type=int, default=[10, 11, 12])
     ap.add_argument("--views", type=int, default=35)
     ap.add_argument("--size", default="480x360")
+    ap.add_argument("--gsd-power", type=float, default=None,
+                    help="MeasureParams.gsd_power for the crack grids' re-vote (default: the package's)")
     ap.add_argument("--md", type=Path, default=None)
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
@@ -60,7 +63,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for kind in args.kinds:
             for seed in args.seeds:
-                r = run_one(kind, seed, Path(tmp), args.views, size)
+                r = run_one(kind, seed, Path(tmp), args.views, size, args.gsd_power)
                 ev = r["eval"]
                 for m in ev.matches:
                     if m.measured_id is None:

@@ -68,6 +68,8 @@ def extract_cmd(
     link_gap_mm: float = typer.Option(40.0, min=0.0, help="Link two cracks whose ends lie within this (mm, scene "
                                       "units x 1000 when not metric) end to end: pieces of one crack that a gap in "
                                       "its masks parted (cracks.json pieces, bridged_m; 0 = off)."),
+    gsd_power: float = typer.Option(4.0, min=0.0, help="Each view's vote on a crack's grid weighs cos / GSD^this "
+                                    "(1: as the cloud's vote): the views that see a crack finer decide its width."),
 ) -> None:
     """Fuse crack masks onto a dense point cloud and measure every crack (cloud.ply, cracks.json/csv/ply)."""
     from damagemap.extract import extract
@@ -81,7 +83,8 @@ def extract_cmd(
         res = extract(scene, out, masks_dir=masks, depth_dir=depth, run_dir=run, params=params, device=device,
                       measure_params=MeasureParams(sweep_rel=sweep_rel, min_path_support=min_path_support,
                                                    min_views=min_views, ghost_share=ghost_share or None,
-                                                   link_gap_m=link_gap_mm / 1000.0), progress=progress)
+                                                   link_gap_m=link_gap_mm / 1000.0, gsd_power=gsd_power),
+                      progress=progress)
     echo_extract(res, out)
 
 

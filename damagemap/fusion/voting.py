@@ -17,8 +17,10 @@ between the normal and the unit direction from X to the camera centre, and
 with ``D`` the view's depth map read at the nearest pixel (never interpolated across a depth edge)
 and ``GSD(z) = z / sqrt(fx fy)`` the size of a pixel on a fronto-parallel surface. The per-view
 probability is the mask sampled **bilinearly** at ``uv`` (1-px cracks keep their integral), then
-clamped to ``prob_clamp``. Its weight is ``cos / GSD(z)``: pixels that are smaller on the surface
-and seen more frontally count more.
+clamped to ``prob_clamp``. Its weight is ``cos / GSD(z) ** gsd_power``: pixels that are smaller on
+the surface and seen more frontally count more. ``gsd_power`` is 1 for the cloud; the measure stage
+re-votes each crack's grid with ``MeasureParams.gsd_power`` (4), so that the finer views decide a
+crack's width.
 
 Aggregation is the weighted mean (see the package docstring for why not log-odds). With
 ``n_eff = (sum w)^2 / sum w^2`` (effective number of views) and ``spread`` the weighted standard
@@ -102,7 +104,7 @@ def _unit_normals(normals: np.ndarray) -> np.ndarray:
 
 def _view_samples(points: np.ndarray, normals: np.ndarray | None, cam: Camera, prob: np.ndarray,
                   depth: np.ndarray, *, depth_tol_rel: float, depth_tol_px: float, min_cos: float,
-                  prob_clamp: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  prob_clamp: tuple[float, float], gsd_power: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The one voting kernel: which of ``points`` (n, 3; same frame as ``cam``) one view sees.
 
     Returns ``idx`` (k,) indices into ``points``, ``p`` (k,) float32 clamped probabilities and
@@ -132,7 +134,7 @@ def _view_samples(points: np.ndarray, normals: np.ndarray | None, cam: Camera, p
     keep = (cos >= min_cos) & (cos > 0) & (err <= tol)
     idx, u, v = idx[keep], u[keep], v[keep]
     p = np.clip(sample_bilinear(prob, u, v), prob_clamp[0], prob_clamp[1])
-    weight = (cos[keep] / gsd[keep]).astype(np.float32)
+    weight = (cos[keep] / gsd[keep] if gsd_power == 1 else cos[keep] * gsd[keep] ** -gsd_power).astype(np.float32)
     return idx, p.astype(np.float32), weight
 
 
@@ -273,20 +275,23 @@ def _prepare(points, normals, chunk: int, cull: bool) -> tuple[np.ndarray, np.nd
     return points, normals, (morton_order(points) if cull and len(points) > chunk else None)
 
 
-def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp) -> dict:
+def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp, gsd_power=1.0) -> dict:
     lo, hi = (float(x) for x in prob_clamp)
     if not (0.0 <= lo <= hi <= 1.0):
         raise ValueError(f"prob_clamp must satisfy 0 <= lo <= hi <= 1, got {prob_clamp}")
     if depth_tol_rel < 0 or depth_tol_px < 0 or not math.isfinite(min_cos):
         raise ValueError("depth tolerances must be >= 0 and min_cos finite")
+    if not (math.isfinite(gsd_power) and gsd_power >= 0):
+        raise ValueError(f"gsd_power must be finite and >= 0, got {gsd_power}")
     return {"depth_tol_rel": float(depth_tol_rel), "depth_tol_px": float(depth_tol_px),
-            "min_cos": float(min_cos), "prob_clamp": (lo, hi)}
+            "min_cos": float(min_cos), "prob_clamp": (lo, hi), "gsd_power": float(gsd_power)}
 
 
 def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
          depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
          chunk: int = DEFAULT_CHUNK, keep_per_view: bool = False, cull: bool = True,
-         progress: Callable[[float], None] | None = None, view_chunk: int | None = None) -> VoteResult:
+         progress: Callable[[float], None] | None = None, view_chunk: int | None = None,
+         gsd_power: float = 1.0) -> VoteResult:
     """Crack probability of each of ``points`` (N, 3) by weighted multi-view voting.
 
     Works on any points (a fused cloud, or a fine grid on one crack's surface). Points are
@@ -301,7 +306,7 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
     the same (each point still adds its views in increasing order).
     See the module docstring for the rules.
     """
-    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
+    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp, gsd_power)
     points, normals, order = _prepare(points, normals, chunk, cull)
     acc = _Accumulator(len(points))  # indexed like points[order]
     record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []

@@ -208,12 +208,13 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
     if grid is None or len(grid.flat) == 0:
         return None
     cell = grid.cell
-    prob = vote(grid.points, grid.normals, views).prob
+    prob = vote(grid.points, grid.normals, views, gsd_power=params.gsd_power).prob
     if grid.off_cloud is not None and grid.off_cloud.any():  # where the sweep put them: its own depth test
         from damagemap.measure.sweep import SWEEP_DEPTH_TOL_REL
 
         off = grid.off_cloud
-        prob[off] = vote(grid.points[off], grid.normals[off], views, depth_tol_rel=SWEEP_DEPTH_TOL_REL).prob
+        prob[off] = vote(grid.points[off], grid.normals[off], views, depth_tol_rel=SWEEP_DEPTH_TOL_REL,
+                         gsd_power=params.gsd_power).prob
     img = grid.image(prob)
     gsd = _view_gsd(views, cloud.points[inst].mean(axis=0))
     gsd = gsd if np.isfinite(gsd) else spacing

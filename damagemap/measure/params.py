@@ -52,6 +52,10 @@ class MeasureParams:
     link_gap_m: float = 0.04
     #: the chord across such a gap leaves each piece within this angle (degrees) of its end tangent
     link_angle_deg: float = 35.0
+    #: a view's vote on a crack's grid weighs ``cos / GSD ** gsd_power`` (the cloud's own vote: power
+    #: 1). Views that see the crack coarser read a thin crack too wide (STRNet's thinnest stroke is
+    #: ~2 px), so the finer views decide its width and trace (docs/benchmarks/measure.md, session 18)
+    gsd_power: float = 4.0
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
         """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""
