@@ -30,13 +30,13 @@ KEYS = ("stride", "voxel_mm", "max_views", "masks", "depth", "field_preset", "fi
 FIELD_KEYS = ("field_preset", "field_iters")
 
 #: The named presets (chosen on the measured front, docs/benchmarks/trade.md). Measured on unseen
-#: toy piers (35 views 480x360, 2 mm/px, seeds 60-62, true depth) with the STRNet weights of
-#: session 16 (x2 width cut), CPU s per scene (extract + segmentation), session 16:
-#: draft 8.5 CPU s, 3D IoU 0.996, no false crack, |length err| 1.89 %, |mean-width err| 0.31 mm;
-#: standard 31.8 CPU s, IoU 0.997, 1.58 %, 0.30 mm; survey (8-fold TTA) 138 CPU s, IoU 0.998,
-#: 1.52 %, 0.21 mm. Every preset segments with ``--upscale fine`` (thin cracks from a x2 pass):
-#: with ``auto`` masks the same settings gave 2.96 % / 0.63 mm (3.4 s), 2.98 % / 0.42 mm (17.7 s)
-#: and 2.80 % / 0.35 mm (33 s). With true masks they give 1.5 % / 0.06 mm (draft) and 0.95 % / 0.036 mm.
+#: toy piers (35 views 480x360, 2 mm/px, seeds 60-62, true depth), session 19 (the session-17
+#: weights, crack grids re-voted with cos / GSD^4), median |length err| / |mean-width err|, and CPU s
+#: per scene (extract + segmentation) from session 17's quieter host: draft 7.5 CPU s, 3D IoU 0.997,
+#: one false crack in 18, 1.97 % / 0.12 mm; standard 29 CPU s, IoU 0.999, 1.56 % / 0.10 mm; survey
+#: (8-fold TTA) 103 CPU s, IoU 0.999, 1.47 % / 0.09 mm. Every preset segments with ``--upscale fine``
+#: (thin cracks from a x2 pass): session 16's ``auto`` masks gave 2.96 % / 0.63 mm, 2.98 % / 0.42 mm
+#: and 2.80 % / 0.35 mm. With true masks they give 1.5 % / 0.06 mm (draft) and 0.95 % / 0.036 mm.
 PRESETS: dict[str, dict[str, Any]] = {
     "draft": {"stride": 2, "max_views": 12, "masks": "strnet_fine"},  # a quarter of standard's CPU time
     "standard": {"stride": 1, "max_views": None, "masks": "strnet_fine"},
