@@ -18,24 +18,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-def cloud_and_votes(scene_dir: Path, masks: Path, quality: str):
-    """The views (true depth), dense cloud and votes of one scene, as ``extract`` builds them."""
-    from damagemap.extract import select_frames
-    from damagemap.fusion import load_views, points_from_depth, vote
-    from damagemap.quality import extract_params, preset
-    from damagemap.scene import load_scene
-
-    p = extract_params(preset(quality))
-    scene = select_frames(load_scene(scene_dir), p.max_views)
-    views = load_views(scene, masks_dir=masks, depth_dir=scene_dir / "depth")
-    cloud = points_from_depth(views, voxel_m=p.voxel_m, stride=p.stride)
-    votes = vote(cloud.points, cloud.normals, views, depth_tol_rel=p.depth_tol_rel, depth_tol_px=p.depth_tol_px,
-                 min_cos=p.min_cos)
-    return views, cloud, votes
+from bench_measure_rules import cloud_and_votes  # noqa: E402
 
 
 def main() -> None:
@@ -65,7 +54,7 @@ def main() -> None:
         if not masks.exists():
             child_segment(str(scene), "strnet_fine", str(masks))
         truth = json.loads((scene / "gt.json").read_text())["cracks"]
-        views, cloud, votes = cloud_and_votes(scene, masks, a.quality)
+        views, cloud, votes = cloud_and_votes(scene, masks, None, a.quality)
         for power in a.powers:
             t0 = time.perf_counter()
             res = measure_cracks(cloud, votes, views, params=dataclasses.replace(base, gsd_power=power))

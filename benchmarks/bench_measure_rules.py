@@ -26,8 +26,9 @@ import time
 from pathlib import Path
 
 
-def cloud_and_votes(scene_dir: Path, masks: Path, run: Path, quality: str):
-    """The views (field depth at the demo's scale), dense cloud and votes of one trained field."""
+def cloud_and_votes(scene_dir: Path, masks: Path, run: Path | None, quality: str):
+    """The views, dense cloud and votes of one scene: depth rendered from the trained field ``run``
+    at the demo's scale, or the scene's true depth when ``run`` is None."""
     from damagemap.demo import FIELD_DEPTH_SCALE
     from damagemap.extract import select_frames
     from damagemap.field import render_depth_maps
@@ -35,11 +36,13 @@ def cloud_and_votes(scene_dir: Path, masks: Path, run: Path, quality: str):
     from damagemap.quality import extract_params, preset
     from damagemap.scene import load_scene
 
-    p = dataclasses.replace(extract_params(preset(quality)), field_depth_scale=FIELD_DEPTH_SCALE)
+    p = extract_params(preset(quality))
     scene = select_frames(load_scene(scene_dir), p.max_views)
-    views = load_views(scene, masks_dir=masks, depth_dir=None)
-    views.depths, _ = render_depth_maps(run, views.cameras, device="cpu", min_accumulation=p.min_accumulation,
-                                        scale=p.field_depth_scale)
+    views = load_views(scene, masks_dir=masks, depth_dir=None if run is not None else scene_dir / "depth")
+    if run is not None:
+        p = dataclasses.replace(p, field_depth_scale=FIELD_DEPTH_SCALE)
+        views.depths, _ = render_depth_maps(run, views.cameras, device="cpu", min_accumulation=p.min_accumulation,
+                                            scale=p.field_depth_scale)
     cloud = points_from_depth(views, voxel_m=p.voxel_m, stride=p.stride)
     votes = vote(cloud.points, cloud.normals, views, depth_tol_rel=p.depth_tol_rel, depth_tol_px=p.depth_tol_px,
                  min_cos=p.min_cos)

@@ -73,18 +73,26 @@ def corner_views(crack_uv, widths, *, n_views=6, size=(200, 160), ss=3):
         eye = np.array([0.5 * math.cos(az), 0.5 * math.sin(az), 0.2 + 0.08 * (k % 3 - 1)])
         target = np.array([-0.03 * math.sin(az), -0.03 * math.cos(az), 0.2])
         cam = Camera(w, h, f, f, w / 2, h / 2, look_at(eye, target))
-        centres = cam.pixel_centers().reshape(-1, 2)
-        off = (np.arange(ss) + 0.5) / ss - 0.5
-        cover = np.zeros(len(centres))
-        for du in off:
-            for dv in off:
-                pts, _ = _hit(cam, centres + [du, dv])
-                cover += _crack_distance(_unfolded(pts), crack_uv, widths) <= 0
-        _, z = _hit(cam, centres)
+        prob, depth = render_view(cam, crack_uv, widths, ss=ss)
         cams.append(cam)
-        probs.append((cover / ss ** 2).reshape(h, w))
-        depths.append(np.where(np.isfinite(z), z, 0.0).reshape(h, w))
+        probs.append(prob)
+        depths.append(depth)
     return ViewSet(cams, probs, depths, None, [f"v{k}" for k in range(n_views)])
+
+
+def render_view(cam, crack_uv, widths, *, ss=3):
+    """One view of the box corner: the crack's exact coverage of each pixel (``ss`` x ``ss``
+    supersampled), (H, W), and the true depth, (H, W), 0 where the ray misses the box."""
+    centres = cam.pixel_centers().reshape(-1, 2)
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    cover = np.zeros(len(centres))
+    for du in off:
+        for dv in off:
+            pts, _ = _hit(cam, centres + [du, dv])
+            cover += _crack_distance(_unfolded(pts), crack_uv, widths) <= 0
+    _, z = _hit(cam, centres)
+    shape = (cam.height, cam.width)
+    return (cover / ss ** 2).reshape(shape), np.where(np.isfinite(z), z, 0.0).reshape(shape)
 
 
 def _measure(views, **params):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_measure_3d import _crack_distance, _hit, _unfolded
+from test_measure_3d import render_view
 
 from damagemap.cameras import Camera, look_at
 from damagemap.fusion import ViewSet, vote
@@ -62,17 +62,10 @@ def _face_views(crack_uv, width, *, distances, drawn_width, size=(160, 128), ss=
         eye = np.array([dist * math.cos(az), -0.15 + dist * math.sin(az), 0.2 + 0.03 * (k % 3 - 1)])
         f = 0.5 / 0.002  # 2 mm per pixel at 0.5 m
         cam = Camera(w, h, f, f, w / 2, h / 2, look_at(eye, np.array([0.0, -0.15, 0.2])))
-        centres = cam.pixel_centers().reshape(-1, 2)
-        off = (np.arange(ss) + 0.5) / ss - 0.5
-        cover = np.zeros(len(centres))
-        for du in off:
-            for dv in off:
-                pts, _ = _hit(cam, centres + [du, dv])
-                cover += _crack_distance(_unfolded(pts), crack_uv, np.full(len(crack_uv), drawn)) <= 0
-        _, z = _hit(cam, centres)
+        prob, depth = render_view(cam, crack_uv, np.full(len(crack_uv), drawn), ss=ss)
         cams.append(cam)
-        probs.append((cover / ss ** 2).reshape(h, w))
-        depths.append(np.where(np.isfinite(z), z, 0.0).reshape(h, w))
+        probs.append(prob)
+        depths.append(depth)
     return ViewSet(cams, probs, depths, None, [f"v{k}" for k in range(len(cams))])
 
 
