@@ -9,7 +9,8 @@ Per scene (35 views at 480x360, cached under ``--cache``): STRNet masks as every
 votes built once with the ``--quality`` preset's extract settings; then the cracks measured once per
 power, so rows differ by the power alone. Prints one row per (seed, power): found / false, median
 |length error|, median |mean-width error|, and every crack's signed width error; then, pooled over
-the seeds, the signed mean and the rms of the width errors per power. For a trained field's depth,
+the seeds, the signed mean and the rms of the width errors per power, and how the errors compare
+with the cracks' own ``width_uncertainty_m`` (median ratio; share within two). For a trained field's depth,
 use ``bench_measure_rules.py --params "gsd_power=1;gsd_power=4"`` on a ``bench_demo_spread.py`` cache.
 """
 
@@ -44,6 +45,7 @@ def main() -> None:
     a = ap.parse_args()
     base = MeasureParams().resolved(from_field=False)
     pooled: dict[float, list[float]] = {p: [] for p in a.powers}
+    z: dict[float, list[float]] = {p: [] for p in a.powers}  # |width error| / width_uncertainty_m
     print("| seed | gsd_power | found / false | median length error % | median width error mm | "
           "signed width error per crack mm | measure s |\n|---|---|---|---|---|---|---|")
     for seed in a.seeds:
@@ -62,15 +64,19 @@ def main() -> None:
             ev = evaluate_cracks([c.to_dict() for c in res.cracks], truth)
             errs = [None if m.measured_id is None else m.mean_width_error_m for m in ev.matches]
             pooled[power] += [e for e in errs if e is not None]
+            unc = {c.id: c.width_uncertainty_m for c in res.cracks}
+            z[power] += [abs(m.mean_width_error_m) / unc[m.measured_id] for m in ev.matches
+                         if m.measured_id is not None and unc[m.measured_id] > 0]
             per = " / ".join("miss" if e is None else f"{1000 * e:+.2f}" for e in errs)
             print(f"| {seed} | {power:g} | {ev.found}/{len(ev.matches)} / {len(ev.false_ids)} | "
                   f"{100 * ev.median_abs_length_error_rel():.2f} | {1000 * ev.median_abs_mean_width_error_m():.3f} | "
                   f"{per} | {dt:.1f} |", flush=True)
-    print("\n| gsd_power | cracks | signed width error mean mm | rms mm | worst mm |\n|---|---|---|---|---|")
+    print("\n| gsd_power | cracks | signed width error mean mm | rms mm | worst mm | "
+          "median abs error / uncertainty | errors within 2 uncertainties |\n|---|---|---|---|---|---|---|")
     for power, errs in pooled.items():
-        e = 1000 * np.asarray(errs)
+        e, r = 1000 * np.asarray(errs), np.asarray(z[power])
         print(f"| {power:g} | {len(e)} | {e.mean():+.3f} | {np.sqrt((e ** 2).mean()):.3f} | "
-              f"{e[np.argmax(np.abs(e))]:+.2f} |")
+              f"{e[np.argmax(np.abs(e))]:+.2f} | {np.median(r):.2f} | {np.mean(r <= 2):.0%} |")
 
 
 if __name__ == "__main__":

@@ -86,3 +86,38 @@ def test_finer_views_decide_the_width_of_a_crack_the_coarse_views_read_wide():
     assert widths[1.0] > 0.0048  # the coarse views' share (1/3 of the weight) widens it
     assert widths[8.0] == pytest.approx(0.004, abs=0.0003)
     assert MeasureParams().gsd_power >= 1.0
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(-6, 6), st.sampled_from([2.0, 4.0, 8.0]), st.floats(0.0, 1.0), st.floats(0.0, 1.0))
+def test_vote_weights_do_not_overflow_in_tiny_or_huge_scenes(exponent, power, p_near, p_far):
+    """The same two views scaled by 10^exponent vote the same: at power 8 a 1e-8 GSD would give
+    weights of 1e64 (float32 inf) without the reference GSD."""
+    s = 10.0 ** exponent
+    pts, nrm = np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]])
+    ref = vote(pts, nrm, _plane_views([1.0, 2.0], [p_near, p_far]), gsd_power=power)
+    views = _plane_views([s, 2.0 * s], [p_near, p_far])
+    res = vote(pts, nrm, views, gsd_power=power, depth_tol_px=3.0)
+    assert np.isfinite(res.prob[0]) and res.prob[0] == pytest.approx(ref.prob[0], abs=1e-6)
+    assert res.views[0] == 2 and np.isfinite(res.weight[0]) and res.weight[0] > 0
+    assert res.confidence[0] == pytest.approx(ref.confidence[0], abs=1e-5)
+    assert res.spread[0] == pytest.approx(ref.spread[0], abs=1e-5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.5, 8.0), min_size=0, max_size=8), st.floats(1e-30, 1e30), st.data())
+def test_weighted_spread_is_the_weighted_std_and_effective_count(values, scale, data):
+    from damagemap.measure.cracks import weighted_spread
+
+    x = np.asarray(values)
+    w = np.asarray(data.draw(st.lists(st.floats(0.01, 100.0), min_size=len(x), max_size=len(x))))
+    std, n = weighted_spread(x, w)
+    if len(x) < 2:
+        assert (std, n) == (0.0, float(len(x)))
+        return
+    assert 1.0 - 1e-9 <= n <= len(x) + 1e-9
+    std_eq, n_eq = weighted_spread(x, np.ones(len(x)))  # equal weights: the plain std and count
+    assert std_eq == pytest.approx(np.std(x), abs=1e-12) and n_eq == pytest.approx(len(x))
+    std_s, n_s = weighted_spread(x, w * scale)  # only the weights' ratios matter
+    assert std_s == pytest.approx(std, rel=1e-9, abs=1e-12) and n_s == pytest.approx(n, rel=1e-9)
+    assert std <= (x.max() - x.min()) / 2 + 1e-12

@@ -18,7 +18,9 @@ with ``D`` the view's depth map read at the nearest pixel (never interpolated ac
 and ``GSD(z) = z / sqrt(fx fy)`` the size of a pixel on a fronto-parallel surface. The per-view
 probability is the mask sampled **bilinearly** at ``uv`` (1-px cracks keep their integral), then
 clamped to ``prob_clamp``. Its weight is ``cos / GSD(z) ** gsd_power``: pixels that are smaller on
-the surface and seen more frontally count more. ``gsd_power`` is 1 for the cloud; the measure stage
+the surface and seen more frontally count more (for a power other than 1 computed as
+``cos * (gsd_ref / GSD) ** gsd_power``, ``gsd_ref`` the finest view's GSD at the points' centroid:
+the same votes, and no float32 overflow in tiny or huge scenes). ``gsd_power`` is 1 for the cloud; the measure stage
 re-votes each crack's grid with ``MeasureParams.gsd_power`` (4), so that the finer views decide a
 crack's width.
 
@@ -63,7 +65,8 @@ class PerViewSamples:
 @dataclass
 class VoteResult:
     """Per point (N,): ``prob`` float32 weighted-mean probability in [0, 1]; ``views`` int32 number
-    of views that saw it; ``weight`` float32 sum of weights (1 / scene unit); ``confidence``
+    of views that saw it; ``weight`` float32 sum of weights (1 / scene unit at ``gsd_power`` 1, else
+relative: see ``gsd_ref`` in the module docstring); ``confidence``
     float32 in [0, 1]; ``spread`` float32 weighted std of the per-view probabilities;
     ``per_view`` the sparse record when asked for (``keep_per_view=True``), else None."""
 
@@ -104,7 +107,8 @@ def _unit_normals(normals: np.ndarray) -> np.ndarray:
 
 def _view_samples(points: np.ndarray, normals: np.ndarray | None, cam: Camera, prob: np.ndarray,
                   depth: np.ndarray, *, depth_tol_rel: float, depth_tol_px: float, min_cos: float,
-                  prob_clamp: tuple[float, float], gsd_power: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  prob_clamp: tuple[float, float], gsd_power: float = 1.0,
+                  gsd_ref: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The one voting kernel: which of ``points`` (n, 3; same frame as ``cam``) one view sees.
 
     Returns ``idx`` (k,) indices into ``points``, ``p`` (k,) float32 clamped probabilities and
@@ -134,7 +138,9 @@ def _view_samples(points: np.ndarray, normals: np.ndarray | None, cam: Camera, p
     keep = (cos >= min_cos) & (cos > 0) & (err <= tol)
     idx, u, v = idx[keep], u[keep], v[keep]
     p = np.clip(sample_bilinear(prob, u, v), prob_clamp[0], prob_clamp[1])
-    weight = (cos[keep] / gsd[keep] if gsd_power == 1 else cos[keep] * gsd[keep] ** -gsd_power).astype(np.float32)
+    # power != 1: (gsd_ref / gsd) ** p stays near 1 whatever the scene's scale (no float32 overflow)
+    weight = (cos[keep] / gsd[keep] if gsd_power == 1 else cos[keep] * (gsd_ref / gsd[keep]) ** gsd_power)
+    weight = weight.astype(np.float32)
     return idx, p.astype(np.float32), weight
 
 
@@ -287,6 +293,20 @@ def _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp, gsd_power=1.0) ->
             "min_cos": float(min_cos), "prob_clamp": (lo, hi), "gsd_power": float(gsd_power)}
 
 
+def _gsd_reference(points: np.ndarray, views: ViewSet, gsd_power: float) -> float:
+    """A GSD that scales the weights ``cos * (gsd_ref / GSD) ** gsd_power`` near 1: the finest
+    view's pixel size at the points' centroid (1.0 for power 1, whose weight is ``cos / GSD``, or
+    when it cannot be had). Weights are relative, so the votes do not depend on it; without it a
+    power of 8 overflows float32 below a GSD of 1.5e-5 scene units."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if gsd_power == 1 or len(pts) == 0 or len(views) == 0:
+        return 1.0
+    centroid = pts.mean(axis=0)
+    ref = min(float(np.linalg.norm(centroid - c.center)) / math.sqrt(c.fx * c.fy) for c in views.cameras)
+    return ref if math.isfinite(ref) and ref > 0 else 1.0
+
+
 def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
          depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
          chunk: int = DEFAULT_CHUNK, keep_per_view: bool = False, cull: bool = True,
@@ -307,6 +327,7 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
     See the module docstring for the rules.
     """
     opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp, gsd_power)
+    opts["gsd_ref"] = _gsd_reference(points, views, opts["gsd_power"])
     points, normals, order = _prepare(points, normals, chunk, cull)
     acc = _Accumulator(len(points))  # indexed like points[order]
     record: list[tuple[np.ndarray, int, np.ndarray, np.ndarray]] = []
@@ -334,12 +355,13 @@ def vote(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, dept
 
 def iter_per_view(points: np.ndarray, normals: np.ndarray | None, views: ViewSet, *, depth_tol_rel: float = 0.01,
                   depth_tol_px: float = 3.0, min_cos: float = 0.2, prob_clamp: tuple[float, float] = (0.0, 1.0),
-                  chunk: int = DEFAULT_CHUNK):
+                  chunk: int = DEFAULT_CHUNK, gsd_power: float = 1.0):
     """Yield ``(view, point, prob, weight)`` per view that sees any of ``points``, views ascending:
     the entries of :func:`vote`'s ``keep_per_view`` record for that view (``point`` int64 indices
     into ``points``, ascending chunk by chunk in Morton order), the same values bitwise (same
     chunks, same kernel), in memory O(N) for one view instead of O(N x views) for the record."""
-    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp)
+    opts = _options(depth_tol_rel, depth_tol_px, min_cos, prob_clamp, gsd_power)
+    opts["gsd_ref"] = _gsd_reference(points, views, opts["gsd_power"])
     points, normals, order = _prepare(points, normals, chunk, True)
     with single_blas_thread():
         for v in range(len(views)):

@@ -35,9 +35,10 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    :mod:`damagemap.measure.ghosts`).
 4. **Uncertainty**: the same cross-section integral on each view's own grid image (the per-view
    record of the vote); ``width_uncertainty_m = sqrt(std_views^2 / n + (step * cell)^2 / 12)``
-   where ``std_views`` is the spread of the mean widths of the ``n`` views that each saw >= 30 %
-   of the main path (each rescaled over the vertices it saw: the standard error of the fused
-   mean), and ``step * cell / sqrt(12)`` the quantisation of the cross-section integral (samples
+   where ``std_views`` is the spread of the mean widths of the views that each saw >= 30 % of the
+   main path (each rescaled over the vertices it saw), weighted by each view's vote weight over
+   the path as in the fused grid, and ``n`` their effective number ``(sum w)^2 / sum w^2`` (the
+   standard error of the fused, weighted mean), and ``step * cell / sqrt(12)`` the quantisation of the cross-section integral (samples
    ``step = 0.25`` cell apart).
 5. **Linking**: cracks that lie end to end across a gap under ``link_gap_m`` are pieces of one
    crack (a gap in its masks) and are merged (:mod:`damagemap.measure.link`: ``pieces``,
@@ -161,18 +162,26 @@ def _view_gsd(views, centre: np.ndarray) -> float:
     return float(np.median(gsd)) if gsd else float("nan")
 
 
-def _width_spread(grid: Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
-    """Std (cells) of per-view mean widths over the main path, the number of views it was taken
-    over (those seeing >= 30 % of the path) and the number of views seeing any of it."""
+def _width_spread(grid: Grid, tr: Trace2D, per_view) -> tuple[float, float, int]:
+    """Spread (cells) of per-view mean widths over the main path, the effective number of views it
+    was taken over (those seeing >= 30 % of the path), and the number of views seeing any of it.
+
+    Each view counts with its mean vote weight over the path vertices it sees, the weight its
+    probabilities had in the fused grid (``cos / GSD ** gsd_power``): the spread is the weighted
+    standard deviation and the effective number ``(sum w)^2 / sum w^2``, so ``spread / sqrt(n)``
+    is the standard error of a mean weighted as the fused one (equal weights: the plain std and
+    count)."""
     path = tr.paths[0]
     tan = tangents_of(path)
     hw = float(np.max(tr.widths[0])) + 3.0
     cells = np.clip(np.round(path).astype(int), 0, np.array(grid.shape) - 1)
     vertex_idx = cell_index(grid.flat, cells[:, 0] * grid.shape[1] + cells[:, 1])
-    means, seen_by = [], 0
-    for _v, point, prob, _w in per_view:  # one view at a time (fusion.voting.iter_per_view)
+    means, weights, seen_by = [], [], 0
+    for _v, point, prob, weight in per_view:  # one view at a time (fusion.voting.iter_per_view)
         vals = np.zeros(len(grid.flat))
         vals[point] = prob
+        wts = np.zeros(len(grid.flat))
+        wts[point] = weight
         saw = np.zeros(len(grid.flat), bool)
         saw[point] = True
         vis = (vertex_idx >= 0) & saw[np.maximum(vertex_idx, 0)]
@@ -185,7 +194,20 @@ def _width_spread(grid: Grid, tr: Trace2D, per_view) -> tuple[float, int, int]:
         ref = float(np.mean(tr.widths[0][vis]))
         if ref > 0:
             means.append(float(np.mean(w_view)) / ref * tr.mean_width)
-    return (float(np.std(means)) if len(means) >= 2 else 0.0), len(means), seen_by
+            weights.append(float(np.mean(wts[vertex_idx[vis]])))
+    return (*weighted_spread(np.asarray(means), np.asarray(weights)), seen_by)
+
+
+def weighted_spread(x: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """Weighted standard deviation of ``x`` (K,) with weights ``w`` (K,) >= 0, and the effective
+    number of samples ``(sum w)^2 / sum w^2``; ``(0, K)`` for fewer than 2 samples or no weight."""
+    k = len(x)
+    total = float(np.sum(w)) if k else 0.0
+    if k < 2 or not total > 0:
+        return 0.0, float(k)
+    mean = float(np.sum(w * x)) / total
+    std = float(np.sqrt(max(float(np.sum(w * (x - mean) ** 2)) / total, 0.0)))
+    return std, total ** 2 / float(np.sum(w * w))
 
 
 def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float, cover=None):
@@ -235,8 +257,9 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
         if support < params.min_path_support:
             unsupported += 1
             continue
-        std_cells, n_used, n_views = _width_spread(grid, tr, iter_per_view(grid.points, grid.normals, views))
-        results.append([grid, tr, std_cells / np.sqrt(max(n_used, 1)), n_views, support])
+        std_cells, n_used, n_views = _width_spread(
+            grid, tr, iter_per_view(grid.points, grid.normals, views, gsd_power=params.gsd_power))
+        results.append([grid, tr, std_cells / np.sqrt(max(n_used, 1.0)), n_views, support])
     members = _nearest_trace(rc_all, [r[1] for r in results])
     return [(*r, members == k) for k, r in enumerate(results)], unsupported
 
