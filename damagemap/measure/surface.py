@@ -127,8 +127,10 @@ def _single(points: np.ndarray, normal_hint: np.ndarray) -> Patch:
 #: a crack's second facet must hold this share of its points (see :func:`fit_patch`)
 MIN_CRACK_SHARE = 0.01
 #: ... and its crack points must reach this many cloud spacings past the edge line (90th
-#: percentile; :func:`damagemap.measure.grid.surface_grid` passes it as ``min_crack_extent``)
-MIN_CRACK_EXTENT_SPACINGS = 5.0
+#: percentile; :func:`damagemap.measure.grid.surface_grid` passes it as ``min_crack_extent``).
+#: The stubs it rejects (mask bleed over a rounded edge) reached 1.5-2.1 spacings; a true crack
+#: 23 mm over an edge at 10 mm/px reaches 4.2 (docs/benchmarks/measure.md, sessions 16 and 19)
+MIN_CRACK_EXTENT_SPACINGS = 4.0
 
 
 def fit_patch(points: np.ndarray, normals: np.ndarray, *, crack_points: np.ndarray | None = None,
