@@ -20,9 +20,9 @@ probability is the mask sampled **bilinearly** at ``uv`` (1-px cracks keep their
 clamped to ``prob_clamp``. Its weight is ``cos / GSD(z) ** gsd_power``: pixels that are smaller on
 the surface and seen more frontally count more (for a power other than 1 computed as
 ``cos * (gsd_ref / GSD) ** gsd_power``, ``gsd_ref`` the finest view's GSD at the points' centroid:
-the same votes, and no float32 overflow in tiny or huge scenes). ``gsd_power`` is 1 for the cloud; the measure stage
-re-votes each crack's grid with ``MeasureParams.gsd_power`` (4), so that the finer views decide a
-crack's width.
+the same votes, and no float32 overflow in tiny or huge scenes). ``gsd_power`` is 1 for the
+cloud; the measure stage re-votes each crack's grid with ``MeasureParams.gsd_power`` (4), so that
+the finer views decide a crack's width.
 
 Aggregation is the weighted mean (see the package docstring for why not log-odds). With
 ``n_eff = (sum w)^2 / sum w^2`` (effective number of views) and ``spread`` the weighted standard
@@ -66,9 +66,9 @@ class PerViewSamples:
 class VoteResult:
     """Per point (N,): ``prob`` float32 weighted-mean probability in [0, 1]; ``views`` int32 number
     of views that saw it; ``weight`` float32 sum of weights (1 / scene unit at ``gsd_power`` 1, else
-relative: see ``gsd_ref`` in the module docstring); ``confidence``
-    float32 in [0, 1]; ``spread`` float32 weighted std of the per-view probabilities;
-    ``per_view`` the sparse record when asked for (``keep_per_view=True``), else None."""
+    relative: see ``gsd_ref`` in the module docstring); ``confidence`` float32 in [0, 1];
+    ``spread`` float32 weighted std of the per-view probabilities; ``per_view`` the sparse
+    record when asked for (``keep_per_view=True``), else None."""
 
     prob: np.ndarray
     views: np.ndarray

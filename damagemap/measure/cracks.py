@@ -38,8 +38,8 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    where ``std_views`` is the spread of the mean widths of the views that each saw >= 30 % of the
    main path (each rescaled over the vertices it saw), weighted by each view's vote weight over
    the path as in the fused grid, and ``n`` their effective number ``(sum w)^2 / sum w^2`` (the
-   standard error of the fused, weighted mean), and ``step * cell / sqrt(12)`` the quantisation of the cross-section integral (samples
-   ``step = 0.25`` cell apart).
+   standard error of the fused, weighted mean), and ``step * cell / sqrt(12)`` the quantisation
+   of the cross-section integral (samples ``step = 0.25`` cell apart).
 5. **Linking**: cracks that lie end to end across a gap under ``link_gap_m`` are pieces of one
    crack (a gap in its masks) and are merged (:mod:`damagemap.measure.link`: ``pieces``,
    ``bridged_m``); the cracks are then sorted by decreasing length and numbered.
