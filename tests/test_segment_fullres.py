@@ -86,14 +86,20 @@ def test_refiner_learns_to_sharpen_a_blurred_logit():
     assert losses[-1] < 0.6 * losses[0], (losses[0], losses[-1])
 
 
-def test_train_config_fullres_writes_meta(tmp_path):
+def train_tiny(tmp_path, *, seed: int, **config):
+    """Two steps of ``train_strnet`` on a line dataset with these ``TrainConfig`` options: the
+    weight file's path and its loaded blob."""
     from damagemap.segment.train import TrainConfig, train_strnet
 
-    _line_dataset(tmp_path / "d", seed=2, columns=True)
+    _line_dataset(tmp_path / "d", seed=seed, columns=True)
     out = tmp_path / "w.pt"
     train_strnet(tmp_path / "d", out, log=None, config=TrainConfig(
-        epochs=1, steps_per_epoch=2, batch=2, crop=32, threads=1, fullres=4))
-    blob = torch.load(out, weights_only=True)
+        epochs=1, steps_per_epoch=2, batch=2, crop=32, threads=1, **config))
+    return out, torch.load(out, weights_only=True)
+
+
+def test_train_config_fullres_writes_meta(tmp_path):
+    out, blob = train_tiny(tmp_path, seed=2, fullres=4)
     assert blob["meta"]["fullres"] == 4 and "refine.0.weight" in blob["state_dict"]
     assert load_model(out).fullres == 4
 

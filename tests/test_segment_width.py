@@ -67,15 +67,11 @@ def test_shipped_weights_build_width_one():
 
 
 def test_train_config_width_writes_meta(tmp_path):
-    from test_segment_fullres import _line_dataset
+    from test_segment_fullres import train_tiny
 
     from damagemap.segment.train import TrainConfig, train_strnet
 
-    _line_dataset(tmp_path / "d", seed=5, columns=True)
-    out = tmp_path / "w.pt"
-    train_strnet(tmp_path / "d", out, log=None, config=TrainConfig(
-        epochs=1, steps_per_epoch=2, batch=2, crop=32, threads=1, width=0.5))
-    blob = torch.load(out, weights_only=True)
+    out, blob = train_tiny(tmp_path, seed=5, width=0.5)
     assert blob["meta"]["width"] == 0.5 and blob["state_dict"]["stem.0.0.weight"].shape[0] == 12
     assert load_model(out).width == 0.5
     train_strnet(tmp_path / "d", tmp_path / "plain.pt", log=None, config=TrainConfig(

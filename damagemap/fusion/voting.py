@@ -298,9 +298,11 @@ def _gsd_reference(points: np.ndarray, views: ViewSet, gsd_power: float) -> floa
     view's pixel size at the points' centroid (1.0 for power 1, whose weight is ``cos / GSD``, or
     when it cannot be had). Weights are relative, so the votes do not depend on it; without it a
     power of 8 overflows float32 below a GSD of 1.5e-5 scene units."""
+    if gsd_power == 1 or len(views) == 0:  # the cloud's own vote: no pass over its points
+        return 1.0
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
-    if gsd_power == 1 or len(pts) == 0 or len(views) == 0:
+    if len(pts) == 0:
         return 1.0
     centroid = pts.mean(axis=0)
     ref = min(float(np.linalg.norm(centroid - c.center)) / math.sqrt(c.fx * c.fy) for c in views.cameras)
