@@ -59,7 +59,7 @@ def main() -> None:
     ap.add_argument("--md", type=Path, default=None)
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
-    rows, crack_rows, all_len, all_w = [], [], [], []
+    rows, crack_rows, all_len, all_w, all_px = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for kind in args.kinds:
             for seed in args.seeds:
@@ -67,14 +67,16 @@ def main() -> None:
                 ev = r["eval"]
                 for m in ev.matches:
                     if m.measured_id is None:
-                        crack_rows.append(f"| {kind} | {seed} | {m.true_id} | {m.true_length_m*1e3:.1f} | missed | | "
+                        crack_rows.append(f"| {kind} | {seed} | {m.true_id} | {m.true_length_m*1e3:.1f} | missed | | | "
                                           f"{m.true_mean_width_m*1e3:.2f} | | |")
                         continue
                     all_len.append(abs(m.length_error_rel))
                     all_w.append(abs(m.mean_width_error_m))
+                    all_px.append(abs(m.resolved_length_error_rel))
                     crack_rows.append(
                         f"| {kind} | {seed} | {m.true_id} | {m.true_length_m*1e3:.1f} | {m.length_m*1e3:.1f} | "
-                        f"{m.length_error_rel*100:+.2f} | {m.true_mean_width_m*1e3:.2f} | {m.mean_width_m*1e3:.2f} | "
+                        f"{m.length_error_rel*100:+.2f} | {m.resolved_length_error_rel*100:+.2f} | "
+                        f"{m.true_mean_width_m*1e3:.2f} | {m.mean_width_m*1e3:.2f} | "
                         f"{m.mean_width_error_m*1e3:+.3f} |")
                 t = r["timings_s"]
                 rows.append(f"| {kind} | {seed} | {ev.found}/{len(ev.matches)} | {len(ev.false_ids)} | "
@@ -95,10 +97,12 @@ def main() -> None:
         "",
         f"Over all {len(all_len)} matched cracks: median |length error| {np.median(all_len)*100:.2f} %, "
         f"max {np.max(all_len)*100:.2f} %; median |mean-width error| {np.median(all_w)*1e3:.3f} mm, "
-        f"max {np.max(all_w)*1e3:.3f} mm.",
+        f"max {np.max(all_w)*1e3:.3f} mm. Against the true course smoothed by one pixel (the scene's GSD; "
+        f"`damagemap.evaluate.length_at_scale`): median |length error| {np.median(all_px)*100:.2f} %, "
+        f"max {np.max(all_px)*100:.2f} %.",
         "",
-        "| scene | seed | crack | true L mm | meas L mm | L err % | true w mm | meas w mm | w err mm |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| scene | seed | crack | true L mm | meas L mm | L err % | L err at 1 px % | true w mm | meas w mm | w err mm |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *crack_rows,
     ]
     text = "\n".join(lines)
