@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from typing import Callable, Literal
@@ -28,6 +29,18 @@ Log = Callable[[str], None]
 MaskSource = Literal["strnet", "truth"]
 DepthSource = Literal["truth", "field"]
 FIELD_DEPTH_SCALE = 0.5  # depth="field": render the field's depth at this fraction of the image size
+#: steps the demo's field reaches in its 240 s on two quiet cores (1,329-1,581 in sessions 15-17); a
+#: field with far fewer measures the crack over the rounded edge short (695 steps: -16 %, session 19)
+REFERENCE_STEPS = 1400
+
+
+def slow_field_note(steps: int, train_seconds: float) -> str | None:
+    """A hint when the wall-clock budget gave the field far fewer steps than the demo's figures had."""
+    if steps >= 0.75 * REFERENCE_STEPS or steps <= 0:
+        return None
+    need = 10 * math.ceil(train_seconds * REFERENCE_STEPS / steps / 10)
+    return (f"      only {steps} steps in {train_seconds:.0f} s (a slow or busy machine; the demo's figures come "
+            f"from ~{REFERENCE_STEPS}): expect weaker depth at edges; --train-seconds {need} gives about {REFERENCE_STEPS}")
 
 
 def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35, size: tuple[int, int] = (480, 360),
@@ -93,6 +106,8 @@ def demo(out: str | Path, *, kind: str = "pier", seed: int = 0, views: int = 35,
         psnr = metrics.get("eval", {}).get("psnr")
         field_note = f", field held-out PSNR {psnr:.2f} dB" if psnr is not None else ""
         log(f"      {metrics['step']} steps, {metrics['rays_per_s']:.0f} rays/s{field_note}")
+        if (note := slow_field_note(int(metrics["step"]), float(train_seconds))) is not None:
+            log(note)
         done("train")
     source = (("STRNet masks" if masks == "strnet" else "TRUE masks") + " + "
               + ("field depth" if depth == "field" else "TRUE depth maps") + field_note)
