@@ -10,8 +10,9 @@ Conventions (used by every other module):
   the centre of pixel (row i, column j) is ``(j + 0.5, i + 0.5)``. ``cx, cy`` use the same origin.
   (COLMAP uses the same origin; see :mod:`damagemap.sfm` for importers.)
 - Depth is **z-depth**: distance along the optical axis, in scene units, positive in front.
-- Distortion (``model == "OPENCV"``): ``k1, k2, p1, p2`` applied to normalised coordinates
-  exactly as OpenCV's ``projectPoints`` does.
+- Distortion (``model == "OPENCV"``): ``k1, k2, p1, p2, k3`` (OpenCV's five-coefficient order:
+  radial ``1 + k1 r^2 + k2 r^4 + k3 r^6``, tangential ``p1, p2``) applied to normalised
+  coordinates exactly as OpenCV's ``projectPoints`` does. A four-tuple means ``k3 = 0``.
 
 All arrays are numpy float64 unless said otherwise; shapes are given as ``(N, 3)`` etc.
 """
@@ -65,7 +66,8 @@ class Camera:
         fx, fy: focal lengths in pixels; cx, cy: principal point (pixel-corner origin).
         world_from_camera: (4, 4) camera-to-world, OpenGL axes, scene units.
         model: "PINHOLE" or "OPENCV".
-        distortion: (k1, k2, p1, p2), OpenCV order; all zero for PINHOLE.
+        distortion: (k1, k2, p1, p2, k3), OpenCV order (a 4-tuple is read as k3 = 0); all zero
+            for PINHOLE.
     """
 
     width: int
@@ -76,7 +78,7 @@ class Camera:
     cy: float
     world_from_camera: np.ndarray = field(repr=False)
     model: CameraModel = "PINHOLE"
-    distortion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.model not in CAMERA_MODELS:
@@ -89,9 +91,12 @@ class Camera:
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(f"focal length must be positive, got fx={self.fx}, fy={self.fy}")
         object.__setattr__(self, "world_from_camera", check_pose(self.world_from_camera))
-        object.__setattr__(self, "distortion", tuple(float(d) for d in self.distortion))
-        if len(self.distortion) != 4:
-            raise InputError("distortion must be (k1, k2, p1, p2)")
+        dist = tuple(float(d) for d in self.distortion)
+        if len(dist) not in (4, 5):
+            raise InputError(f"distortion must be (k1, k2, p1, p2[, k3]), got {len(dist)} values")
+        if not all(math.isfinite(d) for d in dist):
+            raise InputError("distortion coefficients must be finite")
+        object.__setattr__(self, "distortion", dist + (0.0,) * (5 - len(dist)))
 
     # ---- derived quantities -------------------------------------------------------------
     @property
@@ -142,11 +147,16 @@ class Camera:
         uu, vv = np.meshgrid(u, v)
         return np.stack([uu, vv], axis=-1)
 
+    def _radial(self, r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``1 + k1 r^2 + k2 r^4 + k3 r^6`` and its derivative with respect to ``r^2``."""
+        k1, k2, _, _, k3 = self.distortion
+        return 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)), k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+
     def _distort(self, xy: np.ndarray) -> np.ndarray:
-        k1, k2, p1, p2 = self.distortion
+        _, _, p1, p2, _ = self.distortion
         x, y = xy[..., 0], xy[..., 1]
         r2 = x * x + y * y
-        radial = 1.0 + k1 * r2 + k2 * r2 * r2
+        radial = self._radial(r2)[0]
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         return np.stack([xd, yd], axis=-1)
@@ -156,20 +166,20 @@ class Camera:
         Newton steps on the 2x2 system. The fixed point converges slowly where the distortion is
         strong (an image corner with k1 = -0.19, k2 = -0.05 was still 0.03 px off after 20 steps,
         found by the hypothesis test of tests/test_cameras.py); Newton's steps finish it."""
-        k1, k2, p1, p2 = self.distortion
+        _, _, p1, p2, _ = self.distortion
         xy = xy_d.copy()
         for _ in range(iterations):
             x, y = xy[..., 0], xy[..., 1]
             r2 = x * x + y * y
-            radial = 1.0 + k1 * r2 + k2 * r2 * r2
+            radial = self._radial(r2)[0]
             dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
             dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
             xy = np.stack([(xy_d[..., 0] - dx) / radial, (xy_d[..., 1] - dy) / radial], axis=-1)
         for _ in range(newton):
             x, y = xy[..., 0], xy[..., 1]
             r2 = x * x + y * y
-            radial = 1.0 + k1 * r2 + k2 * r2 * r2
-            g = 2.0 * (k1 + 2.0 * k2 * r2)  # d(radial)/dx = g x, d(radial)/dy = g y
+            radial, slope = self._radial(r2)
+            g = 2.0 * slope  # d(radial)/dx = g x, d(radial)/dy = g y
             res = self._distort(xy) - xy_d
             a = radial + g * x * x + 2.0 * p1 * y + 6.0 * p2 * x  # d xd / dx
             b = g * x * y + 2.0 * p1 * x + 2.0 * p2 * y            # d xd / dy = d yd / dx

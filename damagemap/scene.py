@@ -25,7 +25,7 @@ from damagemap.cameras import CAMERA_MODELS, Camera, check_pose
 from damagemap.errors import InputError
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
-DISTORTION_KEYS = ("k1", "k2", "p1", "p2")
+DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")  # OpenCV order (nerfstudio names)
 
 
 @dataclass(frozen=True)

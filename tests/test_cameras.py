@@ -48,21 +48,21 @@ def test_look_at_sees_target_at_centre():
 @given(
     u=st.floats(0, 64), v=st.floats(0, 48), depth=st.floats(0.01, 1e4),
     k1=st.floats(-0.2, 0.2), k2=st.floats(-0.05, 0.05), p1=st.floats(-0.01, 0.01), p2=st.floats(-0.01, 0.01),
-    tx=st.floats(-1e6, 1e6),
+    k3=st.floats(-0.02, 0.02), tx=st.floats(-1e6, 1e6),
 )
-def test_unproject_then_project_is_identity(u, v, depth, k1, k2, p1, p2, tx):
+def test_unproject_then_project_is_identity(u, v, depth, k1, k2, p1, p2, k3, tx):
     """Wherever the distortion can be inverted: a pixel inside 85 % of the distorted radius where
-    the radial map r (1 + k1 r^2 + k2 r^4) folds back (beyond it no ray reaches the pixel; the
-    corner of this 64 x 48, f = 50 camera reaches the fold at k1 = -0.19, k2 = -0.047)."""
+    the radial map r (1 + k1 r^2 + k2 r^4 + k3 r^6) folds back (beyond it no ray reaches the pixel;
+    the corner of this 64 x 48, f = 50 camera reaches the fold at k1 = -0.19, k2 = -0.047)."""
     from hypothesis import assume
 
     r = np.linspace(0.0, 3.0, 3001)
-    f = r * (1.0 + k1 * r ** 2 + k2 * r ** 4)
+    f = r * (1.0 + k1 * r ** 2 + k2 * r ** 4 + k3 * r ** 6)
     folds = np.flatnonzero(np.diff(f) <= 0)
     r_max = f[folds[0]] if len(folds) else np.inf
     assume(np.hypot((u - 32.0) / 50.0, (v - 24.0) / 55.0) < 0.85 * r_max)
     pose = look_at([tx, 1.0, 2.0], [tx + 0.3, 0.0, 0.0])
-    cam = _cam("OPENCV", (k1, k2, p1, p2), pose)
+    cam = _cam("OPENCV", (k1, k2, p1, p2, k3), pose)
     origins, dirs = cam.rays(np.array([[u, v]]))
     pts = origins + dirs * depth
     uv, z = cam.project(pts)
@@ -131,3 +131,26 @@ def test_undistort_converges_up_to_the_fold():
     for frac in (0.5, 0.9, 0.99):
         xy_d = np.array([[frac * r_max / np.sqrt(2.0), frac * r_max / np.sqrt(2.0)]])
         assert np.abs(cam._distort(cam._undistort(xy_d)) - xy_d).max() * cam.fx < 1e-6, frac
+
+
+@pytest.mark.parametrize("dist", [(-0.12, 0.03, 0.001, -0.002), (-0.12, 0.03, 0.001, -0.002, -0.015),
+                                  (0.05, -0.2, -0.003, 0.002, 0.3)])
+def test_projection_is_opencvs(dist):
+    """The one camera model against cv2.projectPoints with the same five (or four) coefficients."""
+    import cv2
+
+    pose = look_at([0.5, -2.0, 1.0], [0.0, 0.0, 0.2])
+    cam = _cam("OPENCV", dist, pose)
+    pts = np.random.default_rng(0).uniform(-0.6, 0.6, (50, 3))
+    rt = cam.cv_camera_from_world
+    rvec, _ = cv2.Rodrigues(rt[:3, :3])
+    uv_cv, _ = cv2.projectPoints(pts, rvec, rt[:3, 3], cam.K, np.array(dist, dtype=np.float64))
+    np.testing.assert_allclose(cam.project(pts)[0], uv_cv.reshape(-1, 2), atol=1e-8)
+    assert len(cam.distortion) == 5 and cam.distortion[:len(dist)] == tuple(dist)
+
+
+def test_distortion_needs_four_or_five_finite_coefficients():
+    with pytest.raises(InputError, match=r"\(k1, k2, p1, p2\[, k3\]\), got 3"):
+        _cam("OPENCV", (0.1, 0.0, 0.0))
+    with pytest.raises(InputError, match="finite"):
+        _cam("OPENCV", (0.1, 0.0, 0.0, 0.0, float("nan")))

@@ -54,6 +54,39 @@ def test_colmap_round_trip(tmp_path: Path, binary: bool) -> None:
     assert back.units == "scene units"
 
 
+@pytest.mark.parametrize("binary", [False, True])
+def test_colmap_k3_round_trip_as_full_opencv(tmp_path: Path, binary: bool) -> None:
+    poses = ring_poses(distortion=(-0.05, 0.01, 0.001, -0.002, 0.004))
+    write_colmap_model(tmp_path, poses, binary=binary)
+    if not binary:
+        assert " FULL_OPENCV 640 480 " in (tmp_path / "cameras.txt").read_text()
+    assert_same_poses(poses, read_colmap_model(tmp_path))
+
+
+def test_colmap_full_opencv_projects_as_pycolmap(tmp_path: Path) -> None:
+    import PIL.Image  # noqa: F401  (before pycolmap: see DESIGN.md)
+    import pycolmap
+
+    poses = ring_poses(distortion=(-0.12, 0.03, 0.001, -0.002, -0.01))
+    write_colmap_model(tmp_path, poses, binary=True)
+    rec = pycolmap.Reconstruction(str(tmp_path))
+    x = np.array([[0.3, -0.2, 0.1], [0.9, 0.7, -0.4]])
+    for img in rec.images.values():
+        cam = poses.cameras[poses.names.index(img.name)]
+        assert rec.cameras[img.camera_id].model.name == "FULL_OPENCV"
+        uv_colmap = np.array([rec.cameras[img.camera_id].img_from_cam(img.cam_from_world() * p) for p in x])
+        np.testing.assert_allclose(uv_colmap, cam.project(x)[0], atol=1e-9)
+
+
+def test_colmap_rational_distortion_is_refused(tmp_path: Path) -> None:
+    write_colmap_model(tmp_path, ring_poses(distortion=(-0.05, 0.01, 0.001, -0.002, 0.004)), binary=False)
+    txt = (tmp_path / "cameras.txt").read_text().splitlines()
+    txt = [ln[: ln.rindex(" 0.0 0.0 0.0")] + " 0.1 0.0 0.0" if "FULL_OPENCV" in ln else ln for ln in txt]
+    (tmp_path / "cameras.txt").write_text("\n".join(txt) + "\n")
+    with pytest.raises(InputError, match="rational terms k4-k6"):
+        read_colmap_model(tmp_path)
+
+
 def test_colmap_binary_read_back_by_pycolmap(tmp_path: Path) -> None:
     import PIL.Image  # noqa: F401  (before pycolmap: see DESIGN.md)
     import pycolmap
@@ -102,7 +135,7 @@ METASHAPE_XML = """<?xml version="1.0" encoding="UTF-8"?>
 <document version="1.5.0"><chunk label="Chunk 1">
  <sensors><sensor id="0" label="cam" type="frame"><resolution width="640" height="480"/>
   <calibration type="frame" class="adjusted"><resolution width="640" height="480"/>
-   <f>1000</f><cx>10</cx><cy>-4</cy><b1>5</b1><k1>-0.1</k1><k2>0.02</k2><p1>0.001</p1><p2>0.002</p2>
+   <f>1000</f><cx>10</cx><cy>-4</cy><b1>5</b1><k1>-0.1</k1><k2>0.02</k2><k3>0.005</k3><p1>0.001</p1><p2>0.002</p2>
   </calibration></sensor></sensors>
  <components><component id="0"><transform>
    <rotation>0 -1 0 1 0 0 0 0 1</rotation><translation>6378137.5 20.25 -3.0</translation><scale>2</scale>
@@ -117,10 +150,10 @@ METASHAPE_XML = """<?xml version="1.0" encoding="UTF-8"?>
 
 def metashape_project(point_cam: np.ndarray) -> np.ndarray:
     """Metashape's frame-camera model written out by hand (manual, appendix C)."""
-    f, cx, cy, b1, b2, k1, k2, p1, p2 = 1000, 10, -4, 5, 0, -0.1, 0.02, 0.001, 0.002
+    f, cx, cy, b1, b2, k1, k2, k3, p1, p2 = 1000, 10, -4, 5, 0, -0.1, 0.02, 0.005, 0.001, 0.002
     x, y = point_cam[0] / point_cam[2], point_cam[1] / point_cam[2]
     r2 = x * x + y * y
-    rad = 1 + k1 * r2 + k2 * r2 * r2
+    rad = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
     xd = x * rad + p1 * (r2 + 2 * x * x) + 2 * p2 * x * y
     yd = y * rad + p2 * (r2 + 2 * y * y) + 2 * p1 * x * y
     return np.array([320 + cx + xd * f + xd * b1 + yd * b2, 240 + cy + yd * f])
@@ -133,7 +166,7 @@ def test_metashape_conventions_by_hand(tmp_path: Path) -> None:
     assert poses.names == ["a", "b"]  # the unaligned camera is skipped
     a, b = poses.cameras
     assert (a.fx, a.fy, a.cx, a.cy) == (1005.0, 1000.0, 330.0, 236.0)
-    assert a.distortion == (-0.1, 0.02, 0.002, 0.001)  # p1/p2 swapped into OpenCV order
+    assert a.distortion == (-0.1, 0.02, 0.002, 0.001, 0.005)  # p1/p2 swapped into OpenCV order, k3 kept
     assert poses.units == "m" and poses.scale_source == "metashape"
     # ECEF-sized translation: re-centred on the mean camera centre, kept in float64
     np.testing.assert_allclose(poses.world_offset, [6378137.5, 21.25, -3.0])
@@ -197,6 +230,24 @@ def test_import_nerfstudio_with_missing_images_and_round_trip(tmp_path: Path) ->
     for f1, f2 in zip(scene.frames, scene2.frames):
         np.testing.assert_allclose(f2.camera.world_from_camera, f1.camera.world_from_camera, atol=1e-9)
         assert f2.image_path.read_bytes() == f1.image_path.read_bytes()
+
+
+def test_import_nerfstudio_keeps_k3_and_warns_of_k4(tmp_path: Path) -> None:
+    from damagemap.sfm.nerfstudio import read_nerfstudio
+
+    poses = ring_poses(2)
+    frames = [{"file_path": f"images/{n}", "transform_matrix": c.world_from_camera.tolist()}
+              for n, c in zip(poses.names, poses.cameras)]
+    data = {"camera_model": "OPENCV", "fl_x": 500.0, "fl_y": 500.0, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480,
+            "k1": -0.1, "k2": 0.02, "k3": -0.004, "p1": 0.001, "p2": 0.0, "frames": frames}
+    (tmp_path / "transforms.json").write_text(json.dumps(data))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # k3 is the camera model's own: no warning
+        got, _ = read_nerfstudio(tmp_path)
+    assert got.cameras[0].distortion == (-0.1, 0.02, 0.001, 0.0, -0.004)
+    (tmp_path / "transforms.json").write_text(json.dumps({**data, "k4": 0.001}))
+    with pytest.warns(UserWarning, match="distortion k4 is not representable"):
+        read_nerfstudio(tmp_path)
 
 
 def test_import_cameras_cli(tmp_path: Path) -> None:

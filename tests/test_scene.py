@@ -28,7 +28,8 @@ def _write_scene(root, cams, missing=()):
     write_transforms(root / "transforms.json", cams, paths, units="m", scale_source="given")
 
 
-@pytest.mark.parametrize("model, dist", [("PINHOLE", (0, 0, 0, 0)), ("OPENCV", (0.1, -0.02, 0.001, -0.002))])
+@pytest.mark.parametrize("model, dist", [("PINHOLE", (0, 0, 0, 0)), ("OPENCV", (0.1, -0.02, 0.001, -0.002)),
+                                         ("OPENCV", (0.1, -0.02, 0.001, -0.002, 0.015))])
 def test_transforms_round_trip(tmp_path, model, dist):
     cams = _cams(model=model, dist=dist)
     _write_scene(tmp_path, cams)

@@ -5,8 +5,9 @@ camera axes (x right, y down, z forward), ``qvec = (w, x, y, z)``, camera centre
 principal point is measured from the pixel corner, the same origin as :mod:`damagemap.cameras`.
 Poses are converted to damagemap's camera-to-world OpenGL matrices with ``OPENGL_FROM_OPENCV``.
 
-Camera models read: SIMPLE_PINHOLE, PINHOLE (-> "PINHOLE"), SIMPLE_RADIAL, RADIAL, OPENCV
-(-> "OPENCV" with k1 k2 p1 p2). Others raise :class:`InputError`. Written: PINHOLE and OPENCV.
+Camera models read: SIMPLE_PINHOLE, PINHOLE (-> "PINHOLE"), SIMPLE_RADIAL, RADIAL, OPENCV, and
+FULL_OPENCV whose rational terms k4-k6 are zero (-> "OPENCV" with k1 k2 p1 p2 k3). Others raise
+:class:`InputError`. Written: PINHOLE, OPENCV, and FULL_OPENCV (k4-k6 zero) when k3 is not zero.
 Files: ``cameras``, ``images``, ``points3D`` with ``.txt`` or ``.bin`` (binary: little-endian,
 the layout of COLMAP's ``ReadCamerasBinary`` etc.). Every malformed file raises a one-line
 :class:`InputError` naming it.
@@ -64,9 +65,14 @@ def camera_from_colmap(model: str, width: int, height: int, params: np.ndarray, 
         fx = fy = p[0]; cx, cy = p[1:3]; dist = (p[3], p[4], 0.0, 0.0)
     elif model == "OPENCV":
         fx, fy, cx, cy = p[:4]; dist = tuple(p[4:8])
+    elif model == "FULL_OPENCV" and not any(p[9:12]):
+        fx, fy, cx, cy = p[:4]; dist = tuple(p[4:9])
+    elif model == "FULL_OPENCV":
+        raise InputError(f"camera model FULL_OPENCV with rational terms k4-k6 {p[9:12]} is not supported ({where}); "
+                         "undistort the model first (colmap image_undistorter)")
     else:
         raise InputError(f"camera model {model} is not supported ({where}); use SIMPLE_PINHOLE, PINHOLE, "
-                         "SIMPLE_RADIAL, RADIAL or OPENCV, or undistort the model first")
+                         "SIMPLE_RADIAL, RADIAL, OPENCV or FULL_OPENCV, or undistort the model first")
     world_from_camera = np.linalg.inv(cam_from_world) @ OPENGL_FROM_OPENCV
     try:
         return Camera(int(width), int(height), fx, fy, cx, cy, world_from_camera,
@@ -77,8 +83,10 @@ def camera_from_colmap(model: str, width: int, height: int, params: np.ndarray, 
 
 def colmap_params(camera: Camera) -> tuple[str, list[float]]:
     """COLMAP model name and parameter list of a damagemap camera."""
+    if camera.model == "OPENCV" and camera.distortion[4] != 0.0:  # k3: only FULL_OPENCV has it
+        return "FULL_OPENCV", [camera.fx, camera.fy, camera.cx, camera.cy, *camera.distortion, 0.0, 0.0, 0.0]
     if camera.model == "OPENCV":
-        return "OPENCV", [camera.fx, camera.fy, camera.cx, camera.cy, *camera.distortion]
+        return "OPENCV", [camera.fx, camera.fy, camera.cx, camera.cy, *camera.distortion[:4]]
     return "PINHOLE", [camera.fx, camera.fy, camera.cx, camera.cy]
 
 

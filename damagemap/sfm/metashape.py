@@ -5,8 +5,9 @@ Conventions (DESIGN.md, Metashape's manual, appendix "Camera models"):
 - Per sensor ``calibration``: ``f, cx, cy, b1, b2, k1..k4, p1, p2`` in pixels. damagemap's camera:
   ``fx = f + b1``, ``fy = f``, pixel ``cx = w/2 + cx``, ``cy = h/2 + cy`` (pixel-corner origin,
   the same as :mod:`damagemap.cameras`). Metashape's ``p1, p2`` are **swapped** relative to
-  OpenCV: OpenCV ``p1 = P2``, ``p2 = P1``. Skew ``b2`` and ``k3, k4`` have no place in the
-  damagemap camera: they are dropped with a warning when not negligible.
+  OpenCV: OpenCV ``p1 = P2``, ``p2 = P1``. ``k3`` is OpenCV's (the r^6 term; Metashape fits it by
+  default). Skew ``b2`` and ``k4`` (r^8) have no place in the damagemap camera: they are dropped
+  with a warning when not negligible.
 - A camera's ``transform`` is camera-to-chunk with OpenCV axes (z forward, y down). The chunk
   transform (``chunk/components/component/transform`` or ``chunk/transform``) holds
   ``rotation`` R (3x3), ``translation`` t and ``scale`` s: ``world = s * R @ x_chunk + t``.
@@ -78,9 +79,9 @@ def _sensor_intrinsics(sensor: ET.Element, path: Path) -> dict:
     if not np.isfinite(f):
         raise InputError(f"sensor {sid}: calibration has no <f>", path)
     vals = {k: _child_float(calib, k, path) for k in ("cx", "cy", "b1", "b2", "k1", "k2", "k3", "k4", "p1", "p2")}
-    if abs(vals["b2"]) > 1e-6 * f or abs(vals["k3"]) > 1e-6 or abs(vals["k4"]) > 1e-6:
-        warnings.warn(f"{path}: sensor {sid}: skew b2 and k3/k4 are not representable and were dropped", stacklevel=3)
-    dist = (vals["k1"], vals["k2"], vals["p2"], vals["p1"])  # Metashape P1/P2 are OpenCV p2/p1
+    if abs(vals["b2"]) > 1e-6 * f or abs(vals["k4"]) > 1e-6:
+        warnings.warn(f"{path}: sensor {sid}: skew b2 and k4 are not representable and were dropped", stacklevel=3)
+    dist = (vals["k1"], vals["k2"], vals["p2"], vals["p1"], vals["k3"])  # Metashape P1/P2 are OpenCV p2/p1
     return {"width": w, "height": h, "fx": f + vals["b1"], "fy": f, "cx": w / 2.0 + vals["cx"],
             "cy": h / 2.0 + vals["cy"], "model": "OPENCV" if any(dist) else "PINHOLE", "distortion": dist}
 
@@ -178,13 +179,13 @@ def write_metashape_xml(path: str | Path, poses: PoseSet, *, chunk_scale: float 
         cam_lines.append(f'      <camera id="{i}" sensor_id="{sensor_keys.index(key)}" label="{label}">'
                          f"<transform>{_fmt(chunk_from_cam)}</transform></camera>")
     sensor_lines = []
-    for sid, (w, h, fx, fy, cx, cy, (k1, k2, p1, p2)) in enumerate(sensor_keys):
+    for sid, (w, h, fx, fy, cx, cy, (k1, k2, p1, p2, k3)) in enumerate(sensor_keys):
         sensor_lines.append(
             f'      <sensor id="{sid}" label="sensor {sid}" type="frame">\n'
             f'        <resolution width="{w}" height="{h}"/>\n'
             f'        <calibration type="frame" class="adjusted"><resolution width="{w}" height="{h}"/>'
             f"<f>{fy!r}</f><cx>{cx - w / 2.0!r}</cx><cy>{cy - h / 2.0!r}</cy><b1>{fx - fy!r}</b1>"
-            f"<k1>{k1!r}</k1><k2>{k2!r}</k2><p1>{p2!r}</p1><p2>{p1!r}</p2></calibration>\n"
+            f"<k1>{k1!r}</k1><k2>{k2!r}</k2><k3>{k3!r}</k3><p1>{p2!r}</p1><p2>{p1!r}</p2></calibration>\n"
             "      </sensor>")
     text = "\n".join([
         '<?xml version="1.0" encoding="UTF-8"?>', '<document version="1.5.0">', '  <chunk label="Chunk 1" enabled="true">',

@@ -29,7 +29,7 @@ def read_nerfstudio(path: str | Path) -> tuple[PoseSet, Path]:
     path = path / "transforms.json" if path.is_dir() else path
     scene = load_scene(path, require_images=False)
     data = json.loads(path.read_text(encoding="utf-8"))
-    dropped = [k for k in ("k3", "k4") if abs(float(data.get(k, 0.0) or 0.0)) > 1e-9]
+    dropped = [k for k in ("k4",) if abs(float(data.get(k, 0.0) or 0.0)) > 1e-9]  # nerfstudio's r^8 term
     if dropped:
         warnings.warn(f"{path}: distortion {', '.join(dropped)} is not representable and was dropped", stacklevel=2)
     file_paths = [str(f["file_path"]) for f in data["frames"]]
