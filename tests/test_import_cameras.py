@@ -179,6 +179,22 @@ def test_metashape_conventions_by_hand(tmp_path: Path) -> None:
     np.testing.assert_allclose(a.project(p_world[None])[0][0], metashape_project(p_cam), atol=1e-9)
 
 
+def test_metashape_reads_the_adjusted_calibration_and_refuses_other_sensor_kinds(tmp_path: Path) -> None:
+    initial = ('<calibration type="frame" class="initial"><resolution width="640" height="480"/>'
+               "<f>900</f></calibration>")
+    xml = METASHAPE_XML.replace('<resolution width="640" height="480"/>\n  <calibration',
+                                '<resolution width="640" height="480"/>\n  ' + initial + "<calibration", 1)
+    assert xml.count("<calibration") == 2 and xml.index('class="initial"') < xml.index('class="adjusted"')
+    unused = '<sensor id="7" label="pano" type="spherical"><resolution width="8000" height="4000"/></sensor>'
+    xml = xml.replace("</sensors>", unused + "</sensors>")
+    (tmp_path / "two.xml").write_text(xml)
+    a = read_metashape_xml(tmp_path / "two.xml").cameras[0]  # the unused spherical sensor is no error
+    assert (a.fx, a.fy) == (1005.0, 1000.0) and a.distortion[0] == -0.1
+    (tmp_path / "fish.xml").write_text(METASHAPE_XML.replace('type="frame">', 'type="fisheye">', 1))
+    with pytest.raises(InputError, match="sensor 0 is a fisheye sensor"):
+        read_metashape_xml(tmp_path / "fish.xml")
+
+
 def test_metashape_round_trip_geo_referenced(tmp_path: Path) -> None:
     ecef = (4_100_000.0, 500_000.0, 4_800_000.0)
     poses = ring_poses(distortion=(-0.05, 0.01, 0.001, -0.002), offset=ecef)

@@ -2,7 +2,9 @@
 
 Conventions (DESIGN.md, Metashape's manual, appendix "Camera models"):
 
-- Per sensor ``calibration``: ``f, cx, cy, b1, b2, k1..k4, p1, p2`` in pixels. damagemap's camera:
+- Per sensor ``calibration``: ``f, cx, cy, b1, b2, k1..k4, p1, p2`` in pixels; a sensor may hold an
+  ``initial`` and an ``adjusted`` one, and the adjusted one is read. Only ``type="frame"`` sensors
+  are read (fisheye, spherical and cylindrical ones raise when a camera uses them). damagemap's camera:
   ``fx = f + b1``, ``fy = f``, pixel ``cx = w/2 + cx``, ``cy = h/2 + cy`` (pixel-corner origin,
   the same as :mod:`damagemap.cameras`). Metashape's ``p1, p2`` are **swapped** relative to
   OpenCV: OpenCV ``p1 = P2``, ``p2 = P1``. ``k3`` is OpenCV's (the r^6 term; Metashape fits it by
@@ -64,9 +66,24 @@ def _child_float(elem: ET.Element, tag: str, path: Path, default: float = 0.0) -
     return default if child is None else float(_floats(child, 1, f"<{tag}>", path)[0])
 
 
+def _calibration(sensor: ET.Element) -> ET.Element | None:
+    """The sensor's ``class="adjusted"`` calibration (the one alignment optimised), else any that
+    is not ``initial``, else the initial one (a pre-calibrated, fixed sensor)."""
+    cals = sensor.findall("calibration")
+    for keep in (lambda c: c.get("class") == "adjusted", lambda c: c.get("class") != "initial", lambda c: True):
+        found = next((c for c in cals if keep(c)), None)
+        if found is not None:
+            return found
+    return None
+
+
 def _sensor_intrinsics(sensor: ET.Element, path: Path) -> dict:
     sid = sensor.get("id")
-    calib = sensor.find("calibration")
+    kind = sensor.get("type", "frame")
+    if kind != "frame":
+        raise InputError(f"sensor {sid} is a {kind} sensor; only frame sensors fit damagemap's camera model "
+                         "(pinhole with OpenCV distortion)", path)
+    calib = _calibration(sensor)
     res = calib.find("resolution") if calib is not None else None
     res = sensor.find("resolution") if res is None else res
     if calib is None or res is None:
@@ -116,9 +133,10 @@ def read_metashape_xml(path: str | Path) -> PoseSet:
     chunk = root if root.tag == "chunk" else root.find("chunk")
     if chunk is None:
         raise InputError("no <chunk> element: not a Metashape cameras XML", path)
-    sensors = {s.get("id"): _sensor_intrinsics(s, path) for s in chunk.iter("sensor")}
+    sensors = {s.get("id"): s for s in chunk.iter("sensor")}
     if not sensors:
         raise InputError("no <sensor> with a calibration", path)
+    intrinsics: dict[str, dict] = {}  # read when a camera uses the sensor: an unused one may be of any kind
     scale, rot, trans, metric = _chunk_transform(chunk, path)
     world_from_chunk = np.eye(4)
     world_from_chunk[:3, :3], world_from_chunk[:3, 3] = rot, trans
@@ -137,7 +155,10 @@ def read_metashape_xml(path: str | Path) -> PoseSet:
         pose = np.eye(4)
         pose[:3, :3] = rot @ r
         pose[:3, 3] = scale * rot @ chunk_from_cam[:3, 3] + trans
-        intr = sensors[cam.get("sensor_id")]
+        sid = cam.get("sensor_id")
+        if sid not in intrinsics:
+            intrinsics[sid] = _sensor_intrinsics(sensors[sid], path)
+        intr = intrinsics[sid]
         cameras.append(Camera(world_from_camera=pose @ OPENGL_FROM_OPENCV, **intr))
         names.append(label)
     if not cameras:
