@@ -63,6 +63,12 @@ def test_every_crack_found_and_measured(extracted, tiny_pier):
     # tiny scene: 4 mm per pixel, 8 views at 240x180; the full-size figures are in docs/benchmarks.md
     assert ev.median_abs_length_error_rel() < 0.04
     assert ev.median_abs_mean_width_error_m() < 0.0004
+    # each crack says the resolution it was measured at: the views' GSD, near the scene's nominal one
+    gsd = json.loads((tiny_pier / "gt.json").read_text())["gsd_m"]
+    cracks = json.loads((extracted / "cracks.json").read_text())["cracks"]
+    assert all(0.7 * gsd < c["gsd_m"] < 1.5 * gsd for c in cracks), ([c["gsd_m"] for c in cracks], gsd)
+    rows = read_cracks_csv(extracted / "cracks.csv")
+    assert [float(r["gsd_m"]) for r in rows] == pytest.approx([c["gsd_m"] for c in cracks])
 
 
 def _copy(scene, tmp_path):

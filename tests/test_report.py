@@ -97,6 +97,19 @@ def test_a_linked_crack_says_so_and_its_profile_breaks_at_the_gap():
     assert width_profile_png({**c, "gap_starts": [-1, 99]}, units="m")[:4] == b"\x89PNG"
 
 
+def test_the_gsd_column_and_a_note_on_cracks_narrower_than_a_pixel():
+    from damagemap.export.report import _crack_rows
+
+    wide, thin = {**_crack(0, STRIPES[0]), "gsd_m": 0.4e-3}, {**_crack(1, STRIPES[1]), "gsd_m": 2.0e-3}
+    html_rows = _crack_rows([wide, thin, {**_crack(1, STRIPES[1]), "id": 5}], units="m", limit=0.3e-3, mesh_area={})
+    assert "GSD (mm/px)" in html_rows
+    cells = re.findall(r"<td[^>]*>(.*?)</td>", re.search(r'id="row-1">(.*?)</tr>', html_rows).group(1))
+    assert cells[-1] == "2.00"
+    assert re.findall(r"<td[^>]*>(.*?)</td>", re.search(r'id="row-5">(.*?)</tr>', html_rows).group(1))[-1] == "–"
+    # 0.12 mm at 2 mm per pixel is flagged; 0.45 mm at 0.4 mm is not; no GSD (an older file): nothing said
+    assert "Crack 1: narrower than one pixel" in html_rows
+
+
 def test_a_crack_away_from_every_point_gets_no_closeup():
     """A crack whose box holds no point of the cloud (a swept trace off the toy wall's half-transparent
     field) gets no close-up picture; cropping to an empty box gives an empty part, not pyvista's

@@ -133,11 +133,21 @@ def _crack_rows(cracks: list[dict], *, units: str, limit: float, mesh_area: dict
             f'<td>{_fmt(c.get("orientation_deg"), 1.0, 0)}°</td>'
             f'<td>{html.escape(str(c.get("width_class", "–")))}</td><td class="cls-{cls.split()[0]}">{cls}</td>'
             f'<td>({cen})</td><td>{"–" if area is None else _fmt(area, k * k, nd_a)}</td>'
-            f'<td>{c.get("n_points", "–")}</td><td>{c.get("n_views", "–")}</td></tr>')
+            f'<td>{c.get("n_points", "–")}</td><td>{c.get("n_views", "–")}</td>'
+            f'<td>{"–" if c.get("gsd_m") is None else _fmt(c["gsd_m"], k, nd_w)}</td></tr>')
     head = (f"<tr><th>id</th><th>length ({u})</th><th>max width ({u})</th><th>mean width ({u})</th>"
             f"<th>orientation</th><th>class (measure)</th><th>vs limit</th><th>centroid x, y, z ({units})</th>"
-            f"<th>area on mesh ({u}²)</th><th>points</th><th>views</th></tr>")
-    return f'<table class="cracks"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>'
+            f"<th>area on mesh ({u}²)</th><th>points</th><th>views</th>"
+            f'<th title="median ground-sampling distance of the views that see the crack: the resolution '
+            f'it was measured at">GSD ({u}/px)</th></tr>')
+    table = f'<table class="cracks"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>'
+    fine = [c["id"] for c in cracks if c.get("gsd_m") and c.get("max_width_m") is not None
+            and c["max_width_m"] < c["gsd_m"]]
+    if fine:
+        table += (f'<p class="caption">Crack{"s" if len(fine) > 1 else ""} {", ".join(map(str, fine))}: narrower than '
+                  "one pixel of the views that measured them (GSD column), so their widths rest on how the masks' "
+                  "probabilities grade across a pixel; photograph closer to measure them.</p>")
+    return table
 
 
 def _kv_table(items: dict) -> str:

@@ -20,7 +20,7 @@ import numpy as np
 from damagemap.atomic import write_json, write_text
 
 CSV_COLUMNS = ("id", "length_m", "mean_width_m", "max_width_m", "width_uncertainty_m", "mean_width_dt_m",
-               "max_width_dt_m", "orientation_deg", "width_class", "n_points", "n_views", "pieces", "bridged_m",
+               "max_width_dt_m", "orientation_deg", "width_class", "n_points", "n_views", "gsd_m", "pieces", "bridged_m",
                "centroid_x", "centroid_y", "centroid_z", "normal_x", "normal_y", "normal_z")
 
 

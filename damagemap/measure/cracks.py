@@ -73,6 +73,10 @@ class Crack:
     ``faces`` the number of planar facets the main path runs over (1, or 2 over an edge).
     ``mean_width_m`` / ``max_width_m`` are sub-cell (probability integrated across the crack),
     ``mean_width_dt_m`` / ``max_width_dt_m`` the quantised ``2 x distance transform`` widths.
+    ``gsd_m`` is the ground-sampling distance (scene units per pixel) of the views whose votes
+    gave its widths, at its path, weighted as those votes: the resolution it was measured at. Wiggles of its course finer than that
+    are in no photo (its length is the course at that scale), and a width well under it rests on
+    how the masks' probabilities grade across a pixel.
     """
 
     id: int
@@ -99,6 +103,8 @@ class Crack:
     bridged_m: float = 0.0
     #: polyline vertices after which a bridged gap's straight segment starts
     gap_starts: tuple[int, ...] = ()
+    #: GSD of the views that measured it, weighted as their votes (NaN when none saw 30 % of its path)
+    gsd_m: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: DESIGN.md's cracks.json keys plus the extras."""
@@ -162,9 +168,11 @@ def _view_gsd(views, centre: np.ndarray) -> float:
     return float(np.median(gsd)) if gsd else float("nan")
 
 
-def _width_spread(grid: Grid, tr: Trace2D, per_view) -> tuple[float, float, int]:
+def _width_spread(grid: Grid, tr: Trace2D, per_view, cameras) -> tuple[float, float, int, float]:
     """Spread (cells) of per-view mean widths over the main path, the effective number of views it
-    was taken over (those seeing >= 30 % of the path), and the number of views seeing any of it.
+    was taken over (those seeing >= 30 % of the path), the number of views seeing any of it, and
+    the GSD those views had at the path (scene units per pixel, weighted as the widths; NaN when no
+    view sees 30 % of it): the resolution the crack was measured at.
 
     Each view counts with its mean vote weight over the path vertices it sees, the weight its
     probabilities had in the fused grid (``cos / GSD ** gsd_power``): the spread is the weighted
@@ -176,8 +184,8 @@ def _width_spread(grid: Grid, tr: Trace2D, per_view) -> tuple[float, float, int]
     hw = float(np.max(tr.widths[0])) + 3.0
     cells = np.clip(np.round(path).astype(int), 0, np.array(grid.shape) - 1)
     vertex_idx = cell_index(grid.flat, cells[:, 0] * grid.shape[1] + cells[:, 1])
-    means, weights, seen_by = [], [], 0
-    for _v, point, prob, weight in per_view:  # one view at a time (fusion.voting.iter_per_view)
+    means, weights, gsds, seen_by = [], [], [], 0
+    for v, point, prob, weight in per_view:  # one view at a time (fusion.voting.iter_per_view)
         vals = np.zeros(len(grid.flat))
         vals[point] = prob
         wts = np.zeros(len(grid.flat))
@@ -195,7 +203,11 @@ def _width_spread(grid: Grid, tr: Trace2D, per_view) -> tuple[float, float, int]
         if ref > 0:
             means.append(float(np.mean(w_view)) / ref * tr.mean_width)
             weights.append(float(np.mean(wts[vertex_idx[vis]])))
-    return (*weighted_spread(np.asarray(means), np.asarray(weights)), seen_by)
+            z = cameras[v].world_to_camera_cv(grid.points[vertex_idx[vis]].mean(axis=0, keepdims=True))[:, 2]
+            gsds.append(float(cameras[v].ground_sampling_distance(z)[0]))
+    w = np.asarray(weights)
+    gsd = float(np.sum(w * np.asarray(gsds)) / np.sum(w)) if len(w) and np.sum(w) > 0 else float("nan")
+    return (*weighted_spread(np.asarray(means), w), seen_by, gsd)
 
 
 def weighted_spread(x: np.ndarray, w: np.ndarray) -> tuple[float, float]:
@@ -257,9 +269,9 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
         if support < params.min_path_support:
             unsupported += 1
             continue
-        std_cells, n_used, n_views = _width_spread(
-            grid, tr, iter_per_view(grid.points, grid.normals, views, gsd_power=params.gsd_power))
-        results.append([grid, tr, std_cells / np.sqrt(max(n_used, 1.0)), n_views, support])
+        std_cells, n_used, n_views, seen_gsd = _width_spread(
+            grid, tr, iter_per_view(grid.points, grid.normals, views, gsd_power=params.gsd_power), views.cameras)
+        results.append([grid, tr, std_cells / np.sqrt(max(n_used, 1.0)), n_views, support, seen_gsd])
     members = _nearest_trace(rc_all, [r[1] for r in results])
     return [(*r, members == k) for k, r in enumerate(results)], unsupported
 
@@ -290,16 +302,16 @@ def _nearest_trace(rc: np.ndarray, traces: list[Trace2D]) -> np.ndarray:
     return owner[cKDTree(verts).query(rc)[1]]
 
 
-def _kept(grid: Grid, tr: Trace2D, std_cells: float, n_views: int, support: float):
+def _kept(grid: Grid, tr: Trace2D, std_cells: float, n_views: int, support: float, gsd: float):
     """What :func:`_to_crack` reads of a measured instance, held while the other instances are
     measured: the grid's frame and the trace's paths, without the cells and the mask (~40 B a cell
     of the crack's grid)."""
     grid = replace(grid, flat=np.zeros(0, np.int64), points=np.zeros((0, 3)), normals=np.zeros((0, 3)), off_cloud=None)
-    return grid, replace(tr, mask=np.zeros((0, 0), bool)), std_cells, n_views, support
+    return grid, replace(tr, mask=np.zeros((0, 0), bool)), std_cells, n_views, support, gsd
 
 
 def _to_crack(k: int, inst, cloud, grid: Grid, tr: Trace2D, std_cells: float, n_views: int, support: float,
-              params: MeasureParams) -> Crack:
+              gsd: float, params: MeasureParams) -> Crack:
     c = grid.cell
     uv = grid.cells_to_uv(tr.paths[0])
     poly, _ = grid.patch.to_3d(uv)
@@ -324,7 +336,7 @@ def _to_crack(k: int, inst, cloud, grid: Grid, tr: Trace2D, std_cells: float, n_
                  polyline=poly, n_points=int(len(inst)), n_views=int(n_views),
                  width_class=width_class(max_w, params.width_thresholds_mm),
                  mean_width_dt_m=tr.mean_width_dt * c, max_width_dt_m=tr.max_width_dt() * c,
-                 width_profile_m=tr.widths[0] * c, faces=int(faces), path_support=support)
+                 width_profile_m=tr.widths[0] * c, faces=int(faces), path_support=support, gsd_m=float(gsd))
 
 
 def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams(),
@@ -376,8 +388,8 @@ def measure_cracks(cloud, votes, views, *, params: MeasureParams = MeasureParams
     found.sort(key=lambda f: -f[2].length * f[1].cell)
     cracks: list[Crack] = []
     members: list[list[np.ndarray]] = []  # each crack's instances (a twin adds to its crack's)
-    for inst, grid, tr, std_cells, n_views, support in found:
-        crack = _to_crack(len(cracks), inst, cloud, grid, tr, std_cells, n_views, support, params)
+    for inst, grid, tr, std_cells, n_views, support, gsd in found:
+        crack = _to_crack(len(cracks), inst, cloud, grid, tr, std_cells, n_views, support, gsd, params)
         twin = _duplicate_of(crack, cracks, tol=max(2.0 * spacing, 2.0 * grid.cell))
         if twin is not None:  # two 3-D instances traced to the same crack on the surface grid
             members[twin].append(inst)

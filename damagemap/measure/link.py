@@ -16,7 +16,7 @@ segment across each gap; ``width_profile_m`` theirs in the same order (one value
 mask marked; ``gap_starts``: the polyline vertices after which a gap segment starts);
 ``mean_width_m`` / ``mean_width_dt_m`` / ``path_support`` length-weighted over the pieces (the gaps
 have no width), max widths and ``n_views`` / ``faces`` the pieces' largest, ``n_points`` their
-sum, ``width_uncertainty_m`` the length-weighted RMS of theirs, ``normal`` the longest piece's,
+sum, ``width_uncertainty_m`` the length-weighted RMS of theirs, ``gsd_m`` their median, ``normal`` the longest piece's,
 ``orientation_deg`` of the whole polyline in that piece's plane.
 """
 
@@ -136,6 +136,7 @@ def merge(pieces: list, order: list[tuple[int, bool]], thresholds_mm: tuple[floa
     direction = np.linalg.svd(poly - poly.mean(axis=0), full_matrices=False)[2][0]
     n_points = np.array([c.n_points for c in parts], dtype=np.float64)
     max_w = max(c.max_width_m for c in parts)
+    gsds = [c.gsd_m for c in parts if np.isfinite(c.gsd_m)]
     return replace(
         longest, length_m=float(lengths.sum() + sum(gaps)),
         mean_width_m=float(wl @ [c.mean_width_m for c in parts]), max_width_m=max_w,
@@ -148,6 +149,7 @@ def merge(pieces: list, order: list[tuple[int, bool]], thresholds_mm: tuple[floa
         max_width_dt_m=max(c.max_width_dt_m for c in parts),
         width_profile_m=np.concatenate(profiles), faces=max(c.faces for c in parts),
         path_support=float(wl @ [c.path_support for c in parts]),
+        gsd_m=float(np.median(gsds)) if gsds else float("nan"),
         pieces=sum(c.pieces for c in parts), bridged_m=float(sum(gaps) + sum(c.bridged_m for c in parts)),
         gap_starts=tuple(sorted(int(g) for g in gap_starts)))
 
