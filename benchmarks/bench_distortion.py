@@ -61,6 +61,15 @@ def distort_scene(src: Path, dst: Path, distortion: tuple[float, ...], *, camera
     return dst
 
 
+def surface_distance(points: np.ndarray, gt: dict) -> np.ndarray:
+    """(N,) distance of cloud points to the toy scene's true surface: its box (gt.json ``bounds``,
+    sharp-edged: the rounded edges read a little off) or the ground plane z = 0."""
+    lo, hi = np.asarray(gt["bounds"][0], float), np.asarray(gt["bounds"][1], float)
+    q = np.abs(points - (lo + hi) / 2) - (hi - lo) / 2
+    sdf = np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+    return np.minimum(np.abs(sdf), np.abs(points[:, 2]))
+
+
 def corner_shift_px(camera, distortion: tuple[float, ...]) -> float:
     """How far the image corner moves between the camera with and without ``k3`` (pixels)."""
     full = replace(camera, model="OPENCV", distortion=distortion)
@@ -94,6 +103,9 @@ def main() -> None:
     cases = {"pinhole (as rendered)": pin,
              "distorted, true camera": base / "distorted",
              "distorted, k3 dropped": base / "distorted_k3_dropped"}
+    if a.distortion != ap.get_default("distortion"):
+        cases = {k: v.parent / f"{v.name}_{'_'.join(map(str, dist))}" if k != "pinhole (as rendered)" else v
+                 for k, v in cases.items()}
     rows = []
     for name, scene in cases.items():
         t0 = time.perf_counter()
@@ -105,13 +117,17 @@ def main() -> None:
         ev = evaluate_files(out / "cracks.json", scene / "gt.json")
         found = [m for m in ev.matches if m.length_m is not None]
         worst_w = max((abs(m.mean_width_error_m) for m in found), default=float("nan"))
+        from damagemap.export.ply import read_ply
+
+        off = surface_distance(read_ply(out / "cloud.ply")["points"], json.loads((scene / "gt.json").read_text()))
         rows.append(f"| {name} | {ev.found}/{len(ev.matches)} | {len(ev.false_ids)} | "
                     f"{100 * ev.median_abs_length_error_rel():.2f} | {100 * ev.median_abs_resolved_length_error_rel():.2f} | "
                     f"{1e3 * ev.median_abs_mean_width_error_m():.3f} | {1e3 * worst_w:.3f} | "
-                    f"{json.loads((out / 'summary.json').read_text())['n_points'] / 1e6:.2f} | {time.perf_counter() - t0:.0f} |")
+                    f"{json.loads((out / 'summary.json').read_text())['n_points'] / 1e6:.2f} | "
+                    f"{' / '.join(f'{1e3 * v:.2f}' for v in np.percentile(off, [50, 90, 99]))} | {time.perf_counter() - t0:.0f} |")
         print(rows[-1], flush=True)
     print("\n| scene | found | false | median abs L err % | at 1 px % | median abs w err mm | worst w err mm | "
-          "points (M) | s |\n|---|---|---|---|---|---|---|---|---|")
+          "points (M) | cloud off the true surface, 50 / 90 / 99 % (mm) | s |\n|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
 
 
