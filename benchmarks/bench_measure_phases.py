@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 #: (module of damagemap.measure whose global is wrapped, function): each is looked up where it is called
 PHASES = (("cracks", "find_instances"), ("cracks", "near_candidates"), ("grid", "near_indices"), ("grid", "fit_patch"),
-          ("grid", "cells_near"), ("cracks", "surface_grid"), ("cracks", "trace_cracks"), ("cracks", "_width_spread"))
+          ("grid", "cells_near"), ("cracks", "surface_grid"), ("cracks", "trace_cracks"), ("cracks", "width_spread"))
 
 
 def _status() -> tuple[float, float]:

@@ -107,7 +107,7 @@ def test_vote_weights_do_not_overflow_in_tiny_or_huge_scenes(exponent, power, p_
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(0.5, 8.0), min_size=0, max_size=8), st.floats(1e-30, 1e30), st.data())
 def test_weighted_spread_is_the_weighted_std_and_effective_count(values, scale, data):
-    from damagemap.measure.cracks import weighted_spread
+    from damagemap.measure.spread import weighted_spread
 
     x = np.asarray(values)
     w = np.asarray(data.draw(st.lists(st.floats(0.01, 100.0), min_size=len(x), max_size=len(x))))

@@ -55,12 +55,13 @@ import numpy as np
 
 from damagemap.fusion.points import DenseCloud
 from damagemap.measure.ghosts import find_ghosts, path_support
-from damagemap.measure.grid import UNCOVERED, Grid, cell_index, surface_grid
+from damagemap.measure.grid import UNCOVERED, Grid, surface_grid
 from damagemap.measure.link import link_pieces
 from damagemap.measure.near import near_candidates, neighbourhood_radius
 from damagemap.measure.params import MeasureParams, width_class
+from damagemap.measure.spread import width_spread
 from damagemap.measure.surface import orientation_deg
-from damagemap.measure.trace2d import _STEP, Trace2D, cross_widths, tangents_of, trace_cracks
+from damagemap.measure.trace2d import _STEP, Trace2D, trace_cracks
 
 
 @dataclass
@@ -168,60 +169,6 @@ def _view_gsd(views, centre: np.ndarray) -> float:
     return float(np.median(gsd)) if gsd else float("nan")
 
 
-def _width_spread(grid: Grid, tr: Trace2D, per_view, cameras) -> tuple[float, float, int, float]:
-    """Spread (cells) of per-view mean widths over the main path, the effective number of views it
-    was taken over (those seeing >= 30 % of the path), the number of views seeing any of it, and
-    the GSD those views had at the path (scene units per pixel, weighted as the widths; NaN when no
-    view sees 30 % of it): the resolution the crack was measured at.
-
-    Each view counts with its mean vote weight over the path vertices it sees, the weight its
-    probabilities had in the fused grid (``cos / GSD ** gsd_power``): the spread is the weighted
-    standard deviation and the effective number ``(sum w)^2 / sum w^2``, so ``spread / sqrt(n)``
-    is the standard error of a mean weighted as the fused one (equal weights: the plain std and
-    count)."""
-    path = tr.paths[0]
-    tan = tangents_of(path)
-    hw = float(np.max(tr.widths[0])) + 3.0
-    cells = np.clip(np.round(path).astype(int), 0, np.array(grid.shape) - 1)
-    vertex_idx = cell_index(grid.flat, cells[:, 0] * grid.shape[1] + cells[:, 1])
-    means, weights, gsds, seen_by = [], [], [], 0
-    for v, point, prob, weight in per_view:  # one view at a time (fusion.voting.iter_per_view)
-        vals = np.zeros(len(grid.flat))
-        vals[point] = prob
-        wts = np.zeros(len(grid.flat))
-        wts[point] = weight
-        saw = np.zeros(len(grid.flat), bool)
-        saw[point] = True
-        vis = (vertex_idx >= 0) & saw[np.maximum(vertex_idx, 0)]
-        if vis.sum() == 0:
-            continue
-        seen_by += 1
-        if vis.mean() < 0.3:
-            continue
-        w_view = cross_widths(grid.image(vals), path[vis], tan[vis], hw)
-        ref = float(np.mean(tr.widths[0][vis]))
-        if ref > 0:
-            means.append(float(np.mean(w_view)) / ref * tr.mean_width)
-            weights.append(float(np.mean(wts[vertex_idx[vis]])))
-            z = cameras[v].world_to_camera_cv(grid.points[vertex_idx[vis]].mean(axis=0, keepdims=True))[:, 2]
-            gsds.append(float(cameras[v].ground_sampling_distance(z)[0]))
-    w = np.asarray(weights)
-    gsd = float(np.sum(w * np.asarray(gsds)) / np.sum(w)) if len(w) and np.sum(w) > 0 else float("nan")
-    return (*weighted_spread(np.asarray(means), w), seen_by, gsd)
-
-
-def weighted_spread(x: np.ndarray, w: np.ndarray) -> tuple[float, float]:
-    """Weighted standard deviation of ``x`` (K,) with weights ``w`` (K,) >= 0, and the effective
-    number of samples ``(sum w)^2 / sum w^2``; ``(0, K)`` for fewer than 2 samples or no weight."""
-    k = len(x)
-    total = float(np.sum(w)) if k else 0.0
-    if k < 2 or not total > 0:
-        return 0.0, float(k)
-    mean = float(np.sum(w * x)) / total
-    std = float(np.sqrt(max(float(np.sum(w * (x - mean) ** 2)) / total, 0.0)))
-    return std, total ** 2 / float(np.sum(w * w))
-
-
 def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, spacing: float, cover=None):
     from damagemap.fusion import vote
     from damagemap.fusion.voting import iter_per_view
@@ -269,7 +216,7 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
         if support < params.min_path_support:
             unsupported += 1
             continue
-        std_cells, n_used, n_views, seen_gsd = _width_spread(
+        std_cells, n_used, n_views, seen_gsd = width_spread(
             grid, tr, iter_per_view(grid.points, grid.normals, views, gsd_power=params.gsd_power), views.cameras)
         results.append([grid, tr, std_cells / np.sqrt(max(n_used, 1.0)), n_views, support, seen_gsd])
     members = _nearest_trace(rc_all, [r[1] for r in results])
