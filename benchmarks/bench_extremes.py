@@ -76,7 +76,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     lines = ["| case | views | px | mm/px | points M | wall s | CPU s | peak RSS MB | NaN-free | 3D IoU | found | false"
-             " | median abs L err % | median abs w err mm | corner cracks: median abs L err % |", "|" + "---|" * 15]
+             " | median abs L err % | at 1 px % | median abs w err mm | corner cracks: median abs L err % |", "|" + "---|" * 16]
     for name, (scene_args, move, overrides) in CASES.items():
         if args.only and not any(o in name for o in args.only):
             continue
@@ -97,7 +97,7 @@ def main(argv=None) -> None:
         row = (f"| {name} | {info['n_images']} | {size[0]}x{size[1]} | {gsd * 1000:g} | {info['n_points'] / 1e6:.2f} | "
                f"{info['wall_s']:.1f} | {info['extract_cpu_s']:.1f} | {info['maxrss_mb']:.0f} | "
                f"{'yes' if ev['finite'] else 'NO'} | {ev['iou']:.3f} | {ev['found']}/{ev['n_true']} | {ev['false']} | "
-               f"{ev['len_err_pct']:.2f} | {ev['width_err_mm']:.3f} | {ev['corner_len_err_pct']:.2f} |")
+               f"{ev['len_err_pct']:.2f} | {ev['len_err_px_pct']:.2f} | {ev['width_err_mm']:.3f} | {ev['corner_len_err_pct']:.2f} |")
         lines.append(row)
         print(f"{name}: rendered/cached in {render_s:.0f} s, load {os.getloadavg()[0]:.1f}\n{row}", flush=True)
     text = "\n".join(lines)

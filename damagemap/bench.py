@@ -202,6 +202,7 @@ def evaluate_run(scene: Path, out: Path, tol_m: float) -> dict:
     finite = bool(np.isfinite(cloud["points"]).all() and all(np.isfinite(v).all() for v in cloud["scalars"].values()))
     return {"iou": iou["iou"], "found": ev.found, "n_true": len(ev.matches), "false": len(ev.false_ids),
             "len_err_pct": 100 * ev.median_abs_length_error_rel(),
+            "len_err_px_pct": 100 * ev.median_abs_resolved_length_error_rel(),
             "width_err_mm": 1000 * ev.median_abs_mean_width_error_m(),
             "corner_len_err_pct": 100 * float(np.median([abs(m.length_error_rel) for m in corner])) if corner
             else float("nan"), "finite": finite}
