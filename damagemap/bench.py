@@ -236,6 +236,7 @@ def summarise(rows: list[dict]) -> list[dict]:
                     "rss_mb": med("maxrss_mb"), "points_m": med("n_points") / 1e6, "iou": med("iou"),
                     "found": sum(r["found"] for r in rs), "n_true": sum(r["n_true"] for r in rs),
                     "false": sum(r["false"] for r in rs), "len_err_pct": med("len_err_pct"),
+                    "len_err_px_pct": med("len_err_px_pct"),
                     "width_err_mm": med("width_err_mm"), "worst_len_err_pct": max(r["len_err_pct"] for r in rs),
                     "worst_width_err_mm": max(r["width_err_mm"] for r in rs), "load": med("load"),
                     **({"train_cpu_s": med("train_cpu_s"), "render_cpu_s": med("render_cpu_s"),
