@@ -13,6 +13,7 @@ to status 2, an abort to 130, success to 0. rich is imported inside the function
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 from collections.abc import Sequence
 
@@ -163,6 +164,7 @@ def echo_extract(res, out) -> None:
     for c in res.cracks:
         typer.echo(f"  crack {c['id']}: length {c['length_m'] * k:.1f} {unit}, mean width {c['mean_width_m'] * k:.2f}"
                    f" {unit}, max {c['max_width_m'] * k:.2f} {unit}, class {c['width_class']}"
+                   + (f", at {c['gsd_m'] * k:.2f} {unit}/px" if math.isfinite(c.get("gsd_m") or math.nan) else "")
                    + (f" ({c['pieces']} pieces, {c['bridged_m'] * k:.1f} {unit} of gaps bridged)"
                       if c.get("pieces", 1) > 1 else ""))
 
