@@ -9,8 +9,8 @@ misses. Errors: length error relative to the true length; width errors absolute,
 
 A photo resolves a crack's course only down to about one ground-sampling distance (GSD): the toy
 cracks' centrelines wiggle on a finer scale (1 mm steps, kinks every 4 mm), so even exact masks
-and depth measure them 0.6 / 1.1 / 2.0 % short at 1 / 2 / 4 mm per pixel, while the truth smoothed
-along its arc by one GSD is matched to within ~0.1 % (``benchmarks/bench_length_scale.py``).
+and depth measure them 0.6 / 1.3 / 2.0 % short at 1 / 2 / 4 mm per pixel (pier seed 0), while the
+truth smoothed along its arc by one GSD is matched to within ~0.1 % (``benchmarks/bench_length_scale.py``).
 With ``resolution_m`` (:func:`evaluate_files` passes gt.json's ``gsd_m``) each match also carries
 that smoothed true length (:func:`length_at_scale`) and the error against it: the part of the
 error that a better measurement could remove. The judged figure stays the raw one.

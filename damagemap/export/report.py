@@ -138,15 +138,17 @@ def _crack_rows(cracks: list[dict], *, units: str, limit: float, mesh_area: dict
     head = (f"<tr><th>id</th><th>length ({u})</th><th>max width ({u})</th><th>mean width ({u})</th>"
             f"<th>orientation</th><th>class (measure)</th><th>vs limit</th><th>centroid x, y, z ({units})</th>"
             f"<th>area on mesh ({u}²)</th><th>points</th><th>views</th>"
-            f'<th title="median ground-sampling distance of the views that see the crack: the resolution '
-            f'it was measured at">GSD ({u}/px)</th></tr>')
+            f'<th title="ground-sampling distance of the views that measured the crack, weighted as their '
+            f'votes: the resolution it was measured at">GSD ({u}/px)</th></tr>')
     table = f'<table class="cracks"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>'
     fine = [c["id"] for c in cracks if c.get("gsd_m") and c.get("max_width_m") is not None
             and c["max_width_m"] < c["gsd_m"]]
     if fine:
-        table += (f'<p class="caption">Crack{"s" if len(fine) > 1 else ""} {", ".join(map(str, fine))}: narrower than '
-                  "one pixel of the views that measured them (GSD column), so their widths rest on how the masks' "
-                  "probabilities grade across a pixel; photograph closer to measure them.</p>")
+        many = len(fine) > 1
+        table += (f'<p class="caption">Crack{"s" if many else ""} {", ".join(map(str, fine))}: narrower than one '
+                  f"pixel of the views that measured {'them' if many else 'it'} (GSD column), so {'their' if many else 'its'} "
+                  "widths rest on how the masks' probabilities grade across a pixel; photograph closer to measure "
+                  f"{'them' if many else 'it'}.</p>")
     return table
 
 

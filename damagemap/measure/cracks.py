@@ -75,9 +75,9 @@ class Crack:
     ``mean_width_m`` / ``max_width_m`` are sub-cell (probability integrated across the crack),
     ``mean_width_dt_m`` / ``max_width_dt_m`` the quantised ``2 x distance transform`` widths.
     ``gsd_m`` is the ground-sampling distance (scene units per pixel) of the views whose votes
-    gave its widths, at its path, weighted as those votes: the resolution it was measured at. Wiggles of its course finer than that
-    are in no photo (its length is the course at that scale), and a width well under it rests on
-    how the masks' probabilities grade across a pixel.
+    gave its widths, at its path, weighted as those votes: the resolution it was measured at.
+    Wiggles of its course finer than that are in no photo (its length is the course at that
+    scale), and a width well under it rests on how the masks' probabilities grade across a pixel.
     """
 
     id: int

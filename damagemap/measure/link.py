@@ -16,8 +16,8 @@ segment across each gap; ``width_profile_m`` theirs in the same order (one value
 mask marked; ``gap_starts``: the polyline vertices after which a gap segment starts);
 ``mean_width_m`` / ``mean_width_dt_m`` / ``path_support`` length-weighted over the pieces (the gaps
 have no width), max widths and ``n_views`` / ``faces`` the pieces' largest, ``n_points`` their
-sum, ``width_uncertainty_m`` the length-weighted RMS of theirs, ``gsd_m`` their median, ``normal`` the longest piece's,
-``orientation_deg`` of the whole polyline in that piece's plane.
+sum, ``width_uncertainty_m`` the length-weighted RMS of theirs, ``gsd_m`` their median,
+``normal`` the longest piece's, ``orientation_deg`` of the whole polyline in that piece's plane.
 """
 
 from __future__ import annotations
