@@ -2,11 +2,11 @@
 
 Conventions (DESIGN.md, Metashape's manual, appendix "Camera models"):
 
-- Per sensor ``calibration``: ``f, cx, cy, b1, b2, k1..k4, p1, p2`` in pixels; a sensor may hold an
-  ``initial`` and an ``adjusted`` one, and the adjusted one is read. Only ``type="frame"`` sensors
-  are read (fisheye, spherical and cylindrical ones raise when a camera uses them). damagemap's camera:
-  ``fx = f + b1``, ``fy = f``, pixel ``cx = w/2 + cx``, ``cy = h/2 + cy`` (pixel-corner origin,
-  the same as :mod:`damagemap.cameras`). Metashape's ``p1, p2`` are **swapped** relative to
+- Per sensor ``calibration``: ``f, cx, cy, b1, b2, k1..k4, p1, p2`` in pixels; a sensor may hold
+  an ``initial`` and an ``adjusted`` one, and the adjusted one is read. Only ``type="frame"``
+  sensors are read (fisheye, spherical and cylindrical ones raise when a camera uses them).
+  damagemap's camera: ``fx = f + b1``, ``fy = f``, pixel ``cx = w/2 + cx``, ``cy = h/2 + cy``
+  (pixel-corner origin, the same as :mod:`damagemap.cameras`). Metashape's ``p1, p2`` are **swapped** relative to
   OpenCV: OpenCV ``p1 = P2``, ``p2 = P1``. ``k3`` is OpenCV's (the r^6 term; Metashape fits it by
   default). Skew ``b2`` and ``k4`` (r^8) have no place in the damagemap camera: they are dropped
   with a warning when not negligible.
@@ -70,11 +70,9 @@ def _calibration(sensor: ET.Element) -> ET.Element | None:
     """The sensor's ``class="adjusted"`` calibration (the one alignment optimised), else any that
     is not ``initial``, else the initial one (a pre-calibrated, fixed sensor)."""
     cals = sensor.findall("calibration")
-    for keep in (lambda c: c.get("class") == "adjusted", lambda c: c.get("class") != "initial", lambda c: True):
-        found = next((c for c in cals if keep(c)), None)
-        if found is not None:
-            return found
-    return None
+    adjusted = [c for c in cals if c.get("class") == "adjusted"]
+    not_initial = [c for c in cals if c.get("class") != "initial"]
+    return (adjusted or not_initial or cals or [None])[0]
 
 
 def _sensor_intrinsics(sensor: ET.Element, path: Path) -> dict:
