@@ -6,7 +6,13 @@ non-finite = no surface) or ``depth/<stem>.png`` (16-bit, millimetres). Held-out
 present, are a scene folder of their own under ``test/``.
 
 Poses in transforms.json are camera-to-world in OpenGL axes (see :mod:`damagemap.cameras`).
+Intrinsics are nerfstudio's ``fl_x``/``fl_y``/``cx``/``cy``/``w``/``h`` (pixels, pixel-corner
+origin), top-level or per frame. The Blender / instant-ngp form is read too: ``camera_angle_x``
+(and ``camera_angle_y``), the full field of view in radians, stands for a missing ``fl_x``
+(``fl_y``), and a missing ``w``/``h`` is read from the image's header.
 Extension keys: ``"units": "m"`` when the frame is metric, ``"scale_source"``.
+Images are read as stored: an EXIF orientation tag is not applied (as COLMAP and nerfstudio do),
+and a camera whose size is the image's turned by its tag gets an error that says so.
 Every problem with a file raises :class:`~damagemap.errors.InputError` naming it.
 """
 
@@ -78,16 +84,45 @@ def _number(d: dict, key: str, where: str) -> float:
     return value
 
 
-def _camera_from_entries(shared: dict, frame: dict, where: str) -> Camera:
-    merged = {**shared, **{k: v for k, v in frame.items() if k in INTRINSIC_KEYS + DISTORTION_KEYS + ("camera_model",)}}
+FRAME_KEYS = INTRINSIC_KEYS + DISTORTION_KEYS + ("camera_model", "camera_angle_x", "camera_angle_y")
+
+
+def _focal(merged: dict, key: str, angle_key: str, size: int, where: str) -> float | None:
+    """``key`` in pixels, or the focal length that gives the field of view ``angle_key`` (radians)."""
+    if key in merged:
+        return _number(merged, key, where)
+    if angle_key not in merged:
+        return None
+    angle = _number(merged, angle_key, where)
+    if not 0.0 < angle < math.pi:
+        raise InputError(f"'{angle_key}' must be a field of view in radians in (0, pi), got {angle!r} ({where})")
+    return 0.5 * size / math.tan(0.5 * angle)
+
+
+def _size(merged: dict, where: str, image_path: Path | None) -> tuple[int, int]:
+    """(w, h) in pixels: from the entries, else from the image's header (Blender's transforms)."""
+    if "w" in merged and "h" in merged:
+        return int(_number(merged, "w", where)), int(_number(merged, "h", where))
+    key = "w" if "w" not in merged else "h"
+    if image_path is None or not image_path.exists():
+        raise InputError(f"missing '{key}' and no image to read the size from ({where})")
+    h, w = image_size(image_path)
+    return w, h
+
+
+def _camera_from_entries(shared: dict, frame: dict, where: str, image_path: Path | None = None) -> Camera:
+    merged = {**shared, **{k: v for k, v in frame.items() if k in FRAME_KEYS}}
     model = str(merged.get("camera_model", "PINHOLE")).upper()
     if model == "SIMPLE_PINHOLE":
         model = "PINHOLE"
     if model not in CAMERA_MODELS:
         raise InputError(f"unknown camera_model {merged.get('camera_model')!r} ({where}); supported: {', '.join(CAMERA_MODELS)}")
-    fx = _number(merged, "fl_x", where)
-    fy = _number(merged, "fl_y", where) if "fl_y" in merged else fx
-    w, h = int(_number(merged, "w", where)), int(_number(merged, "h", where))
+    w, h = _size(merged, where, image_path)
+    fx = _focal(merged, "fl_x", "camera_angle_x", w, where)
+    if fx is None:
+        raise InputError(f"missing 'fl_x' (or 'camera_angle_x') ({where})")
+    fy = _focal(merged, "fl_y", "camera_angle_y", h, where)
+    fy = fx if fy is None else fy
     cx = _number(merged, "cx", where) if "cx" in merged else w / 2.0
     cy = _number(merged, "cy", where) if "cy" in merged else h / 2.0
     dist = tuple(_number(merged, k, where) if k in merged else 0.0 for k in DISTORTION_KEYS)
@@ -99,6 +134,15 @@ def _camera_from_entries(shared: dict, frame: dict, where: str) -> Camera:
         raise InputError(f"'transform_matrix' is not a numeric matrix ({where})") from None
     pose = check_pose(pose, source=where)
     return Camera(w, h, fx, fy, cx, cy, pose, model=model, distortion=dist if model == "OPENCV" else (0.0,) * 4)
+
+
+def _image_path(base: Path, file_path: str) -> Path:
+    """The image a frame names; a name without a suffix (Blender's ``./train/r_0``) matches any."""
+    image_path = (base / file_path).resolve()
+    if not image_path.exists() and image_path.suffix == "":
+        candidates = sorted(image_path.parent.glob(image_path.name + ".*"))
+        image_path = candidates[0] if candidates else image_path
+    return image_path
 
 
 def load_scene(root: str | Path, *, require_images: bool = True) -> Scene:
@@ -121,14 +165,11 @@ def load_scene(root: str | Path, *, require_images: bool = True) -> Scene:
         if not isinstance(entry, dict) or "file_path" not in entry:
             raise InputError(f"frame {i} has no 'file_path'", path)
         where = f"frame {i} '{entry['file_path']}'"
+        image_path = _image_path(base, str(entry["file_path"]))
         try:
-            camera = _camera_from_entries(data, entry, where)
+            camera = _camera_from_entries(data, entry, where, image_path)
         except InputError as err:
             raise InputError(str(err), path) from None
-        image_path = (base / entry["file_path"]).resolve()
-        if not image_path.exists() and image_path.suffix == "":
-            candidates = sorted(image_path.parent.glob(image_path.name + ".*"))
-            image_path = candidates[0] if candidates else image_path
         if require_images and not image_path.exists():
             missing.append(str(entry["file_path"]))
             continue
@@ -187,6 +228,53 @@ def _open_image(path: Path):
     except (UnidentifiedImageError, OSError, SyntaxError) as err:
         raise InputError(f"unreadable image ({err.__class__.__name__})", path) from None
     return img
+
+
+EXIF_ORIENTATION = 0x0112  # 5-8 turn the stored pixels by 90 degrees for display
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(height, width) in pixels of an image file as stored, read from its header only."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError("image not found", path)
+    try:
+        with Image.open(path) as img:
+            width, height = img.size
+    except (UnidentifiedImageError, OSError, SyntaxError) as err:
+        raise InputError(f"unreadable image ({err.__class__.__name__})", path) from None
+    return height, width
+
+
+def exif_orientation(path: str | Path) -> int:
+    """The image's EXIF orientation tag (1 = as stored; 1 also when there is none or it is unreadable)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as img:
+            value = int(img.getexif().get(EXIF_ORIENTATION, 1))
+    except (OSError, ValueError, TypeError, SyntaxError):
+        return 1
+    return value if 1 <= value <= 8 else 1
+
+
+def check_image_size(path: str | Path, shape: tuple[int, ...], camera: Camera) -> None:
+    """Raise InputError unless an image of ``shape`` (H, W, ...) is ``camera``'s size.
+
+    When the camera's size is the image's turned by 90 degrees and the image carries an EXIF
+    orientation tag that turns it, the error says so: the poses were made from turned images.
+    """
+    h, w = shape[:2]
+    if (h, w) == (camera.height, camera.width):
+        return
+    msg = f"image is {w}x{h}, its camera says {camera.width}x{camera.height}"
+    if (w, h) == (camera.height, camera.width) and exif_orientation(path) >= 5:
+        msg += ("; its EXIF orientation tag turns it by 90 degrees and damagemap reads pixels as stored, "
+                "as COLMAP does: save the photos with the turn applied (e.g. `mogrify -auto-orient`) and "
+                "make the poses from those")
+    raise InputError(msg, path)
 
 
 def read_image(path: str | Path) -> np.ndarray:

@@ -266,6 +266,28 @@ def test_import_nerfstudio_keeps_k3_and_warns_of_k4(tmp_path: Path) -> None:
         read_nerfstudio(tmp_path)
 
 
+def test_import_blender_transforms(tmp_path: Path) -> None:
+    """NeRF-synthetic's form: transforms_train.json, camera_angle_x, no w/h, './train/r_0' without suffix."""
+    from PIL import Image
+
+    poses = ring_poses(3)
+    cams = [Camera(64, 48, 40.0, 40.0, 32.0, 24.0, c.world_from_camera) for c in poses.cameras]
+    (tmp_path / "train").mkdir()
+    frames = []
+    for i, cam in enumerate(cams):
+        Image.fromarray(np.full((48, 64, 4), 60 * i, np.uint8)).save(tmp_path / "train" / f"r_{i}.png")
+        frames.append({"file_path": f"./train/r_{i}", "transform_matrix": cam.world_from_camera.tolist()})
+    src = tmp_path / "transforms_train.json"
+    src.write_text(json.dumps({"camera_angle_x": 2.0 * np.arctan(64 / 80.0), "frames": frames}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # every image is found
+        got = import_cameras(src, tmp_path / "out", copy_images=True)  # the images: next to the names
+    assert got.names == ["r_0.png", "r_1.png", "r_2.png"]
+    assert_same_poses(got, PoseSet(cams, got.names))
+    scene = load_scene(tmp_path / "out")
+    assert [f.image_path.read_bytes() for f in scene.frames] == [(tmp_path / "train" / n).read_bytes() for n in got.names]
+
+
 def test_import_cameras_cli(tmp_path: Path) -> None:
     path = tmp_path / "cams.xml"
     path.write_text(METASHAPE_XML)

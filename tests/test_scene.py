@@ -123,3 +123,84 @@ def test_image_modes_are_converted(tmp_path):
         Image.fromarray(arr).save(tmp_path / f"{mode[:2]}.png")
         rgb = read_image(tmp_path / f"{mode[:2]}.png")
         assert rgb.shape == (4, 5, 3) and rgb.dtype == np.uint8
+
+
+def _blender_scene(root, cams, *, angle_y=False, suffix=".png"):
+    """The Blender / instant-ngp form: the field of view for the focal length, no w/h, no suffix."""
+    (root / "train").mkdir(parents=True)
+    frames = []
+    for i, cam in enumerate(cams):
+        Image.fromarray(np.full((cam.height, cam.width, 4), 200, np.uint8)).save(root / "train" / f"r_{i}{suffix}")
+        frames.append({"file_path": f"./train/r_{i}", "rotation": 0.0123, "transform_matrix": cam.world_from_camera.tolist()})
+    data = {"camera_angle_x": 2.0 * np.arctan(cams[0].width / (2.0 * cams[0].fx)), "frames": frames}
+    if angle_y:
+        data["camera_angle_y"] = 2.0 * np.arctan(cams[0].height / (2.0 * cams[0].fy))
+    (root / "transforms_train.json").write_text(json.dumps(data))
+    return root / "transforms_train.json"
+
+
+@pytest.mark.parametrize("angle_y", [False, True])
+def test_blender_transforms_read_their_focal_length_from_the_field_of_view(tmp_path, angle_y):
+    cams = [Camera(40, 30, 35.0, 36.0 if angle_y else 35.0, 20.0, 15.0, c.world_from_camera) for c in _cams()]
+    scene = load_scene(_blender_scene(tmp_path, cams, angle_y=angle_y))
+    assert [f.name for f in scene.frames] == ["r_0", "r_1", "r_2"]
+    assert all(f.image_path.suffix == ".png" for f in scene.frames)
+    pts = np.array([[0.1, -0.05, 0.0], [0.0, 0.0, 0.2]])
+    for want, got in zip(cams, scene.cameras):
+        assert (got.width, got.height, got.cx, got.cy) == (40, 30, 20.0, 15.0)
+        assert got.fx == pytest.approx(35.0, rel=1e-12) and got.fy == pytest.approx(want.fy, rel=1e-12)
+        np.testing.assert_allclose(got.project(pts)[0], want.project(pts)[0], atol=1e-9)
+
+
+def test_explicit_focal_length_wins_over_the_field_of_view(tmp_path):
+    path = _blender_scene(tmp_path, _cams())
+    data = json.loads(path.read_text())
+    data.update(fl_x=50.0, w=40, h=30)  # instant-ngp writes both
+    path.write_text(json.dumps(data))
+    cam = load_scene(path).cameras[0]
+    assert (cam.fx, cam.fy) == (50.0, 50.0)
+
+
+@pytest.mark.parametrize("mutate, msg", [
+    (lambda d: d.update(camera_angle_x=3.2), r"'camera_angle_x' must be a field of view in radians in \(0, pi\)"),
+    (lambda d: d.update(camera_angle_x=0.0), "'camera_angle_x' must be"),
+    (lambda d: d.update(camera_angle_x="wide"), "'camera_angle_x' is not a number"),
+    (lambda d: d.pop("camera_angle_x"), r"missing 'fl_x' \(or 'camera_angle_x'\)"),
+])
+def test_bad_blender_transforms_name_the_file(tmp_path, mutate, msg):
+    path = _blender_scene(tmp_path, _cams())
+    data = json.loads(path.read_text())
+    mutate(data)
+    path.write_text(json.dumps(data))
+    with pytest.raises(InputError, match=msg) as err:
+        load_scene(path)
+    assert "transforms_train.json" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_size_from_a_missing_image_is_an_error(tmp_path):
+    path = _blender_scene(tmp_path, _cams())
+    (tmp_path / "train" / "r_1.png").unlink()
+    with pytest.raises(InputError, match="missing 'w' and no image to read the size from .frame 1 './train/r_1'"):
+        load_scene(path, require_images=False)
+
+
+def _exif_jpeg(path, width, height, orientation):
+    img = Image.fromarray(np.full((height, width, 3), 120, np.uint8))
+    exif = img.getexif()
+    exif[0x0112] = orientation
+    img.save(path, exif=exif)
+
+
+def test_exif_orientation_is_not_applied_and_a_turned_camera_is_named(tmp_path):
+    from damagemap.scene import check_image_size, exif_orientation, image_size
+
+    _exif_jpeg(tmp_path / "turned.jpg", 40, 30, 6)  # stored 40x30, shown 30x40
+    _exif_jpeg(tmp_path / "plain.jpg", 40, 30, 1)
+    assert exif_orientation(tmp_path / "turned.jpg") == 6 and exif_orientation(tmp_path / "plain.jpg") == 1
+    assert read_image(tmp_path / "turned.jpg").shape == (30, 40, 3) and image_size(tmp_path / "turned.jpg") == (30, 40)
+    cam, turned = _cams(1)[0], Camera(30, 40, 35.0, 35.0, 15.0, 20.0, np.eye(4))
+    check_image_size(tmp_path / "turned.jpg", (30, 40, 3), cam)  # as stored: fine
+    with pytest.raises(InputError, match="image is 40x30, its camera says 30x40; its EXIF orientation tag turns it"):
+        check_image_size(tmp_path / "turned.jpg", (30, 40), turned)
+    with pytest.raises(InputError, match=r"plain.jpg: image is 40x30, its camera says 30x40$"):
+        check_image_size(tmp_path / "plain.jpg", (30, 40), turned)

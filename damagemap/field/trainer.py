@@ -115,14 +115,12 @@ def _sparse_rays(scene, images, frame, cfg):
 
 
 def _load_images(scene) -> list[np.ndarray]:
-    from damagemap.scene import read_image
+    from damagemap.scene import check_image_size, read_image
 
     images = []
     for f in scene.frames:
         img = read_image(f.image_path)
-        if img.shape[:2] != (f.camera.height, f.camera.width):
-            raise InputError(f"image is {img.shape[1]}x{img.shape[0]}, transforms.json says "
-                             f"{f.camera.width}x{f.camera.height}", f.image_path)
+        check_image_size(f.image_path, img.shape, f.camera)
         images.append(img)
     return images
 

@@ -26,7 +26,7 @@ import numpy as np
 from damagemap.cameras import Camera
 from damagemap.errors import InputError
 from damagemap.fusion.views import ViewSet, _as_probability
-from damagemap.scene import Scene, read_depth, read_image, read_probability_png
+from damagemap.scene import Scene, check_image_size, read_depth, read_image, read_probability_png
 
 BYTES_PER_PIXEL = 4 + 4 + 3  # probability float32 + depth float32 + RGB uint8
 
@@ -118,9 +118,7 @@ def stream_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path
 
     def load_color(i: int) -> np.ndarray:
         rgb = read_image(frames[i].image_path)
-        if rgb.shape[:2] != shape(i):
-            h, w = shape(i)
-            raise InputError(f"image is {rgb.shape[1]}x{rgb.shape[0]}, its camera says {w}x{h}", frames[i].image_path)
+        check_image_size(frames[i].image_path, rgb.shape, frames[i].camera)
         return rgb
 
     return StreamedViews([f.camera for f in frames], [f.name for f in frames],

@@ -22,7 +22,7 @@ import numpy as np
 
 from damagemap.cameras import Camera
 from damagemap.errors import InputError
-from damagemap.scene import Scene, read_depth, read_image, read_probability_png
+from damagemap.scene import Scene, check_image_size, image_size, read_depth, read_image, read_probability_png
 
 
 @dataclass
@@ -106,20 +106,6 @@ def _as_probability(prob) -> np.ndarray:
     return prob
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    """(height, width) of an image file, read from its header only."""
-    from PIL import Image, UnidentifiedImageError
-
-    if not path.exists():
-        raise InputError("image not found", path)
-    try:
-        with Image.open(path) as img:
-            width, height = img.size
-    except (UnidentifiedImageError, OSError) as err:
-        raise InputError(f"unreadable image ({err.__class__.__name__})", path) from None
-    return height, width
-
-
 def load_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path | None = None,
                with_colors: bool = True) -> ViewSet:
     """Load every frame's crack probability (``masks/<stem>.png``), depth (``depth/<stem>.npy``
@@ -139,13 +125,10 @@ def load_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path |
         shape = (cam.height, cam.width)
         if colors is not None:
             rgb = read_image(frame.image_path)
-            if rgb.shape[:2] != shape:
-                raise InputError(f"image is {rgb.shape[1]}x{rgb.shape[0]}, its camera says {cam.width}x{cam.height}",
-                                 frame.image_path)
+            check_image_size(frame.image_path, rgb.shape, cam)
             colors.append(rgb)
-        elif frame.image_path.exists() and _image_size(frame.image_path) != shape:
-            h, w = _image_size(frame.image_path)
-            raise InputError(f"image is {w}x{h}, its camera says {cam.width}x{cam.height}", frame.image_path)
+        elif frame.image_path.exists():
+            check_image_size(frame.image_path, image_size(frame.image_path), cam)
         mask_path = scene.mask_path(frame, masks_dir)
         if not mask_path.exists():
             raise InputError(f"no crack-probability mask for frame '{frame.name}'", mask_path)

@@ -5,7 +5,9 @@ Poses are camera-to-world with OpenGL axes, exactly damagemap's convention, so r
 are kept as cameras (the importer reports how many), never a crash. Keys nerfstudio writes that
 damagemap ignores (``applied_transform``, ``orientation_override``) are kept in ``meta`` only when
 they are damagemap extension keys (``units``, ``scale_source``, ``world_offset``). Distortion
-``k3``/``k4`` is not representable and is dropped with a warning.
+``k1, k2, p1, p2, k3`` is the camera model's; ``k4`` is not representable and is dropped with a
+warning. The Blender / instant-ngp form (``camera_angle_x``, no ``w``/``h``, file paths without a
+suffix, e.g. ``transforms_train.json``) reads as the scene folder does (:mod:`damagemap.scene`).
 """
 
 from __future__ import annotations
@@ -32,9 +34,7 @@ def read_nerfstudio(path: str | Path) -> tuple[PoseSet, Path]:
     dropped = [k for k in ("k4",) if abs(float(data.get(k, 0.0) or 0.0)) > 1e-9]  # nerfstudio's r^8 term
     if dropped:
         warnings.warn(f"{path}: distortion {', '.join(dropped)} is not representable and was dropped", stacklevel=2)
-    file_paths = [str(f["file_path"]) for f in data["frames"]]
-    base = path.parent.resolve()
-    absolute = [(base / fp).resolve() for fp in file_paths]
+    absolute = [f.image_path for f in scene.frames]  # resolved; a suffix-less name has its image's suffix
     common = Path(os.path.commonpath([str(a.parent) for a in absolute]))
     names = [a.relative_to(common).as_posix() for a in absolute]
     offset = data.get("world_offset")
