@@ -8,6 +8,8 @@ structure (PSNR of the truth blurred by sigma against the truth, and of the rend
 median depth errors. ``--out`` writes truth | render | error x4 | regions images.
 """
 import sys, json, time, os, resource
+if len(sys.argv) < 3 or {"-h", "--help"} & set(sys.argv):
+    sys.exit("usage: " + __doc__)  # positional arguments: see the docstring
 import numpy as np
 import torch
 torch.set_num_threads(int(os.environ.get("THREADS", "1")))

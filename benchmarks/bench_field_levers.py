@@ -4,6 +4,8 @@ and print the periodic held-out evaluation and the final one (PSNR, SSIM, depth 
 Used for the lever tables of docs/benchmarks/field.md (session 2 ran the same code as /tmp/s2f/diag.py).
 """
 import json, sys, time, resource, os
+if len(sys.argv) < 5 or {"-h", "--help"} & set(sys.argv):
+    sys.exit("usage: " + __doc__)  # positional arguments: see the docstring
 import torch
 torch.set_num_threads(int(os.environ.get("THREADS", "1")))
 from damagemap.field import train

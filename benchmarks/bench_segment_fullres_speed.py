@@ -18,6 +18,8 @@ from damagemap.segment.model import STRNet
 
 
 def main() -> None:
+    if {"-h", "--help"} & set(sys.argv) or (len(sys.argv) > 1 and not sys.argv[1].isdigit()):
+        sys.exit("usage: bench_segment_fullres_speed.py [THREADS]\n" + __doc__)
     torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 1)
     torch.manual_seed(0)
     variants = {c: fuse_batchnorm(STRNet(fullres=c).eval()).to(memory_format=torch.channels_last) for c in (0, 4, 8)}

@@ -1,5 +1,7 @@
 """bench_sweep.py SCENE DEPTH OUT SWEEP_REL: extract with true masks and the given z-depth maps (e.g. a field's, saved), measurement plane sweep SWEEP_REL (0 = off); prints crack errors against SCENE/gt.json."""
 import sys, time, os
+if len(sys.argv) < 5 or {"-h", "--help"} & set(sys.argv):
+    sys.exit("usage: " + __doc__)  # positional arguments: see the docstring
 from damagemap.extract import extract, ExtractParams
 from damagemap.measure import MeasureParams
 from damagemap.evaluate import evaluate_files, format_table
