@@ -54,6 +54,9 @@ def help_flags(script: str, sub: str | None) -> set[str] | None:
 
 
 def main() -> int:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     bad = 0
     found = uses()
     for (script, sub), where_flags in sorted(found.items(), key=str):
