@@ -41,10 +41,10 @@ def _root() -> None:
 def extract_cmd(
     scene: Path = typer.Argument(..., help="Scene folder with transforms.json and images."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; files replaced atomically)."),
-    masks: Optional[Path] = typer.Option(None, help="Crack-probability masks folder [default: SCENE/masks]."),
-    depth: Optional[Path] = typer.Option(None, help="Depth maps folder (.npy z-depth or 16-bit mm PNG) [default: SCENE/depth]; one `damagemap render --depth` wrote is measured as a field's."),
+    masks: Optional[Path] = typer.Option(None, help="Crack-probability masks folder (default: SCENE/masks)."),
+    depth: Optional[Path] = typer.Option(None, help="Depth maps folder (.npy z-depth or 16-bit mm PNG) (default: SCENE/depth); one `damagemap render --depth` wrote is measured as a field's."),
     run: Optional[Path] = typer.Option(None, help="Trained field run folder: its rendered depth replaces --depth."),
-    voxel_mm: Optional[float] = typer.Option(None, help="Voxel size of the cloud in mm [default: ground sampling distance]."),
+    voxel_mm: Optional[float] = typer.Option(None, help="Voxel size of the cloud in mm (default: ground sampling distance)."),
     device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
     quality: str = typer.Option("standard", help="draft | standard | survey: point density and views used, measured "
                                 "in docs/benchmarks/trade.md (--voxel-mm overrides the density)."),
@@ -54,7 +54,7 @@ def extract_cmd(
                                   "(docs/benchmarks/consensus.md)."),
     sweep_rel: Optional[float] = typer.Option(None, help="Move each crack's measurement plane along its normal, within "
                                               "this fraction of the camera distance, to where the views' masks agree "
-                                              "(0 = off) [default: 0.03 with --run, else off]."),
+                                              "(0 = off) (default: 0.03 with --run, else off)."),
     min_path_support: float = typer.Option(0.5, min=0.0, max=1.0, help="Drop a crack whose traced path lies on "
                                            "its own cloud points over less than this share of its length (a "
                                            "field floater's ghost; 0 = off; summary.json: n_unsupported)."),
@@ -160,7 +160,7 @@ def sfm_cmd(
 def mesh_cmd(
     cloud: Path = typer.Argument(..., help="Point cloud PLY (cloud.ply of extract)."),
     out: Path = typer.Option(..., "--out", "-o", help="Mesh PLY to write (replaced atomically)."),
-    depth: Optional[int] = typer.Option(None, help="Poisson octree depth [default: finest cell ~ cloud spacing]."),
+    depth: Optional[int] = typer.Option(None, help="Poisson octree depth (default: finest cell ~ cloud spacing)."),
     face_budget: Optional[int] = typer.Option(None, "--face-budget", help="Decimate to at most this many faces."),
     smooth: bool = typer.Option(False, "--smooth", help="Taubin smoothing (10 steps)."),
     support: float = typer.Option(2.0, help="Drop faces farther than this many cloud spacings from every point."),
@@ -223,7 +223,7 @@ def synth_cmd(
 def report_cmd(
     out: Path = typer.Argument(..., help="Output folder of extract (cracks.json; mesh.ply and cloud.ply if present)."),
     code: str = typer.Option("en1992", help="Crack-width code: en1992 (EN 1992-1-1 Table 7.1N) or aci224r."),
-    exposure: Optional[str] = typer.Option(None, help="Exposure key of the code [default: XC2-XC4 / humid]."),
+    exposure: Optional[str] = typer.Option(None, help="Exposure key of the code (default: XC2-XC4 / humid)."),
     pdf: bool = typer.Option(False, "--pdf", help="Also print report.pdf with headless chromium."),
 ) -> None:
     """Self-contained report.html: scene summary, crack table, renders, width profiles, histogram."""
@@ -237,7 +237,7 @@ def report_cmd(
 @app.command("segment")
 def segment_cmd(
     input: Path = typer.Argument(..., help="Scene folder (transforms.json) or a folder of images."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Folder for the probability PNGs [default: INPUT/masks]."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for the probability PNGs (default: INPUT/masks)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="STRNet weights: a file, or a shipped one by name: default (strnet.pt), crackforest (pavement imagery like CrackForest's)."),
     method: str = typer.Option("strnet", help="strnet or classical (multi-scale black-top-hat baseline)."),
     tta: bool = typer.Option(False, "--tta", help="Average the 8 flips/rotations (8x slower)."),
@@ -273,7 +273,7 @@ def segment_cmd(
 def segment_train_cmd(
     data: Path = typer.Argument(..., help="Labelled folder with images/ and masks/ (e.g. CrackForest)."),
     out: Path = typer.Option(..., "--out", help="Weights file to write (fp16; rewritten after every epoch)."),
-    stems: Optional[str] = typer.Option(None, help="Image stems to train on, e.g. 001-080 [default: all]."),
+    stems: Optional[str] = typer.Option(None, help="Image stems to train on, e.g. 001-080 (default: all)."),
     textures: list[Path] = typer.Option([], "--textures", help="Scene/pair folders whose images become crack-free backgrounds."),
     toy_seeds: Optional[str] = typer.Option(None, "--toy-seeds", help="Render toy scenes of these seeds as backgrounds, e.g. 1-4."),
     toy_pairs: Optional[str] = typer.Option(None, "--toy-pairs", help="Render toy scenes of these seeds as labelled pairs (true masks, structure edges as hard negatives)."),
@@ -367,7 +367,7 @@ def train_cmd(
     scene: Path = typer.Argument(..., help="Scene folder (transforms.json, images/; test/ for held-out views)."),
     out: Path = typer.Option(..., "--out", help="Run folder to write (config, frame, checkpoint, metrics)."),
     preset: str = typer.Option("auto", help="auto | fast | nerfacto | modified-1 | modified-2 | abm."),
-    iters: Optional[int] = typer.Option(None, help="Training steps [default: the preset's]."),
+    iters: Optional[int] = typer.Option(None, help="Training steps (default: the preset's)."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue the checkpoint in --out."),
     set_: list[str] = typer.Option([], "--set", help="Override a config field, e.g. --set nerf_samples=24."),

@@ -62,3 +62,18 @@ def test_a_documented_command_takes_the_options_it_shows(where, words, args):
     args = words[len(used):] + args
     unknown = sorted(set(re.findall(r"(?<![\w-])--[a-z0-9][a-z0-9-]*", args)) - _options(cmd))
     assert not unknown, f"{where}: `damagemap {used}` takes no {', '.join(unknown)}"
+
+
+def _all_commands(cmd, name="damagemap"):
+    yield name, cmd
+    for sub_name, sub in getattr(cmd, "commands", {}).items():
+        yield from _all_commands(sub, f"{name} {sub_name}")
+
+
+def test_help_texts_hold_no_rich_markup():
+    """typer renders help through rich, which swallows "[default: x]" as a markup tag."""
+    texts = [(name, cmd.help) for name, cmd in _all_commands(typer.main.get_command(app))]
+    texts += [(f"{name} {p.opts[0] if getattr(p, 'opts', None) else p.name}", getattr(p, "help", None))
+              for name, cmd in _all_commands(typer.main.get_command(app)) for p in cmd.params]
+    bad = [f"{where}: {text!r}" for where, text in texts if text and re.search(r"\[/?[a-zA-Z#]", text)]
+    assert not bad, bad
