@@ -41,6 +41,7 @@ FULL = [
     ("fusion", "bench_fusion.py --scene wall --points 1000000 4000000", False),
     ("extract", "bench_extract.py --kinds pier wall --seeds 10 11 12", False),
     ("extremes", "bench_extremes.py", False),
+    ("compare", "bench_compare.py --kinds pier wall --seeds 0 1", False),
     ("mesh", "mesh.py", False),
     ("trade_presets", "trade.py --settings presets --seeds 60 61 62", False),
 ]

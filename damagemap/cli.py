@@ -21,7 +21,7 @@ from damagemap.errors import InputError
 # `damagemap --help` lists the verbs in pipeline order (photos -> poses -> field -> masks -> cracks ->
 # mesh -> report); verbs not named here follow in the order they are defined.
 VERB_ORDER = ("demo", "synth", "sfm", "import-cameras", "train", "render", "segment", "segment-train",
-              "segment-eval", "extract", "mesh", "report", "view")
+              "segment-eval", "extract", "compare", "mesh", "report", "view")
 
 
 app = typer.Typer(cls=pipeline_order(VERB_ORDER), add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -200,6 +200,7 @@ def synth_cmd(
     markers: bool = typer.Option(False, "--markers", help="Lay ArUco markers (DICT_4X4_50, 10 cm) in the scene."),
     test_views: int = typer.Option(5, "--test-views", help="Held-out views written to OUT/test."),
     gsd_mm: float = typer.Option(2.0, "--gsd-mm", help="Ground sampling distance on a fronto-parallel surface, mm/px."),
+    stage: float = typer.Option(1.0, "--stage", help="Draw the cracks at this stage (0-1] of their growth: the middle share of each course, widths times it. A scene at --stage 0.8 is the earlier inspection of the same seed's scene (damagemap compare)."),
 ) -> None:
     """Toy scene with exact ground truth: images, true crack masks, true depth, gt.json."""
     import json
@@ -214,7 +215,7 @@ def synth_cmd(
     t0 = time.perf_counter()
     with task_bar(f"synth {scene}", views + test_views) as bar:
         make_scene(out, kind=scene, seed=seed, views=views, size=(w, h), test_views=test_views, gsd_m=gsd_mm / 1000.0,
-                   markers=markers, progress=bar.advance)
+                   markers=markers, stage=stage, progress=bar.advance)
     echo_synth(json.loads((out / "gt.json").read_text(encoding="utf-8")), scene=scene, views=views,
                test_views=test_views, size=(w, h), gsd_mm=gsd_mm, seconds=time.perf_counter() - t0, out=out)
 
@@ -232,6 +233,27 @@ def report_cmd(
     with task_bar("report", 6) as bar:
         path = write_report(out, code=code, exposure=exposure, pdf=pdf, progress=bar.step)
     typer.echo(f"report -> {path}" + (f" and {path.with_suffix('.pdf')}" if pdf else ""))
+
+
+@app.command("compare")
+def compare_cmd(
+    before: Path = typer.Argument(..., help="The earlier inspection: extract's output folder or its cracks.json."),
+    after: Path = typer.Argument(..., help="The later inspection, in the same frame (same markers, geo-reference or poses)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write compare.json and compare.csv here (default: print only)."),
+    max_distance_mm: float = typer.Option(10.0, "--max-distance-mm", help="A before crack is an after crack when its vertices lie within this median distance of it (mm; scene units x 1000 when not metric)."),
+) -> None:
+    """Match two inspections' cracks: which grew longer or wider, which are new, which were not found again."""
+    from damagemap.compare import compare_files, format_changes, write_comparison
+
+    if not max_distance_mm > 0:
+        raise InputError(f"--max-distance-mm must be > 0, got {max_distance_mm}")
+    cmp = compare_files(before, after, max_distance_m=max_distance_mm / 1000.0)
+    typer.echo(format_changes(cmp))
+    counts = ", ".join(f"{n} {s}" for s, n in cmp.to_dict()["counts"].items() if n)
+    typer.echo(f"compare: {len(cmp.changes)} rows ({counts or 'no cracks'})")
+    if out is not None:
+        paths = write_comparison(out, cmp)
+        typer.echo(f"compare -> {paths[0]} and {paths[1]}")
 
 
 @app.command("segment")

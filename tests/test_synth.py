@@ -211,6 +211,9 @@ def test_unknown_kind_and_bad_options_are_input_errors(tmp_path):
         make_scene(tmp_path / "x", kind="bridge")
     with pytest.raises(InputError, match="views"):
         make_scene(tmp_path / "x", views=0)
+    for stage in (0.0, 1.5, float("nan")):
+        with pytest.raises(InputError, match=r"stage must be in \(0, 1\]"):
+            make_scene(tmp_path / "x", stage=stage)
     assert not (tmp_path / "x" / "gt.json").exists()
 
 

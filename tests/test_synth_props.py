@@ -88,3 +88,28 @@ def test_crack_excess_fast_equals_reference(seed, w0, w1):
     np.testing.assert_allclose(fast[exact], slow[exact], atol=1e-12)
     assert np.all(fast[~exact] >= reach - 1e-12)
     assert np.all(field.lower_bound(q, bound_m=1.0) <= slow + 1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 50), stage=st.floats(0.05, 1.0), kind=st.sampled_from(["pier", "wall"]))
+def test_an_earlier_crack_is_the_middle_of_its_course_narrower(seed, stage, kind):
+    from scipy.spatial import cKDTree
+
+    from damagemap.synth.cracks import MIN_WIDTH_M, earlier
+    from damagemap.synth.scenes import build
+
+    spec = build(kind, seed=seed % 4, gsd_m=0.002, markers=False, crack_width_mm=(3.0, 9.0), n_cracks=2)
+    for c in spec.cracks:
+        e = earlier(c, stage, spec.world.box)
+        assert e.id == c.id and e.orientation == c.orientation
+        np.testing.assert_allclose(e.length_m, stage * c.length_m, rtol=1e-9)
+        dense = np.concatenate([np.linspace(a, b, 20, endpoint=False) for a, b in zip(c.points[:-1], c.points[1:])])
+        assert cKDTree(np.vstack([dense, c.points[-1:]])).query(e.points)[0].max() < 1e-3 * 0.05 + 1e-12
+        def at_middle(k):  # the point halfway along a crack's arc
+            arc = np.concatenate([[0.0], np.cumsum(k.segment_lengths)])
+            return np.array([np.interp(0.5 * arc[-1], arc, k.points[:, i]) for i in range(3)])
+
+        np.testing.assert_allclose(at_middle(e), at_middle(c), atol=1e-9)  # it grew from both ends alike
+        assert e.widths_m.min() >= MIN_WIDTH_M and e.max_width_m <= max(stage * c.max_width_m, MIN_WIDTH_M) * (1 + 1e-9) + 1e-12
+        assert set(e.faces) <= set(c.faces) and e.faces
+    assert earlier(spec.cracks[0], 1.0, spec.world.box) is spec.cracks[0]

@@ -8,6 +8,10 @@ edge, so every segment lies inside one face and the 3D length equals the strip l
 Width profile: a smooth random body width inside ``width_range_m``, tapering linearly to 1/3 of
 the body width over the last 10 % of the length at both ends, never below ``MIN_WIDTH_M``.
 
+Growth (:func:`earlier`): the same crack at an earlier stage of its growth is the middle part of
+its course, narrower, tapered again to its new tips; a scene made with ``stage < 1`` is the
+"before" inspection of the scene made with ``stage = 1`` (same cameras, texture and layout).
+
 Inside test (:class:`CrackField`): a surface point is in a crack when its distance to a segment is
 below half the width interpolated along that segment, for any segment.
 """
@@ -75,9 +79,45 @@ def width_profile(arc: np.ndarray, length: float, rng: np.random.Generator,
         wiggle += rng.uniform(0.3, 1.0) * np.sin(2 * math.pi * arc / lam + rng.uniform(0, 2 * math.pi))
     wiggle /= max(np.abs(wiggle).max(), 1e-9)
     w = np.clip(body + wiggle * 0.25 * (wmax - wmin), wmin, wmax)
-    end = np.minimum(arc, length - arc) / (0.1 * length)  # 0 at the tips, 1 at 10 % in
-    taper = 1.0 / 3.0 + (2.0 / 3.0) * np.clip(end, 0.0, 1.0)
-    return np.maximum(w * taper, MIN_WIDTH_M)
+    return np.maximum(w * _taper(arc, length), MIN_WIDTH_M)
+
+
+def _taper(arc: np.ndarray, length: float) -> np.ndarray:
+    """The width profile's end taper: 1/3 at the tips, 1 from 10 % of ``length`` in."""
+    end = np.minimum(arc, length - arc) / (0.1 * length)
+    return 1.0 / 3.0 + (2.0 / 3.0) * np.clip(end, 0.0, 1.0)
+
+
+def earlier(crack: Crack, stage: float, box: Box) -> Crack:
+    """``crack`` at ``stage`` (0, 1] of its growth: the middle ``stage`` of its arc, its body width
+    times ``stage``, tapered to the new tips as :func:`width_profile` tapers (never under
+    ``MIN_WIDTH_M``). ``stage = 1`` returns ``crack``. Its length is exactly ``stage`` x the length."""
+    if not 0.0 < stage <= 1.0:
+        raise ValueError(f"stage must be in (0, 1], got {stage}")
+    if stage == 1.0:
+        return crack
+    arc = np.concatenate([[0.0], np.cumsum(crack.segment_lengths)])
+    length = float(arc[-1])
+    a0, a1 = 0.5 * (1.0 - stage) * length, 0.5 * (1.0 + stage) * length
+    inner = (arc > a0) & (arc < a1)
+    new_arc = np.concatenate([[a0], arc[inner], [a1]])
+    points = np.stack([np.interp(new_arc, arc, crack.points[:, k]) for k in range(3)], axis=-1)
+    body = crack.widths_m / _taper(arc, length)
+    widths = stage * np.interp(new_arc, arc, body) * _taper(new_arc - a0, a1 - a0)
+    return Crack(crack.id, points, np.maximum(widths, MIN_WIDTH_M), _faces_on(box, points), crack.orientation)
+
+
+def _faces_on(box: Box, points: np.ndarray) -> tuple[str, ...]:
+    """The vertical faces (in order of first appearance) that the segments of ``points`` lie on."""
+    mid = 0.5 * (points[1:] + points[:-1])
+    lo, hi = np.asarray(box.lo), np.asarray(box.hi)
+    off = np.stack([np.abs(mid[:, 0] - hi[0]), np.abs(mid[:, 0] - lo[0]),
+                    np.abs(mid[:, 1] - hi[1]), np.abs(mid[:, 1] - lo[1])], axis=-1)  # +x, -x, +y, -y
+    seen: list[str] = []
+    for i in np.argmin(off, axis=1):
+        if FACES[i] not in seen:
+            seen.append(FACES[i])
+    return tuple(seen)
 
 
 def random_walk(rng: np.random.Generator, *, length: float, heading: float, kind: str,

@@ -27,7 +27,7 @@ KINDS = ("wall", "pier")
 
 
 def _check(kind: str, views: int, size: tuple[int, int], test_views: int, gsd_m: float,
-           crack_width_mm: tuple[float, float], supersample: int, out: Path) -> None:
+           crack_width_mm: tuple[float, float], supersample: int, out: Path, stage: float = 1.0) -> None:
     if kind not in KINDS:
         raise InputError(f"unknown scene kind {kind!r} (expected one of {', '.join(KINDS)})", out)
     if views < 1 or test_views < 0:
@@ -41,6 +41,8 @@ def _check(kind: str, views: int, size: tuple[int, int], test_views: int, gsd_m:
         raise InputError(f"crack_width_mm must be 0 < min <= max < 100, got {crack_width_mm}", out)
     if supersample < 1:
         raise InputError(f"supersample must be >= 1, got {supersample}", out)
+    if not (0.0 < stage <= 1.0):
+        raise InputError(f"stage must be in (0, 1] (a share of the cracks' growth), got {stage}", out)
 
 
 def _remove_stale_frames(out: Path, written: set[Path]) -> None:
@@ -122,16 +124,21 @@ def load_world(path: str | Path) -> World:
 def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed: int = 0, views: int = 35,
                size: tuple[int, int] = (480, 360), test_views: int = 5, gsd_m: float = 0.002, markers: bool = False,
                crack_width_mm: tuple[float, float] = (3.0, 9.0), n_cracks: int | None = None, supersample: int = 3,
-               progress: Callable[[int], None] | None = None) -> Path:
+               stage: float = 1.0, progress: Callable[[int], None] | None = None) -> Path:
     """Write a toy scene into ``out`` and return ``out``. ``progress(k)`` is called per rendered view.
+
+    ``stage`` < 1 draws every crack as it was at that stage of its growth (the middle ``stage`` of
+    its course, its widths times ``stage``): the "before" inspection of the ``stage = 1`` scene,
+    with the same cameras, texture and crack ids (``damagemap compare``).
 
     Deterministic per ``seed``: the same arguments give byte-identical files.
     """
     out = Path(out)
     size = (int(size[0]), int(size[1]))
-    _check(kind, views, size, test_views, gsd_m, crack_width_mm, supersample, out)
+    _check(kind, views, size, test_views, gsd_m, crack_width_mm, supersample, out, stage)
     try:
-        spec = build(kind, seed=seed, gsd_m=gsd_m, markers=markers, crack_width_mm=crack_width_mm, n_cracks=n_cracks)
+        spec = build(kind, seed=seed, gsd_m=gsd_m, markers=markers, crack_width_mm=crack_width_mm, n_cracks=n_cracks,
+                     stage=stage)
     except RuntimeError as err:  # too many cracks to place apart
         raise InputError(str(err), out) from None
     train = cameras_for(kind, views, size=size, gsd_m=gsd_m, seed=seed, test=False)
@@ -139,7 +146,7 @@ def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed:
     from threadpoolctl import threadpool_limits
 
     params = {"views": views, "test_views": test_views, "markers": markers, "crack_width_mm": list(crack_width_mm),
-              "n_cracks": n_cracks, "supersample": supersample}
+              "n_cracks": n_cracks, "supersample": supersample, **({"stage": stage} if stage != 1.0 else {})}
     # everything is rendered into a staging folder and moved in only when all of it succeeded
     with staged_dir(out) as stage, threadpool_limits(limits=1, user_api="blas"):  # BLAS threads only cost here
         write_views(stage, spec.world, train, supersample=supersample, progress=progress)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from damagemap.cameras import Camera, look_at
-from damagemap.synth.cracks import Crack, CrackField, StripRegion, make_cracks
+from damagemap.synth.cracks import Crack, CrackField, StripRegion, earlier, make_cracks
 from damagemap.synth.geometry import Box
 from damagemap.synth.markers import Marker, ground_markers, wall_markers
 from damagemap.synth.render import World
@@ -50,8 +50,11 @@ def focal_px(width: int) -> float:
 
 
 def build(kind: str, *, seed: int, gsd_m: float, markers: bool, crack_width_mm: tuple[float, float],
-          n_cracks: int | None) -> SceneSpec:
-    """Geometry, cracks and markers of a scene (no cameras). Raises ValueError for a bad kind."""
+          n_cracks: int | None, stage: float = 1.0) -> SceneSpec:
+    """Geometry, cracks and markers of a scene (no cameras). Raises ValueError for a bad kind.
+
+    ``stage`` < 1 gives the cracks at that stage of their growth (:func:`~damagemap.synth.cracks.earlier`),
+    laid out as at ``stage = 1``: the random draws are the same, the cracks are cut after."""
     rng = np.random.default_rng([seed, 1])
     widths = (crack_width_mm[0] / 1000.0, crack_width_mm[1] / 1000.0)
     if kind == "pier":
@@ -71,6 +74,7 @@ def build(kind: str, *, seed: int, gsd_m: float, markers: bool, crack_width_mm: 
         cracks = make_cracks(box, region, rng, n=5 if n_cracks is None else n_cracks, width_range_m=widths)
     else:
         raise ValueError(kind)
+    cracks = [earlier(c, stage, box) for c in cracks]
     world = World(box=box, ground_half_m=GROUND_HALF_M, cracks=CrackField(cracks), markers=mk, seed=seed,
                   feature_m=gsd_m)
     return SceneSpec(kind, world, cracks, mk)

@@ -1,0 +1,239 @@
+"""Two inspections' cracks matched: which grew, which are new, which were not found again.
+
+Input: two ``cracks.json`` files (``extract``'s output, see :mod:`damagemap.export.tables`), the
+earlier (*before*) and the later (*after*), **in one frame and one unit**: poses from the same
+markers, the same geo-reference, or one imported camera set. Nothing here registers two frames.
+
+Matching: a before crack *is* an after crack when the median distance from its polyline's vertices
+to the after polyline is under ``max_distance_m`` (:func:`damagemap.evaluate.polyline_distance`,
+the rule the accuracy figures use). Each before crack goes to its nearest after crack; an after
+crack may take several (pieces that have joined). A crack that grew still matches: its earlier
+course lies on its later one.
+
+Each after crack gets a row: the before ids it took, lengths and widths before and after and
+their changes (metres, or scene units when the files are not metric), and a status:
+
+- ``new``: no before crack matches it;
+- else ``longer`` / ``shorter`` when the length changed by more than ``length_tol`` = ``ends_gsd``
+  x the coarser of the two measurements' GSD (``gsd_m``, each crack's; the measured course ends
+  within about one GSD of its tip at each end, in each inspection), and ``wider`` / ``narrower``
+  when the mean width changed by more than two combined standard uncertainties
+  (``width_uncertainty_m`` of the two, in quadrature), joined ("longer, wider");
+- ``unchanged`` when neither changed.
+
+Before cracks that no after crack took are rows of their own (``not found again``: closed,
+repaired, hidden, or missed by the later inspection). Distances are taken about the before
+files' first vertex, so geo-referenced coordinates keep their millimetres.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.errors import InputError
+
+ENDS_GSD = 4.0  # two ends, each within about one GSD, in each of two inspections
+
+
+@dataclass
+class Change:
+    """One row: an after crack and what it was, or a before crack not found again."""
+
+    status: str
+    after_id: int | None
+    before_ids: list[int]
+    length_before: float | None
+    length_after: float | None
+    mean_width_before: float | None
+    mean_width_after: float | None
+    max_width_before: float | None
+    max_width_after: float | None
+    width_change_uncertainty: float | None  # one standard uncertainty of the mean width's change
+    length_tol: float | None
+    distance: float | None  # the largest median distance of its before cracks' vertices (matching)
+
+    @property
+    def length_change(self) -> float | None:
+        return None if self.length_before is None or self.length_after is None else self.length_after - self.length_before
+
+    @property
+    def mean_width_change(self) -> float | None:
+        if self.mean_width_before is None or self.mean_width_after is None:
+            return None
+        return self.mean_width_after - self.mean_width_before
+
+    @property
+    def max_width_change(self) -> float | None:
+        if self.max_width_before is None or self.max_width_after is None:
+            return None
+        return self.max_width_after - self.max_width_before
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "length_change": self.length_change, "mean_width_change": self.mean_width_change,
+                "max_width_change": self.max_width_change}
+
+
+@dataclass
+class Comparison:
+    units: str
+    before: str
+    after: str
+    max_distance: float
+    changes: list[Change]
+
+    def count(self, verdict: str) -> int:
+        """Rows whose status is or includes ``verdict`` ("longer" counts "longer, wider")."""
+        return sum(verdict in c.status.split(", ") for c in self.changes)
+
+    def to_dict(self) -> dict:
+        counts = {s: self.count(s) for s in ("longer", "shorter", "wider", "narrower", "unchanged", "new",
+                                              "not found again")}
+        return {"units": self.units, "before": self.before, "after": self.after, "max_distance": self.max_distance,
+                "counts": counts, "changes": [c.to_dict() for c in self.changes]}
+
+
+def _read(path: Path) -> dict:
+    path = path / "cracks.json" if path.is_dir() else path
+    if not path.exists():
+        raise InputError("cracks.json not found", path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(f"not valid JSON ({err.__class__.__name__})", path) from None
+    if not isinstance(data, dict) or not isinstance(data.get("cracks"), list):
+        raise InputError("not a damagemap cracks.json (no 'cracks' list)", path)
+    for i, crack in enumerate(data["cracks"]):
+        try:
+            poly = np.asarray(crack["polyline"], dtype=np.float64)
+            float(crack["length_m"]), float(crack["mean_width_m"]), int(crack["id"])
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"crack {i} lacks a numeric id, polyline, length_m or mean_width_m", path) from None
+        if poly.ndim != 2 or poly.shape[1] != 3 or len(poly) < 1 or not np.isfinite(poly).all():
+            raise InputError(f"crack {i}: polyline must be a list of finite [x, y, z]", path)
+    data["_path"] = str(path)
+    return data
+
+
+def _f(crack: dict, key: str) -> float:
+    value = crack.get(key)
+    return float(value) if value is not None and math.isfinite(float(value)) else 0.0
+
+
+def compare_cracks(before: list[dict], after: list[dict], *, max_distance: float = 0.01, ends_gsd: float = ENDS_GSD,
+                   origin: np.ndarray | None = None) -> list[Change]:
+    """The rows of the module docstring for two lists of cracks.json entries (one frame, one unit)."""
+    from damagemap.evaluate import polyline_distance
+
+    if origin is None:
+        first = before or after
+        origin = np.asarray(first[0]["polyline"], np.float64)[0] if first else np.zeros(3)
+    polys_b = [np.asarray(c["polyline"], np.float64) - origin for c in before]
+    polys_a = [np.asarray(c["polyline"], np.float64) - origin for c in after]
+    taken: dict[int, list[tuple[int, float]]] = {}
+    for i, pb in enumerate(polys_b):
+        d = [polyline_distance(pb, pa) for pa in polys_a]
+        if d and min(d) < max_distance:
+            taken.setdefault(int(np.argmin(d)), []).append((i, float(min(d))))
+    rows = [_row(after[j], [before[i] for i, _ in taken.get(j, [])], max(
+        (dist for _, dist in taken.get(j, [])), default=None), ends_gsd) for j in range(len(after))]
+    matched = {i for pairs in taken.values() for i, _ in pairs}
+    rows += [_row(None, [before[i]], None, ends_gsd) for i in range(len(before)) if i not in matched]
+    return rows
+
+
+def _row(after: dict | None, before: list[dict], distance: float | None, ends_gsd: float) -> Change:
+    if before:  # pieces that joined: their widths weighed by their lengths (equally when all are 0)
+        lb = sum(_f(c, "length_m") for c in before)
+        weight = [(_f(c, "length_m") / lb) if lb > 0 else 1.0 / len(before) for c in before]
+        wb = sum(w * _f(c, "mean_width_m") for w, c in zip(weight, before))
+        ub = math.sqrt(sum((w * _f(c, "width_uncertainty_m")) ** 2 for w, c in zip(weight, before)))
+        mb = max(_f(c, "max_width_m") for c in before)
+        gb = max(_f(c, "gsd_m") for c in before)
+    if after is None:
+        return Change("not found again", None, [int(c["id"]) for c in before], lb, None, wb, None, mb, None,
+                      None, None, None)
+    la, wa, ma = _f(after, "length_m"), _f(after, "mean_width_m"), _f(after, "max_width_m")
+    if not before:
+        return Change("new", int(after["id"]), [], None, la, None, wa, None, ma, None, None, None)
+    u = math.hypot(ub, _f(after, "width_uncertainty_m"))
+    tol = ends_gsd * max(gb, _f(after, "gsd_m"))
+    verdicts = ([("longer" if la > lb else "shorter")] if abs(la - lb) > tol else []) + \
+        ([("wider" if wa > wb else "narrower")] if abs(wa - wb) > 2.0 * u else [])
+    status = ", ".join(verdicts) or "unchanged"
+    return Change(status, int(after["id"]), [int(c["id"]) for c in before], lb, la, wb, wa, mb, ma, u, tol, distance)
+
+
+def compare_files(before: str | Path, after: str | Path, *, max_distance_m: float = 0.01,
+                  ends_gsd: float = ENDS_GSD) -> Comparison:
+    """:func:`compare_cracks` on two cracks.json files (or extract output folders).
+
+    ``max_distance_m`` is in metres for metric files, else in the files' scene units. Files in
+    different units are an error; two non-metric files get a warning (two reconstructions' scene
+    units need not agree).
+    """
+    b, a = _read(Path(before)), _read(Path(after))
+    if b.get("units") != a.get("units"):
+        raise InputError(f"the files' units differ ({b.get('units')!r} against {a.get('units')!r} in {a['_path']})",
+                         b["_path"])
+    if b.get("units") != "m":
+        warnings.warn(f"{b['_path']}, {a['_path']}: not metric; two reconstructions' scene units agree only "
+                      "when they share poses or markers", stacklevel=2)
+    no_gsd = sum(not _f(c, "gsd_m") for c in b["cracks"] + a["cracks"])
+    if no_gsd:
+        warnings.warn(f"{no_gsd} crack(s) carry no gsd_m (an older extract): their length status has no "
+                      "resolution tolerance; run extract again for one", stacklevel=2)
+    rows = compare_cracks(b["cracks"], a["cracks"], max_distance=max_distance_m, ends_gsd=ends_gsd)
+    if b["cracks"] and a["cracks"] and not any(r.before_ids and r.after_id is not None for r in rows):
+        warnings.warn(f"no crack of {b['_path']} matches one of {a['_path']}: are both in one frame "
+                      "(the same markers, geo-reference or imported poses)?", stacklevel=2)
+    return Comparison(str(b.get("units", "?")), b["_path"], a["_path"], max_distance_m, rows)
+
+
+def format_changes(cmp: Comparison) -> str:
+    """A fixed-width table of the rows (mm when metric)."""
+    k, unit = (1000.0, "mm") if cmp.units == "m" else (1.0, cmp.units)
+
+    def v(x: float | None, fmt: str = "8.1f") -> str:
+        return format(x * k, fmt) if x is not None else " " * (int(fmt.split(".")[0]) - 1) + "-"
+
+    lines = [f"{'after':>5} {'before':>8} {'length ' + unit:>17} {'change':>8} {'width ' + unit:>15} "
+             f"{'change':>7} {'+-':>5}  status"]
+    for c in cmp.changes:
+        ids = ",".join(map(str, c.before_ids)) or "-"
+        after = str(c.after_id) if c.after_id is not None else "-"
+        lines.append(f"{after:>5} {ids:>8} {v(c.length_before)} {v(c.length_after)} {v(c.length_change, '8.1f')} "
+                     f"{v(c.mean_width_before, '7.2f')} {v(c.mean_width_after, '7.2f')} {v(c.mean_width_change, '7.2f')} "
+                     f"{v(c.width_change_uncertainty, '5.2f')}  {c.status}")
+    return "\n".join(lines)
+
+
+CSV_COLUMNS = ("status", "after_id", "before_ids", "length_before", "length_after", "length_change",
+               "mean_width_before", "mean_width_after", "mean_width_change", "width_change_uncertainty",
+               "max_width_before", "max_width_after", "max_width_change", "length_tol", "distance")
+
+
+def write_comparison(out: str | Path, cmp: Comparison) -> tuple[Path, Path]:
+    """``out/compare.json`` and ``out/compare.csv`` (values in the files' units), each written atomically."""
+    import csv
+    import io
+
+    from damagemap.atomic import write_json, write_text
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "compare.json", cmp.to_dict())
+    buf = io.StringIO()
+    buf.write(f"# units: {cmp.units}\n")
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for row in (c.to_dict() for c in cmp.changes):
+        writer.writerow(["" if row[k] is None else " ".join(map(str, row[k])) if k == "before_ids" else row[k]
+                         for k in CSV_COLUMNS])
+    write_text(out / "compare.csv", buf.getvalue())
+    return out / "compare.json", out / "compare.csv"
