@@ -3,7 +3,8 @@
 The toy scene at ``--stage S`` (``damagemap.synth``) draws every crack as it was at that share of its
 growth: the middle S of its course, its widths times S, with the same cameras, texture and layout
 as the scene at stage 1. For each stage this runs ``extract`` on both scenes (TRUE depth; TRUE
-masks, or STRNet's with ``--masks strnet``, ``--upscale fine`` as the demo), then ``compare``
+masks, or STRNet's with ``--masks strnet``, ``--upscale fine`` as the demo; with ``--field-steps N``
+the depth of an ``auto`` field trained N steps on each scene, as ``extract --run``), then ``compare``
 (before: stage S, after: stage 1), and scores each row against the two gt.json files: the
 measured change of length and of mean width against the true change, and the status.
 
@@ -12,7 +13,7 @@ The null case ("second capture") compares stage 1 seen from ``--views`` (35) vie
 are the noise between two captures, which the status tolerances must exceed.
 
     nice -n 10 .venv/bin/python benchmarks/bench_compare.py [--kinds pier wall] [--seeds 0 1]
-        [--stages 0.8 0.9 0.95] [--masks truth|strnet] [--per-crack] [--work DIR]
+        [--stages 0.8 0.9 0.95] [--masks truth|strnet] [--field-steps N] [--per-crack] [--work DIR]
 
 Scenes and outputs are cached under ``--work`` (default /tmp/damagemap_compare).
 """
@@ -27,13 +28,16 @@ from pathlib import Path
 import numpy as np
 
 
-def scene_out(work: Path, kind: str, seed: int, stage: float, views: int, masks: str) -> Path:
-    """extract's output for the toy ``kind`` at ``stage`` seen from ``views`` views (made when missing)."""
-    from damagemap.extract import extract
+def scene_out(work: Path, kind: str, seed: int, stage: float, views: int, masks: str, field_steps: int) -> Path:
+    """extract's output for the toy ``kind`` at ``stage`` seen from ``views`` views (made when missing);
+    on true depth, or with ``field_steps`` on the depth of an ``auto`` field trained that many steps."""
+    import dataclasses
+
+    from damagemap.extract import ExtractParams, extract
     from damagemap.synth import make_scene
 
     folder = work / f"{kind}{seed}_s{stage:g}_v{views}"
-    scene, out = folder / "scene", folder / f"out_{masks}"
+    scene, out = folder / "scene", folder / f"out_{tag(masks, field_steps)}"
     if not (scene / "gt.json").exists():
         make_scene(scene, kind=kind, seed=seed, views=views, stage=stage)
     if not (out / "cracks.json").exists():
@@ -44,8 +48,23 @@ def scene_out(work: Path, kind: str, seed: int, stage: float, views: int, masks:
             masks_dir = folder / "masks_strnet"
             if not masks_dir.is_dir():
                 segment_folder(scene, masks_dir, upscale="fine")
-        extract(scene, out, masks_dir=masks_dir)
+        run_dir, params = None, ExtractParams()
+        if field_steps:
+            from damagemap.demo import FIELD_DEPTH_SCALE
+            from damagemap.field import train
+
+            run_dir = folder / f"run{field_steps}"
+            if not (run_dir / "checkpoint.pt").exists():
+                m = train(scene, run_dir, preset="auto", iters=field_steps, overrides={"max_time_s": 0.0}, eval_views=1)
+                print(f"    field {folder.name}: {m['step']} steps, {m.get('eval', {}).get('psnr', float('nan')):.2f} dB",
+                      flush=True)
+            params = dataclasses.replace(params, field_depth_scale=FIELD_DEPTH_SCALE)  # as the demo
+        extract(scene, out, masks_dir=masks_dir, run_dir=run_dir, params=params)
     return folder
+
+
+def tag(masks: str, field_steps: int) -> str:
+    return masks if not field_steps else f"{masks}_field{field_steps}"
 
 
 def _truth_of(poly: np.ndarray, gt: dict) -> dict | None:
@@ -55,14 +74,14 @@ def _truth_of(poly: np.ndarray, gt: dict) -> dict | None:
     return gt["cracks"][int(np.argmin(d))] if d and min(d) < 0.01 else None
 
 
-def score(before: Path, after: Path, masks: str) -> list[dict]:
+def score(before: Path, after: Path, out: str) -> list[dict]:
     """One dict per compare row, with the true changes of the crack it is."""
     from damagemap.compare import compare_files
 
-    cmp = compare_files(before / f"out_{masks}", after / f"out_{masks}")
+    cmp = compare_files(before / out, after / out)
     gt_b = {c["id"]: c for c in json.loads((before / "scene" / "gt.json").read_text())["cracks"]}
     gt_a = json.loads((after / "scene" / "gt.json").read_text())
-    measured = {c["id"]: c for c in json.loads((after / f"out_{masks}" / "cracks.json").read_text())["cracks"]}
+    measured = {c["id"]: c for c in json.loads((after / out / "cracks.json").read_text())["cracks"]}
     rows = []
     for ch in cmp.changes:
         row = {"status": ch.status, "after_id": ch.after_id, "before_ids": ch.before_ids}
@@ -104,6 +123,8 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=35)
     ap.add_argument("--null-views", type=int, default=28, help="views of the null case's second capture")
     ap.add_argument("--masks", choices=("truth", "strnet"), default="truth")
+    ap.add_argument("--field-steps", type=int, default=0,
+                    help="measure on the depth of an auto field trained this many steps per scene (0: true depth)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_compare"))
     ap.add_argument("--per-crack", action="store_true")
     args = ap.parse_args()
@@ -113,18 +134,20 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for kind, seed in ((k, s) for k in args.kinds for s in args.seeds):
         t0 = time.perf_counter()
-        after = scene_out(args.work, kind, seed, 1.0, args.views, args.masks)
-        cases = [(f"{kind} {seed}, stage {s:g} -> 1", scene_out(args.work, kind, seed, s, args.views, args.masks),
+        fs = args.field_steps
+        after = scene_out(args.work, kind, seed, 1.0, args.views, args.masks, fs)
+        cases = [(f"{kind} {seed}, stage {s:g} -> 1", scene_out(args.work, kind, seed, s, args.views, args.masks, fs),
                   "longer, wider") for s in args.stages]
         cases.append((f"{kind} {seed}, null: {args.null_views} -> {args.views} views",
-                      scene_out(args.work, kind, seed, 1.0, args.null_views, args.masks), "unchanged"))
+                      scene_out(args.work, kind, seed, 1.0, args.null_views, args.masks, fs), "unchanged"))
         for name, before, want in cases:
-            rows = score(before, after, args.masks)
+            rows = score(before, after, f"out_{tag(args.masks, fs)}")
             print(summarise(name, rows, want), flush=True)
             if args.per_crack:
                 for r in rows:
                     print("   ", {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()})
-        print(f"({kind} {seed}: {time.perf_counter() - t0:.0f} s, masks {args.masks})", flush=True)
+        print(f"({kind} {seed}: {time.perf_counter() - t0:.0f} s, masks {args.masks}, "
+              f"{'depth of ' + str(fs) + '-step fields' if fs else 'true depth'})", flush=True)
 
 
 if __name__ == "__main__":
