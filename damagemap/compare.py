@@ -5,7 +5,7 @@ earlier (*before*) and the later (*after*), **in one frame and one unit**: poses
 markers, the same geo-reference, or one imported camera set. Nothing here registers two frames.
 
 Matching: a before crack *is* an after crack when the median distance from its polyline's vertices
-to the after polyline is under ``max_distance_m`` (:func:`damagemap.evaluate.polyline_distance`,
+to the after polyline is under ``max_distance_m`` (as :func:`damagemap.evaluate.polyline_distance`,
 the rule the accuracy figures use). Each before crack goes to its nearest after crack; an after
 crack may take several (pieces that have joined). A crack that grew still matches: its earlier
 course lies on its later one.
@@ -39,6 +39,8 @@ import numpy as np
 from damagemap.errors import InputError
 
 ENDS_GSD = 4.0  # two ends, each within about one GSD, in each of two inspections
+DENSIFY_STEP_M = 5e-4  # the after polylines are sampled this finely for the distances (as evaluate's)
+NUMERIC_KEYS = ("max_width_m", "width_uncertainty_m", "gsd_m")  # optional; null or a number
 
 
 @dataclass
@@ -116,6 +118,9 @@ def _read(path: Path) -> dict:
             raise InputError(f"crack {i} lacks a numeric id, polyline, length_m or mean_width_m", path) from None
         if poly.ndim != 2 or poly.shape[1] != 3 or len(poly) < 1 or not np.isfinite(poly).all():
             raise InputError(f"crack {i}: polyline must be a list of finite [x, y, z]", path)
+        for key in NUMERIC_KEYS:
+            if crack.get(key) is not None and not isinstance(crack[key], (int, float)):
+                raise InputError(f"crack {i}: {key} must be a number or null, got {crack[key]!r}", path)
     data["_path"] = str(path)
     return data
 
@@ -128,18 +133,21 @@ def _f(crack: dict, key: str) -> float:
 def compare_cracks(before: list[dict], after: list[dict], *, max_distance: float = 0.01, ends_gsd: float = ENDS_GSD,
                    origin: np.ndarray | None = None) -> list[Change]:
     """The rows of the module docstring for two lists of cracks.json entries (one frame, one unit)."""
-    from damagemap.evaluate import polyline_distance
+    from scipy.spatial import cKDTree
+
+    from damagemap.measure.surface import densify_polyline
 
     if origin is None:
         first = before or after
         origin = np.asarray(first[0]["polyline"], np.float64)[0] if first else np.zeros(3)
     polys_b = [np.asarray(c["polyline"], np.float64) - origin for c in before]
-    polys_a = [np.asarray(c["polyline"], np.float64) - origin for c in after]
+    # each after polyline densified once (as evaluate.polyline_distance does per call)
+    trees = [cKDTree(densify_polyline(np.asarray(c["polyline"], np.float64) - origin, DENSIFY_STEP_M)) for c in after]
     taken: dict[int, list[tuple[int, float]]] = {}
     for i, pb in enumerate(polys_b):
-        d = [polyline_distance(pb, pa) for pa in polys_a]
+        d = [float(np.median(tree.query(pb)[0])) for tree in trees]
         if d and min(d) < max_distance:
-            taken.setdefault(int(np.argmin(d)), []).append((i, float(min(d))))
+            taken.setdefault(int(np.argmin(d)), []).append((i, min(d)))
     rows = [_row(after[j], [before[i] for i, _ in taken.get(j, [])], max(
         (dist for _, dist in taken.get(j, [])), default=None), ends_gsd) for j in range(len(after))]
     matched = {i for pairs in taken.values() for i, _ in pairs}

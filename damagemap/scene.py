@@ -278,14 +278,27 @@ def check_image_size(path: str | Path, shape: tuple[int, ...], camera: Camera) -
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB. Grey, RGBA, palette and 16-bit images are converted."""
+    """(H, W, 3) uint8 RGB. Grey, RGBA, palette and 16-bit images are converted (see :func:`grey_to_8bit`)."""
     path = Path(path)
     img = _open_image(path)
-    if img.mode in ("I;16", "I;16B", "I", "F"):
-        arr = np.asarray(img, dtype=np.float64)
-        arr = np.clip(arr / max(arr.max(), 1.0) * 255.0, 0, 255).astype(np.uint8)
+    if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+        arr = grey_to_8bit(np.asarray(img), float_image=img.mode == "F")
         return np.repeat(arr[..., None], 3, axis=-1)
     return np.asarray(img.convert("RGB"))
+
+
+def grey_to_8bit(arr: np.ndarray, *, float_image: bool = False) -> np.ndarray:
+    """A grey image of more than 8 bits as uint8, scaled by the whole bits its values need
+    (``2**ceil(log2(max + 1)) - 1``, at least 255), not by its own maximum: every image of a
+    sequence of 12-bit photos in 16-bit files gets the same scale, so their brightness agrees.
+    A float image is taken as [0, 1] when it lies in it, else scaled by its maximum. NaN -> 0."""
+    arr = np.nan_to_num(np.asarray(arr, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    top = float(arr.max()) if arr.size else 0.0
+    if float_image:
+        full = 1.0 if top <= 1.0 else top
+    else:
+        full = 2.0 ** max(8, math.ceil(math.log2(max(top, 0.0) + 1.0))) - 1.0
+    return np.clip(np.round(arr * (255.0 / full)), 0, 255).astype(np.uint8)
 
 
 def read_probability_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:

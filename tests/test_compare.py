@@ -118,7 +118,9 @@ def test_files_and_bad_input(tmp_path, capsys):
         "no polyline": (tmp_path / "nopoly.json", "crack 0 lacks a numeric id, polyline"),
         "bad polyline": (tmp_path / "badpoly.json", "crack 0: polyline must be a list of finite"),
         "units": (tmp_path / "units.json", "the files' units differ"),
+        "gsd text": (tmp_path / "gsdtext.json", "crack 0: gsd_m must be a number or null"),
     }
+    _write(tmp_path / "gsdtext.json", [{**crack(0, [0, 0, 0], [0.3, 0, 0]), "gsd_m": "2 mm"}])
     (tmp_path / "bad.json").write_text("{nope")
     (tmp_path / "nolist.json").write_text(json.dumps({"units": "m"}))
     _write(tmp_path / "nopoly.json", [{"id": 0, "length_m": 1.0, "mean_width_m": 0.001}])

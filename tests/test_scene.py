@@ -204,3 +204,21 @@ def test_exif_orientation_is_not_applied_and_a_turned_camera_is_named(tmp_path):
         check_image_size(tmp_path / "turned.jpg", (30, 40), turned)
     with pytest.raises(InputError, match=r"plain.jpg: image is 40x30, its camera says 30x40$"):
         check_image_size(tmp_path / "plain.jpg", (30, 40), turned)
+
+
+def test_deep_grey_images_share_one_scale_by_their_bit_depth(tmp_path):
+    """Two 12-bit photos in 16-bit files (maxima 4000 and 2500) keep their relative brightness."""
+    from damagemap.scene import grey_to_8bit
+
+    for name, top in (("a", 4000), ("b", 2500)):
+        arr = np.linspace(0, top, 20).astype(np.uint16).reshape(4, 5)
+        Image.fromarray(arr).save(tmp_path / f"{name}.png")
+        rgb = read_image(tmp_path / f"{name}.png")
+        np.testing.assert_array_equal(rgb[..., 0], np.round(arr / 4095.0 * 255.0).astype(np.uint8))
+    full = np.array([[0, 30000, 65535]], dtype=np.uint16)
+    assert grey_to_8bit(full).tolist() == [[0, 117, 255]]  # 16 bits: / 65535
+    assert grey_to_8bit(np.array([[0, 200]], dtype=np.uint16)).tolist() == [[0, 200]]  # 8 bits of values: as they are
+    assert grey_to_8bit(np.array([[0.0, 0.5, np.nan]]), float_image=True).tolist() == [[0, 128, 0]]
+    assert grey_to_8bit(np.array([[0.0, 4.0]]), float_image=True).tolist() == [[0, 255]]
+    assert grey_to_8bit(np.zeros((2, 2), np.int32)).tolist() == [[0, 0], [0, 0]]
+    assert grey_to_8bit(np.array([[-5, 100]], np.int32)).tolist() == [[0, 100]]

@@ -148,11 +148,11 @@ def make_scene(out: str | Path, *, kind: Literal["wall", "pier"] = "pier", seed:
     params = {"views": views, "test_views": test_views, "markers": markers, "crack_width_mm": list(crack_width_mm),
               "n_cracks": n_cracks, "supersample": supersample, **({"stage": stage} if stage != 1.0 else {})}
     # everything is rendered into a staging folder and moved in only when all of it succeeded
-    with staged_dir(out) as stage, threadpool_limits(limits=1, user_api="blas"):  # BLAS threads only cost here
-        write_views(stage, spec.world, train, supersample=supersample, progress=progress)
+    with staged_dir(out) as staging, threadpool_limits(limits=1, user_api="blas"):  # BLAS threads only cost here
+        write_views(staging, spec.world, train, supersample=supersample, progress=progress)
         if test:
-            write_views(stage / "test", spec.world, test, supersample=supersample, progress=progress)
-        write_json(stage / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size, params=params))
-        written = {p.relative_to(stage) for p in stage.rglob("*") if p.is_file()}
+            write_views(staging / "test", spec.world, test, supersample=supersample, progress=progress)
+        write_json(staging / "gt.json", ground_truth(spec, seed=seed, gsd_m=gsd_m, size=size, params=params))
+        written = {p.relative_to(staging) for p in staging.rglob("*") if p.is_file()}
     _remove_stale_frames(out, written)
     return out
