@@ -49,6 +49,17 @@ def tiny_wall(tmp_path_factory) -> Path:
     return make_scene(tmp_path_factory.mktemp("tiny_wall"), kind="wall", seed=0, **TINY_SCENE)
 
 
+# ---- the CLI as a user runs it --------------------------------------------------------------
+def run_cli(argv, capsys):
+    """``damagemap ARGV`` in process: (exit status, stdout, stderr)."""
+    from damagemap.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    captured = capsys.readouterr()
+    return exit_info.value.code, captured.out, captured.err
+
+
 # ---- CloudCompare, the second PLY reader (installed by `make sysdeps`) -------------------------
 def cloudcompare_fields(ply_path: Path, work: Path) -> list[str] | None:
     """Column names CloudCompare's command-line loader keeps for ``ply_path`` (None if absent)."""

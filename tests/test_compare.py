@@ -8,10 +8,10 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import run_cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from damagemap.cli import main
 from damagemap.compare import compare_cracks, compare_files
 from damagemap.errors import InputError
 
@@ -100,13 +100,6 @@ def _write(path, cracks, units="m"):
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"units": units, "scene": "x", "params": {}, "cracks": cracks}))
     return path
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(argv)
-    captured = capsys.readouterr()
-    return exit_info.value.code, captured.out, captured.err
 
 
 def test_files_and_bad_input(tmp_path, capsys):

@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import cloudcompare_fields
+from conftest import cloudcompare_fields, run_cli
 from PIL import Image
 
 from damagemap.cli import main
@@ -15,13 +15,6 @@ from damagemap.export.ply import load_polydata, read_ply
 from damagemap.export.tables import read_cracks_csv
 
 OUTPUTS = ("cloud.ply", "cracks.ply", "cracks.json", "cracks.csv", "summary.json")
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(argv)
-    captured = capsys.readouterr()
-    return exit_info.value.code, captured.out, captured.err
 
 
 @pytest.fixture(scope="module")

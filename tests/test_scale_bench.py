@@ -6,15 +6,7 @@ import csv
 import json
 
 import pytest
-
-from damagemap.cli import main
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(argv)
-    captured = capsys.readouterr()
-    return exit_info.value.code, captured.out, captured.err
+from conftest import run_cli
 
 
 def test_bench_trade_writes_table_csv_json_and_pareto_png(tmp_path, capsys):
