@@ -42,7 +42,7 @@ def extract_cmd(
     scene: Path = typer.Argument(..., help="Scene folder with transforms.json and images."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; files replaced atomically)."),
     masks: Optional[Path] = typer.Option(None, help="Crack-probability masks folder (default: SCENE/masks)."),
-    depth: Optional[Path] = typer.Option(None, help="Depth maps folder (.npy z-depth or 16-bit mm PNG) (default: SCENE/depth); one `damagemap render --depth` wrote is measured as a field's."),
+    depth: Optional[Path] = typer.Option(None, help="Depth maps folder of .npy z-depth or 16-bit mm PNG (default: SCENE/depth); one `damagemap render --depth` wrote is measured as a field's."),
     run: Optional[Path] = typer.Option(None, help="Trained field run folder: its rendered depth replaces --depth."),
     voxel_mm: Optional[float] = typer.Option(None, help="Voxel size of the cloud in mm (default: ground sampling distance)."),
     device: str = typer.Option("cpu", help="cpu or cuda (for --run)."),
@@ -54,7 +54,7 @@ def extract_cmd(
                                   "(docs/benchmarks/consensus.md)."),
     sweep_rel: Optional[float] = typer.Option(None, help="Move each crack's measurement plane along its normal, within "
                                               "this fraction of the camera distance, to where the views' masks agree "
-                                              "(0 = off) (default: 0.03 with --run, else off)."),
+                                              "(0 = off; default: 0.03 with --run, else off)."),
     min_path_support: float = typer.Option(0.5, min=0.0, max=1.0, help="Drop a crack whose traced path lies on "
                                            "its own cloud points over less than this share of its length (a "
                                            "field floater's ghost; 0 = off; summary.json: n_unsupported)."),

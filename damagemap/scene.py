@@ -11,7 +11,7 @@ origin), top-level or per frame. The Blender / instant-ngp form is read too: ``c
 (and ``camera_angle_y``), the full field of view in radians, stands for a missing ``fl_x``
 (``fl_y``), and a missing ``w``/``h`` is read from the image's header.
 Extension keys: ``"units": "m"`` when the frame is metric, ``"scale_source"``.
-Images are read as stored: an EXIF orientation tag is not applied (as COLMAP and nerfstudio do),
+Images are read as stored: an EXIF orientation tag is not applied (pycolmap reads them so too),
 and a camera whose size is the image's turned by its tag gets an error that says so.
 Every problem with a file raises :class:`~damagemap.errors.InputError` naming it.
 """
