@@ -173,3 +173,26 @@ def test_sfm_mixed_sizes_one_camera_per_size(tiny_pier: Path, tmp_path: Path) ->
     focal = {c.width: c.fx for c in res.poses.cameras}
     assert len({(c.width, c.fx) for c in res.poses.cameras}) == 2 and set(focal) == {320, 280}
     assert abs(focal[320] / 333.0 - 1) < 0.03 and abs(focal[280] / (333.0 * 280 / 320) - 1) < 0.03
+
+
+def test_pycolmap_reads_pixels_as_stored_as_damagemap_does(tmp_path):
+    """scene.read_image ignores the EXIF orientation tag; the poses are only right if pycolmap does too."""
+    from PIL import Image
+
+    from damagemap.scene import read_image
+
+    import pycolmap  # after Pillow, as sfm.pipeline imports it
+
+    (tmp_path / "img").mkdir()
+    img = Image.fromarray(np.random.default_rng(0).integers(0, 255, (30, 40, 3), dtype=np.uint8))
+    exif = img.getexif()
+    exif[0x0112] = 6  # shown turned by 90 degrees
+    img.save(tmp_path / "img" / "a.jpg", exif=exif)
+    db = tmp_path / "db.db"
+    pycolmap.Database.open(db).close()
+    pycolmap.import_images(db, tmp_path / "img")
+    database = pycolmap.Database.open(db)
+    cams = database.read_all_cameras()
+    database.close()
+    assert [(c.width, c.height) for c in cams] == [(40, 30)]
+    assert read_image(tmp_path / "img" / "a.jpg").shape == (30, 40, 3)
