@@ -238,16 +238,26 @@ def report_cmd(
 @app.command("compare")
 def compare_cmd(
     before: Path = typer.Argument(..., help="The earlier inspection: extract's output folder or its cracks.json."),
-    after: Path = typer.Argument(..., help="The later inspection, in the same frame (same markers, geo-reference or poses)."),
+    after: Path = typer.Argument(..., help="The later inspection, in the same frame (same markers, geo-reference or poses), or any metric frame with --register."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write compare.json and compare.csv here (default: print only)."),
     max_distance_mm: float = typer.Option(10.0, "--max-distance-mm", help="A before crack is an after crack when its vertices lie within this median distance of it (mm; scene units x 1000 when not metric)."),
+    register: bool = typer.Option(False, "--register", help="First bring AFTER into BEFORE's frame by registering the two folders' cloud.ply (metric only; docs/benchmarks/compare.md measures it); the transform goes to compare.json and after_to_before.txt."),
+    voxel_mm: float = typer.Option(4.0, "--voxel-mm", help="With --register: the clouds' voxel (mm); the global step works at five times it."),
 ) -> None:
     """Match two inspections' cracks: which grew longer or wider, which are new, which were not found again."""
     from damagemap.compare import compare_files, format_changes, write_comparison
 
     if not max_distance_mm > 0:
         raise InputError(f"--max-distance-mm must be > 0, got {max_distance_mm}")
-    cmp = compare_files(before, after, max_distance_m=max_distance_mm / 1000.0)
+    if not voxel_mm > 0:
+        raise InputError(f"--voxel-mm must be > 0, got {voxel_mm}")
+    cmp = compare_files(before, after, max_distance_m=max_distance_mm / 1000.0, register=register,
+                        voxel_m=voxel_mm / 1000.0)
+    if cmp.registration is not None:
+        r = cmp.registration
+        typer.echo(f"registered: {r['rotation_deg']:.3f} deg, {r['translation_m'] * 1000:.1f} mm; fitness "
+                   f"{r['fitness']:.2f}, rms {r['rmse_m'] * 1000:.2f} mm, grey-level correlation {r['colour_corr']:.2f}"
+                   + (f"; slid {r['slide_m'] * 1000:.1f} mm along a motion the shapes leave free" if r["slide_m"] else ""))
     typer.echo(format_changes(cmp))
     counts = ", ".join(f"{n} {s}" for s, n in cmp.to_dict()["counts"].items() if n)
     typer.echo(f"compare: {len(cmp.changes)} rows ({counts or 'no cracks'})")

@@ -2,7 +2,9 @@
 
 Input: two ``cracks.json`` files (``extract``'s output, see :mod:`damagemap.export.tables`), the
 earlier (*before*) and the later (*after*), **in one frame and one unit**: poses from the same
-markers, the same geo-reference, or one imported camera set. Nothing here registers two frames.
+markers, the same geo-reference, or one imported camera set; or, with ``register=True``, two
+metric extract folders whose ``cloud.ply`` files :func:`damagemap.register.register_clouds` brings
+into one frame (the after cracks are moved into the before frame before matching).
 
 Matching: a before crack *is* an after crack when the median distance from its polyline's vertices
 to the after polyline is under ``max_distance_m`` (as :func:`damagemap.evaluate.polyline_distance`,
@@ -88,6 +90,7 @@ class Comparison:
     after: str
     max_distance: float
     changes: list[Change]
+    registration: dict | None = None  # register_clouds' figures when the after frame was registered
 
     def count(self, verdict: str) -> int:
         """Rows whose status is or includes ``verdict`` ("longer" counts "longer, wider")."""
@@ -97,7 +100,7 @@ class Comparison:
         counts = {s: self.count(s) for s in ("longer", "shorter", "wider", "narrower", "unchanged", "new",
                                               "not found again")}
         return {"units": self.units, "before": self.before, "after": self.after, "max_distance": self.max_distance,
-                "counts": counts, "changes": [c.to_dict() for c in self.changes]}
+                "registration": self.registration, "counts": counts, "changes": [c.to_dict() for c in self.changes]}
 
 
 def _read(path: Path) -> dict:
@@ -178,17 +181,19 @@ def _row(after: dict | None, before: list[dict], distance: float | None, ends_gs
 
 
 def compare_files(before: str | Path, after: str | Path, *, max_distance_m: float = 0.01,
-                  ends_gsd: float = ENDS_GSD) -> Comparison:
+                  ends_gsd: float = ENDS_GSD, register: bool = False, voxel_m: float | None = None) -> Comparison:
     """:func:`compare_cracks` on two cracks.json files (or extract output folders).
 
     ``max_distance_m`` is in metres for metric files, else in the files' scene units. Files in
     different units are an error; two non-metric files get a warning (two reconstructions' scene
-    units need not agree).
+    units need not agree). ``register``: the after cracks are first moved into the before frame by
+    registering the two folders' ``cloud.ply`` (metric files only; ``voxel_m`` its voxel).
     """
     b, a = _read(Path(before)), _read(Path(after))
     if b.get("units") != a.get("units"):
         raise InputError(f"the files' units differ ({b.get('units')!r} against {a.get('units')!r} in {a['_path']})",
                          b["_path"])
+    registration = _register(b, a, voxel_m) if register else None
     if b.get("units") != "m":
         warnings.warn(f"{b['_path']}, {a['_path']}: not metric; two reconstructions' scene units agree only "
                       "when they share poses or markers", stacklevel=2)
@@ -200,7 +205,32 @@ def compare_files(before: str | Path, after: str | Path, *, max_distance_m: floa
     if b["cracks"] and a["cracks"] and not any(r.before_ids and r.after_id is not None for r in rows):
         warnings.warn(f"no crack of {b['_path']} matches one of {a['_path']}: are both in one frame "
                       "(the same markers, geo-reference or imported poses)?", stacklevel=2)
-    return Comparison(str(b.get("units", "?")), b["_path"], a["_path"], max_distance_m, rows)
+    return Comparison(str(b.get("units", "?")), b["_path"], a["_path"], max_distance_m, rows, registration)
+
+
+def _register(b: dict, a: dict, voxel_m: float | None) -> dict:
+    """Register the two files' sibling cloud.ply; move ``a``'s cracks into ``b``'s frame in place."""
+    from damagemap.register import GOOD_SCORE, VOXEL_M, apply, register_clouds
+
+    if b.get("units") != "m":
+        raise InputError("--register needs metric files: two scale-free reconstructions differ in scale too, "
+                         "which a rigid registration does not solve", b["_path"])
+    clouds = [Path(d["_path"]).parent / "cloud.ply" for d in (b, a)]
+    for path in clouds:
+        if not path.exists():
+            raise InputError("cloud.ply not found beside cracks.json (--register matches the two clouds)", path)
+    reg = register_clouds(clouds[0], clouds[1], voxel_m=voxel_m or VOXEL_M)
+    t = reg.transform
+    for crack in a["cracks"]:
+        crack["polyline"] = apply(t, crack["polyline"]).tolist()
+        if crack.get("centroid") is not None:
+            crack["centroid"] = apply(t, crack["centroid"])[0].tolist()
+        if crack.get("normal") is not None:
+            crack["normal"] = (t[:3, :3] @ np.asarray(crack["normal"], np.float64)).tolist()
+    if reg.score < GOOD_SCORE:
+        warnings.warn(f"{clouds[1]}: registration doubtful (fitness {reg.fitness:.2f} x grey-level correlation "
+                      f"{reg.colour_corr:.2f} = {reg.score:.2f} < {GOOD_SCORE}); check the clouds overlap", stacklevel=3)
+    return reg.to_dict()
 
 
 def format_changes(cmp: Comparison) -> str:
@@ -227,7 +257,8 @@ CSV_COLUMNS = ("status", "after_id", "before_ids", "length_before", "length_afte
 
 
 def write_comparison(out: str | Path, cmp: Comparison) -> tuple[Path, Path]:
-    """``out/compare.json`` and ``out/compare.csv`` (values in the files' units), each written atomically."""
+    """``out/compare.json`` and ``out/compare.csv`` (values in the files' units), each written atomically;
+    with a registration also ``out/after_to_before.txt``, its 4 x 4 transform."""
     import csv
     import io
 
@@ -244,4 +275,7 @@ def write_comparison(out: str | Path, cmp: Comparison) -> tuple[Path, Path]:
         writer.writerow(["" if row[k] is None else " ".join(map(str, row[k])) if k == "before_ids" else row[k]
                          for k in CSV_COLUMNS])
     write_text(out / "compare.csv", buf.getvalue())
+    if cmp.registration is not None:  # 4 rows of 4: CloudCompare's -APPLY_TRANS and "Apply transformation" read it
+        write_text(out / "after_to_before.txt",
+                   "".join(" ".join(f"{v:.12g}" for v in row) + "\n" for row in cmp.registration["transform"]))
     return out / "compare.json", out / "compare.csv"

@@ -1,0 +1,320 @@
+"""Two inspections' clouds brought into one frame: the rigid transform from the *after* frame to the *before*.
+
+``compare --register`` needs it when the two captures were posed apart (two SfM runs each with its
+own gauge, or geo-references a few centimetres apart). Input: two ``cloud.ply`` files (``extract``'s
+output: ``x y z``, ``red green blue``, ``scalar_crack_prob``), both **metric** (a rigid transform
+keeps millimetres; two scale-free reconstructions differ in scale too, which this does not solve).
+Output: :class:`Registration`, ``transform`` (4, 4) float64 mapping after-frame points into the
+before frame (``p_before = R @ p_after + t``), with its quality.
+
+Steps (open3d), about the before cloud's first point so geo-referenced coordinates keep their
+precision:
+
+1. both clouds voxel-downsampled, at ``voxel_m`` (default 4 mm: the toy scenes' 2 mm GSD twice)
+   and at five times it, crack points (``crack_prob`` >= 0.5) left out: they are what changed;
+2. starts: the identity (frames already shared or close) and, with ``coarse``, ``tries``
+   FPFH + RANSAC global registrations (seeded, so runs repeat) of the coarse clouds' points *off a
+   plane* (edges, corners, the structure's foot): a ground or a wall face matches itself under any
+   slide or turn within it and, being most of the points, outvotes the rest;
+3. each distinct start refined by point-to-plane ICP on the coarse clouds and scored there; the
+   best ``FINE_CANDIDATES`` refined again on the fine clouds and scored there. (Open3D's coloured
+   ICP was tried first: from the true pose it drifted 14 mm on the toy pier, where point-to-plane
+   moved 0.04 mm);
+   The best pose's symmetric twins (quarter, half and three-quarter turns about the principal axes
+   of the before cloud's points off a plane) are starts too: a square pier fits itself turned;
+4. along the motion the shapes pin least (the weakest eigenvector of ICP's normal matrix: a wall
+   face and the ground pin nothing along the wall) the grey-level correlation is searched
+   (:func:`_slide`): the texture pins what the shape leaves free;
+5. ``score`` = ``fitness`` (share of after points with a before point within 1.5 voxels) times the
+   correlation of the two clouds' grey levels over those pairs; the best fine score wins. A box's
+   symmetric poses fit its shape equally well; only the right one also matches the texture. A
+   ``score`` under ``GOOD_SCORE`` is reported as doubtful.
+
+``benchmarks/bench_register.py`` measures it on the toy scenes (docs/benchmarks/compare.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.errors import InputError
+
+VOXEL_M = 0.004
+COARSE_VOXELS = 5.0  # the global step and the first refinement work at this many voxels
+EDGE_VARIATION = 0.02  # smallest covariance eigenvalue over their sum: 0 on a plane, 1/3 isotropic
+MIN_POINTS = 100  # after downsampling, each side
+MAX_POINTS = 200_000  # each side, fine level: a random share beyond (a ground 8 m wide is 4 M at 4 mm)
+COARSE_MAX_POINTS = 50_000  # each side, coarse level (each start is refined there)
+TRIES = 10  # RANSAC runs (cheap: edges only); each distinct pose they find is refined on the coarse clouds
+FINE_CANDIDATES = 2  # the best this many by their coarse score are refined on the fine clouds
+SLIDE_VOXELS = 15  # the weakest motion is searched this far either way (_slide)
+SLIDE_POINTS = 50_000  # after points (an even share) whose grey levels the search correlates
+GOOD_SCORE = 0.3  # below this the result is reported as doubtful
+
+
+@dataclass
+class Registration:
+    """The after->before rigid transform and how well it fits."""
+
+    transform: np.ndarray  # (4, 4) float64, after frame -> before frame
+    fitness: float  # share of after points with a before point within 1.5 voxels
+    rmse_m: float  # RMS distance of those pairs
+    colour_corr: float  # grey-level correlation of those pairs
+    voxel_m: float
+    slide_m: float = 0.0  # how far the texture moved it along a motion the shapes leave free (_slide)
+    candidates: list[dict] = field(default_factory=list)  # every start's coarse score; the fine ones' figures
+
+    @property
+    def score(self) -> float:
+        return self.fitness * max(self.colour_corr, 0.0)
+
+    @property
+    def rotation_deg(self) -> float:
+        return rotation_angle_deg(self.transform[:3, :3])
+
+    def to_dict(self) -> dict:
+        return {"transform": self.transform.tolist(), "fitness": self.fitness, "rmse_m": self.rmse_m,
+                "colour_corr": self.colour_corr, "score": self.score, "voxel_m": self.voxel_m, "slide_m": self.slide_m,
+                "rotation_deg": self.rotation_deg, "translation_m": float(np.linalg.norm(self.transform[:3, 3])),
+                "candidates": self.candidates}
+
+
+def rotation_angle_deg(r: np.ndarray) -> float:
+    """The angle of rotation matrix ``r`` (degrees, 0..180)."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) points mapped by a (4, 4) transform."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    return pts @ transform[:3, :3].T + transform[:3, 3]
+
+
+def _cloud(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Points (float64) and colours (0..1) of a cloud.ply, crack points left out."""
+    from damagemap.export.ply import read_ply
+
+    data = read_ply(path)
+    if data["colors"] is None:
+        raise InputError("cloud has no red/green/blue (registration matches texture)", path)
+    keep = np.ones(len(data["points"]), bool)
+    prob = data["scalars"].get("crack_prob")
+    if prob is not None:
+        keep &= ~(np.asarray(prob) >= 0.5)
+    pts = data["points"][keep]
+    if len(pts) < MIN_POINTS:
+        raise InputError(f"cloud has {len(pts)} non-crack points, too few to register", path)
+    return pts, data["colors"][keep].astype(np.float64) / 255.0
+
+
+def _o3d_cloud(pts: np.ndarray, rgb: np.ndarray, voxel: float, cap: int = MAX_POINTS):
+    """Voxel-downsampled: an open3d cloud of at most ``cap`` points (a seeded random share) with
+    normals, and a KD tree of every downsampled point with their grey levels (N,), for the figures."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.colors = o3d.utility.Vector3dVector(rgb)
+    pc = pc.voxel_down_sample(voxel)
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(pc.points).copy()
+    full = (cKDTree(pts), np.asarray(pc.colors).mean(axis=1))
+    if len(pc.points) > cap:
+        pc = pc.select_by_index(np.sort(np.random.default_rng(0).choice(len(pc.points), cap, replace=False)).tolist())
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
+    return pc, full
+
+
+def _figures(src, dst: tuple, transform: np.ndarray, dist: float) -> tuple[float, float, float]:
+    """fitness, rmse and grey-level correlation of cloud ``src`` moved by ``transform`` against every
+    downsampled before point ``dst`` (KD tree, grey)."""
+    d, j = dst[0].query(apply(transform, np.asarray(src.points)), distance_upper_bound=dist)
+    ok = np.isfinite(d)
+    if ok.sum() < 3:
+        return 0.0, float("nan"), 0.0
+    gs, gd = np.asarray(src.colors)[ok].mean(axis=1), dst[1][j[ok]]
+    corr = float(np.corrcoef(gs, gd)[0, 1]) if gs.std() > 0 and gd.std() > 0 else 0.0
+    return float(ok.mean()), float(np.sqrt(np.mean(d[ok] ** 2))), corr
+
+
+def _edges(pc, voxel: float):
+    """Indices of the points off a plane: surface variation over ``EDGE_VARIATION``."""
+    import open3d as o3d
+
+    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=50))
+    ev = np.linalg.eigvalsh(np.asarray(pc.covariances))
+    return np.nonzero(ev[:, 0] / np.maximum(ev.sum(axis=1), 1e-30) > EDGE_VARIATION)[0]
+
+
+def _coarse(src, dst, voxel: float, tries: int) -> list[np.ndarray]:
+    """``tries`` FPFH + RANSAC global registrations (each seeded) of the points off a plane.
+
+    A ground or a wall face matches itself under any slide or turn within it and outweighs the rest;
+    its edges, corners and the structure's foot do not.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    sides = []
+    for pc in (src, dst):
+        fpfh, idx = reg.compute_fpfh_feature(pc, param), _edges(pc, voxel)
+        feature = reg.Feature()
+        feature.data = np.asarray(fpfh.data)[:, idx]
+        sides.append((pc.select_by_index(idx.tolist()), feature))
+    (es, fs), (ed, fd) = sides
+    if min(len(es.points), len(ed.points)) < 3:
+        return []
+    out = []
+    for k in range(tries):
+        o3d.utility.random.seed(k)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # "too few after mutual filter"
+            result = reg.registration_ransac_based_on_feature_matching(
+                es, ed, fs, fd, True, 1.5 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
+                [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                 reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
+                reg.RANSACConvergenceCriteria(100000, 0.999))
+        out.append(np.asarray(result.transformation, np.float64))
+    return out
+
+
+def _turns(pc, voxel: float) -> list[np.ndarray]:
+    """Quarter, half and three-quarter turns about the principal axes of ``pc``'s points off a plane,
+    through their centroid: a square pier's, a box's or a cylinder's symmetries, which RANSAC and
+    ICP cannot tell from the truth by shape."""
+    from scipy.spatial.transform import Rotation
+
+    pts = np.asarray(pc.points)[_edges(pc, voxel)]
+    if len(pts) < 3:
+        return []
+    centre = pts.mean(axis=0)
+    _, axes = np.linalg.eigh(np.cov((pts - centre).T))
+    out = []
+    for axis in axes.T:
+        for deg in (90.0, 180.0, 270.0):
+            t = np.eye(4)
+            t[:3, :3] = Rotation.from_rotvec(np.radians(deg) * axis).as_matrix()
+            t[:3, 3] = centre - t[:3, :3] @ centre
+            out.append(t)
+    return out
+
+
+def _refine(src, dst, init: np.ndarray, dists: tuple[float, ...]) -> np.ndarray:
+    """Point-to-plane ICP from ``init`` at each correspondence distance of ``dists`` in turn."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    t = init
+    for dist in dists:
+        result = reg.registration_icp(src, dst, dist, t, reg.TransformationEstimationPointToPlane(),
+                                      reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7,
+                                                                 max_iteration=40))
+        if result.fitness == 0:  # no pairs within dist: this candidate is far off
+            break
+        t = np.asarray(result.transformation, np.float64)
+    return t
+
+
+def _weakest(src, dst_tree, transform: np.ndarray, dist: float) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """The motion point-to-plane ICP pins least, about the paired points' centroid: (6,) twist
+    (rotation per unit length, translation; unit norm), its eigenvalue over the largest, the centroid
+    and the length scale that makes rotation and translation comparable."""
+    p = apply(transform, np.asarray(src.points))
+    n = np.asarray(src.normals) @ transform[:3, :3].T
+    d, _ = dst_tree.query(p, distance_upper_bound=dist)
+    p, n = p[np.isfinite(d)], n[np.isfinite(d)]
+    if len(p) < 6:
+        return np.zeros(6), 1.0, np.zeros(3), 1.0
+    centre = p.mean(axis=0)
+    scale = float(np.sqrt(((p - centre) ** 2).sum(axis=1).mean())) or 1.0
+    jac = np.hstack([np.cross(p - centre, n) / scale, n])
+    w, v = np.linalg.eigh(jac.T @ jac)
+    return v[:, 0], float(w[0] / w[-1]) if w[-1] > 0 else 1.0, centre, scale
+
+
+def _moved_along(twist: np.ndarray, s: float, centre: np.ndarray, scale: float) -> np.ndarray:
+    """The (4, 4) motion ``s`` metres along ``twist`` (as :func:`_weakest` returns it)."""
+    from scipy.spatial.transform import Rotation
+
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(s * twist[:3] / scale).as_matrix()
+    m[:3, 3] = s * twist[3:] + centre - m[:3, :3] @ centre
+    return m
+
+
+def _slide(src, dst: tuple, transform: np.ndarray, voxel: float) -> tuple[np.ndarray, float, float]:
+    """The texture pins what the shapes leave free: along the motion ICP pins least (a wall on the
+    ground slides along itself: its eigenvalue is ~1e-4 of the largest; a box turns about its axis,
+    ~1e-2), the grey-level correlation is searched ``SLIDE_VOXELS`` either way a voxel at a time,
+    then a quarter voxel about the best; 0 is on both grids, so a pose the texture already fits best
+    stays put. Returns the transform, the slide (metres) and the eigenvalue ratio."""
+    twist, ratio, centre, scale = _weakest(src, dst[0], transform, 1.5 * voxel)
+    step = max(1, len(src.points) // SLIDE_POINTS)
+    probe = src.select_by_index(list(range(0, len(src.points), step))) if step > 1 else src
+
+    def corr(s: float) -> float:
+        return _figures(probe, dst, _moved_along(twist, s, centre, scale) @ transform, 1.5 * voxel)[2]
+
+    steps = np.arange(-SLIDE_VOXELS, SLIDE_VOXELS + 1) * voxel
+    best = float(steps[int(np.argmax([corr(s) for s in steps]))])
+    fine = best + np.arange(-4, 5) * voxel / 4
+    best = float(fine[int(np.argmax([corr(s) for s in fine]))])
+    return _moved_along(twist, best, centre, scale) @ transform, best, ratio
+
+
+def _distinct(poses: list[tuple[str, np.ndarray]], deg: float, metres: float) -> list[tuple[str, np.ndarray]]:
+    """``poses`` without those within ``deg`` and ``metres`` (at the origin) of an earlier one."""
+    out: list[tuple[str, np.ndarray]] = []
+    for name, t in poses:
+        if not any(rotation_angle_deg(t[:3, :3] @ u[:3, :3].T) < deg and np.linalg.norm(t[:3, 3] - u[:3, 3]) < metres
+                   for _, u in out):
+            out.append((name, t))
+    return out
+
+
+def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = VOXEL_M, coarse: bool = True,
+                    tries: int = TRIES) -> Registration:
+    """The after->before transform of the module docstring for two ``cloud.ply`` files."""
+    if not voxel_m > 0:
+        raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
+    pb, cb = _cloud(Path(before))
+    pa, ca = _cloud(Path(after))
+    origin = pb[0].copy()
+    pb, pa = pb - origin, pa - origin
+    big = COARSE_VOXELS * voxel_m
+    (dst_c, dst_c_all), (src_c, _) = (_o3d_cloud(p, c, big, COARSE_MAX_POINTS) for p, c in ((pb, cb), (pa, ca)))
+    for name, pc in ((before, dst_c), (after, src_c)):
+        if len(pc.points) < MIN_POINTS:
+            raise InputError(f"{len(pc.points)} points at a {big * 1000:g} mm voxel, too few to register", name)
+    starts = [("identity", np.eye(4))] + ([(f"ransac{k}", t) for k, t in enumerate(_coarse(src_c, dst_c, big, tries))]
+                                          if coarse else [])
+    rows: list[dict] = []
+
+    def try_start(name: str, init: np.ndarray) -> None:
+        t = _refine(src_c, dst_c, init, (4.0 * big, 2.0 * big, big))
+        fit, _, corr = _figures(src_c, dst_c_all, t, 1.5 * big)
+        rows.append({"start": name, "coarse_score": fit * max(corr, 0.0), "t": t})
+
+    for name, init in _distinct(starts, 10.0, 10.0 * big):  # RANSAC lands near one pose often: refine it once
+        try_start(name, init)
+    if coarse:  # the best pose's symmetric twins
+        lead = max(rows, key=lambda r: r["coarse_score"])
+        for k, turn in enumerate(_turns(dst_c, big)):
+            try_start(f"{lead['start']}+turn{k}", turn @ lead["t"])
+    rows.sort(key=lambda r: -r["coarse_score"])
+    (dst, dst_all), (src, _) = _o3d_cloud(pb, cb, voxel_m), _o3d_cloud(pa, ca, voxel_m)
+    for row in rows[:FINE_CANDIDATES]:
+        row["t"], slide, ratio = _slide(src, dst_all, _refine(src, dst, row["t"], (2.0 * voxel_m, voxel_m)), voxel_m)
+        fit, rmse, corr = _figures(src, dst_all, row["t"], 1.5 * voxel_m)
+        row.update(fitness=fit, rmse_m=rmse, colour_corr=corr, score=fit * max(corr, 0.0), slide_m=slide,
+                   weakest_ratio=ratio)
+    best = max(rows[:FINE_CANDIDATES], key=lambda r: r["score"])
+    t = best["t"]
+    # back about the true origin: p_b - o = R (p_a - o) + t'  =>  p_b = R p_a + (t' + o - R o)
+    full = t.copy()
+    full[:3, 3] = t[:3, 3] + origin - t[:3, :3] @ origin
+    return Registration(full, best["fitness"], best["rmse_m"], best["colour_corr"], voxel_m, best["slide_m"],
+                        [{k: v for k, v in r.items() if k != "t"} for r in rows])
