@@ -42,6 +42,7 @@ FULL = [
     ("extract", "bench_extract.py --kinds pier wall --seeds 10 11 12", False),
     ("extremes", "bench_extremes.py", False),
     ("compare", "bench_compare.py --kinds pier wall --seeds 0 1", False),
+    ("register", "bench_register.py --kinds pier wall --seeds 0 1", False),
     ("mesh", "mesh.py", False),
     ("trade_presets", "trade.py --settings presets --seeds 60 61 62", False),
 ]
