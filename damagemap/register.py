@@ -184,12 +184,15 @@ def _coarse(src, dst, voxel: float, tries: int) -> list[np.ndarray]:
 def _turns(pc, voxel: float) -> list[np.ndarray]:
     """Quarter, half and three-quarter turns about the principal axes of ``pc``'s points off a plane,
     through their centroid: a square pier's, a box's or a cylinder's symmetries, which RANSAC and
-    ICP cannot tell from the truth by shape."""
+    ICP cannot tell from the truth by shape. Only the half of those points nearest their median
+    count: the noisy border of a wide ground is "off a plane" too, and far out."""
     from scipy.spatial.transform import Rotation
 
     pts = np.asarray(pc.points)[_edges(pc, voxel)]
-    if len(pts) < 3:
+    if len(pts) < 6:
         return []
+    far = np.linalg.norm(pts - np.median(pts, axis=0), axis=1)
+    pts = pts[far <= np.median(far)]
     centre = pts.mean(axis=0)
     _, axes = np.linalg.eigh(np.cov((pts - centre).T))
     out = []
