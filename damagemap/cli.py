@@ -255,7 +255,7 @@ def compare_cmd(
                         voxel_m=voxel_mm / 1000.0)
     if cmp.registration is not None:
         r = cmp.registration
-        typer.echo(f"registered: {r['rotation_deg']:.3f} deg, {r['translation_m'] * 1000:.1f} mm; fitness "
+        typer.echo(f"registered: {r['rotation_deg']:.3f} deg, {r['centre_shift_m'] * 1000:.1f} mm at the centre; fitness "
                    f"{r['fitness']:.2f}, rms {r['rmse_m'] * 1000:.2f} mm, grey-level correlation {r['colour_corr']:.2f}"
                    + (f"; slid {r['slide_m'] * 1000:.1f} mm along a motion the shapes leave free" if r["slide_m"] else ""))
     typer.echo(format_changes(cmp))

@@ -65,6 +65,7 @@ class Registration:
     colour_corr: float  # grey-level correlation of those pairs
     voxel_m: float
     slide_m: float = 0.0  # how far the texture moved it along a motion the shapes leave free (_slide)
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the before cloud's centroid
     candidates: list[dict] = field(default_factory=list)  # every start's coarse score; the fine ones' figures
 
     @property
@@ -78,7 +79,9 @@ class Registration:
     def to_dict(self) -> dict:
         return {"transform": self.transform.tolist(), "fitness": self.fitness, "rmse_m": self.rmse_m,
                 "colour_corr": self.colour_corr, "score": self.score, "voxel_m": self.voxel_m, "slide_m": self.slide_m,
-                "rotation_deg": self.rotation_deg, "translation_m": float(np.linalg.norm(self.transform[:3, 3])),
+                "rotation_deg": self.rotation_deg,
+                # how far it moves the structure (the translation alone depends on the frame's origin: ECEF)
+                "centre": self.centre.tolist(), "centre_shift_m": float(np.linalg.norm(apply(self.transform, self.centre)[0] - self.centre)),
                 "candidates": self.candidates}
 
 
@@ -320,4 +323,5 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
     full = t.copy()
     full[:3, 3] = t[:3, 3] + origin - t[:3, :3] @ origin
     return Registration(full, best["fitness"], best["rmse_m"], best["colour_corr"], voxel_m, best["slide_m"],
+                        pb.mean(axis=0) + origin,
                         [{k: v for k, v in r.items() if k != "t"} for r in rows])

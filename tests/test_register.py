@@ -156,6 +156,8 @@ def test_geo_referenced_coordinates_keep_their_millimetres(tmp_path):
     reg = register_clouds(before, after, voxel_m=VOXEL)
     angle, off = residual_mm(to_local @ reg.transform @ back, t)
     assert angle < 0.2 and off < 3.0
+    shift = reg.to_dict()["centre_shift_m"]  # the structure's move, not the 20-degree turn about the origin
+    assert 0.05 < shift < 1.0 and np.linalg.norm(reg.transform[:3, 3]) > 1e5
 
 
 def test_bad_clouds_are_named(clouds, tmp_path):
