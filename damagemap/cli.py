@@ -251,6 +251,8 @@ def compare_cmd(
         raise InputError(f"--max-distance-mm must be > 0, got {max_distance_mm}")
     if not voxel_mm > 0:
         raise InputError(f"--voxel-mm must be > 0, got {voxel_mm}")
+    if register:
+        typer.echo("registering the two clouds (20-60 s per 1.5 M points on 2 cores) ...")
     cmp = compare_files(before, after, max_distance_m=max_distance_mm / 1000.0, register=register,
                         voxel_m=voxel_mm / 1000.0)
     if cmp.registration is not None:
