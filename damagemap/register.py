@@ -16,12 +16,11 @@ precision:
    FPFH + RANSAC global registrations (seeded, so runs repeat) of the coarse clouds' points *off a
    plane* (edges, corners, the structure's foot): a ground or a wall face matches itself under any
    slide or turn within it and, being most of the points, outvotes the rest;
-3. each distinct start refined by point-to-plane ICP on the coarse clouds and scored there; the
-   best ``FINE_CANDIDATES`` refined again on the fine clouds and scored there. (Open3D's coloured
-   ICP was tried first: from the true pose it drifted 14 mm on the toy pier, where point-to-plane
-   moved 0.04 mm);
-   The best pose's symmetric twins (quarter, half and three-quarter turns about the principal axes
-   of the before cloud's points off a plane) are starts too: a square pier fits itself turned;
+3. each distinct start refined by point-to-plane ICP on the coarse clouds and scored there, then
+   the best pose's symmetric twins likewise (:func:`_turns`: a square pier fits itself turned);
+   the best ``FINE_CANDIDATES`` refined again on the fine clouds and scored there. (Open3D's
+   coloured ICP was tried first: from the true pose it drifted 14 mm on the toy pier, where
+   point-to-plane moved 0.04 mm);
 4. along the motion the shapes pin least (the weakest eigenvector of ICP's normal matrix: a wall
    face and the ground pin nothing along the wall) the grey-level correlation is searched
    (:func:`_slide`): the texture pins what the shape leaves free;
@@ -76,13 +75,16 @@ class Registration:
     def rotation_deg(self) -> float:
         return rotation_angle_deg(self.transform[:3, :3])
 
+    @property
+    def centre_shift_m(self) -> float:
+        """How far it moves the structure (its translation alone depends on the frame's origin: ECEF)."""
+        return float(np.linalg.norm(apply(self.transform, self.centre)[0] - self.centre))
+
     def to_dict(self) -> dict:
         return {"transform": self.transform.tolist(), "fitness": self.fitness, "rmse_m": self.rmse_m,
-                "colour_corr": self.colour_corr, "score": self.score, "voxel_m": self.voxel_m, "slide_m": self.slide_m,
-                "rotation_deg": self.rotation_deg,
-                # how far it moves the structure (the translation alone depends on the frame's origin: ECEF)
-                "centre": self.centre.tolist(), "centre_shift_m": float(np.linalg.norm(apply(self.transform, self.centre)[0] - self.centre)),
-                "candidates": self.candidates}
+                "colour_corr": self.colour_corr, "score": self.score, "voxel_m": self.voxel_m,
+                "slide_m": self.slide_m, "rotation_deg": self.rotation_deg, "centre": self.centre.tolist(),
+                "centre_shift_m": self.centre_shift_m, "candidates": self.candidates}
 
 
 def rotation_angle_deg(r: np.ndarray) -> float:
@@ -117,14 +119,12 @@ def _o3d_cloud(pts: np.ndarray, rgb: np.ndarray, voxel: float, cap: int = MAX_PO
     """Voxel-downsampled: an open3d cloud of at most ``cap`` points (a seeded random share) with
     normals, and a KD tree of every downsampled point with their grey levels (N,), for the figures."""
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     pc.colors = o3d.utility.Vector3dVector(rgb)
     pc = pc.voxel_down_sample(voxel)
-    from scipy.spatial import cKDTree
-
-    pts = np.asarray(pc.points).copy()
-    full = (cKDTree(pts), np.asarray(pc.colors).mean(axis=1))
+    full = (cKDTree(np.asarray(pc.points).copy()), np.asarray(pc.colors).mean(axis=1))
     if len(pc.points) > cap:
         pc = pc.select_by_index(np.sort(np.random.default_rng(0).choice(len(pc.points), cap, replace=False)).tolist())
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
