@@ -239,7 +239,7 @@ def report_cmd(
 def compare_cmd(
     before: Path = typer.Argument(..., help="The earlier inspection: extract's output folder or its cracks.json."),
     after: Path = typer.Argument(..., help="The later inspection, in the same frame (same markers, geo-reference or poses), or any metric frame with --register."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Write compare.json and compare.csv here (default: print only)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write compare.json, compare.csv and compare.html (a page with renders and each change's courses and widths) here (default: print only)."),
     max_distance_mm: float = typer.Option(10.0, "--max-distance-mm", help="A before crack is an after crack when its vertices lie within this median distance of it (mm; scene units x 1000 when not metric)."),
     register: bool = typer.Option(False, "--register", help="First bring AFTER into BEFORE's frame by registering the two folders' cloud.ply (metric only; docs/benchmarks/compare.md measures it); the transform goes to compare.json and after_to_before.txt."),
     voxel_mm: float = typer.Option(4.0, "--voxel-mm", help="With --register: the clouds' voxel (mm); the global step works at five times it."),
@@ -264,8 +264,12 @@ def compare_cmd(
     counts = ", ".join(f"{n} {s}" for s, n in cmp.to_dict()["counts"].items() if n)
     typer.echo(f"compare: {len(cmp.changes)} rows ({counts or 'no cracks'})")
     if out is not None:
+        from damagemap.export.compare_report import write_compare_report
+
         paths = write_comparison(out, cmp)
-        typer.echo(f"compare -> {paths[0]} and {paths[1]}")
+        with task_bar("compare.html", 3) as bar:
+            page = write_compare_report(out, cmp, progress=bar.step)
+        typer.echo(f"compare -> {paths[0]}, {paths[1]} and {page}")
 
 
 register_segment_verbs(app)  # segment, segment-train, segment-eval: damagemap/cli_segment.py

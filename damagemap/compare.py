@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +91,8 @@ class Comparison:
     max_distance: float
     changes: list[Change]
     registration: dict | None = None  # register_clouds' figures when the after frame was registered
+    before_cracks: list[dict] = field(default_factory=list, repr=False)  # the entries compared (for the report)
+    after_cracks: list[dict] = field(default_factory=list, repr=False)  # in the before frame when registered
 
     def count(self, verdict: str) -> int:
         """Rows whose status is or includes ``verdict`` ("longer" counts "longer, wider")."""
@@ -205,7 +207,8 @@ def compare_files(before: str | Path, after: str | Path, *, max_distance_m: floa
     if b["cracks"] and a["cracks"] and not any(r.before_ids and r.after_id is not None for r in rows):
         warnings.warn(f"no crack of {b['_path']} matches one of {a['_path']}: are both in one frame "
                       "(the same markers, geo-reference or imported poses)?", stacklevel=2)
-    return Comparison(str(b.get("units", "?")), b["_path"], a["_path"], max_distance_m, rows, registration)
+    return Comparison(str(b.get("units", "?")), b["_path"], a["_path"], max_distance_m, rows, registration,
+                      b["cracks"], a["cracks"])
 
 
 def _register(b: dict, a: dict, voxel_m: float | None) -> dict:

@@ -151,7 +151,7 @@ def test_cli_writes_json_and_csv(tmp_path, capsys):
     assert [r["status"] for r in rows] == ["longer, wider", "not found again"]
     assert float(rows[0]["length_change"]) == pytest.approx(0.1) and rows[1]["after_id"] == ""
     assert not list((tmp_path / "cmp").glob("*.tmp*")) and sorted(p.name for p in (tmp_path / "cmp").iterdir()) == [
-        "compare.csv", "compare.json"]
+        "compare.csv", "compare.html", "compare.json"]
 
 
 def test_growth_between_two_toy_inspections(tiny_pier, tmp_path):

@@ -36,21 +36,27 @@ def _render_bytes(poly, **kwargs) -> bytes:
 OVERVIEW_DIRECTIONS = ((1.0, 1.0, 1.0), (-1.0, -1.0, 1.0))  # front-right-above, then the far side
 
 
-def overview_png(poly, cracks: list[dict], *, direction=(1.0, 1.0, 1.0), window_size=(1100, 800)) -> bytes:
+def overview_png(poly, cracks: list[dict], *, direction=(1.0, 1.0, 1.0), window_size=(1100, 800),
+                 colors: list[str] | None = None, scalar: str | None = "auto") -> bytes:
     """The structure (:func:`focus_box`) coloured by crack probability, skeletons on top.
 
     ``direction`` points from the structure's centre to the camera, in the scene frame (view-up +z).
+    ``colors``: one line colour per crack (default: all blue), later cracks drawn over earlier ones.
+    ``scalar``: what colours the structure ("auto": crack probability when there, as :func:`render`).
     """
     lines = [np.asarray(c.get("polyline") or [c["centroid"]], dtype=np.float64).reshape(-1, 3) for c in cracks]
     lo, hi = focus_box(np.asarray(poly.points), np.concatenate(lines + [np.zeros((0, 3))]))
     poly = crop(poly, lo, hi)
     diag = float(np.linalg.norm(hi - lo))
     lift = 0.003 * diag  # skeletons a little above the surface they lie on
-    lines = [np.asarray(c["polyline"], dtype=np.float64) + lift * _basis(np.asarray(c.get("normal") or (0, 0, 1.0)))[0]
-             for c in cracks if len(c.get("polyline") or []) >= 2]
-    scalar = "crack_prob" if "crack_prob" in poly.point_data else "auto"
+    drawn = [i for i, c in enumerate(cracks) if len(c.get("polyline") or []) >= 2]
+    lines = [np.asarray(cracks[i]["polyline"], dtype=np.float64)
+             + lift * _basis(np.asarray(cracks[i].get("normal") or (0, 0, 1.0)))[0] for i in drawn]
+    if scalar == "auto":
+        scalar = "crack_prob" if "crack_prob" in poly.point_data else "auto"
+    color = "#1060ff" if colors is None else [colors[i] for i in drawn]
     return _render_bytes(poly, scalar=scalar, lines=lines, camera=focus_camera(lo, hi, direction),
-                         window_size=window_size, line_width=3.0)
+                         window_size=window_size, line_width=3.0, line_color=color)
 
 
 def view_direction(poly, line: np.ndarray, fallback: np.ndarray, *, radius: float) -> np.ndarray:
@@ -183,4 +189,76 @@ def width_histogram_png(cracks: list[dict], *, units: str, limit_m: float | None
     ax.set_ylabel("count")
     ax.set_title(what, fontsize=9)
     ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, 2 x 3 in-plane axes) of (N, 3) points: their principal directions, the first along
+    the longest spread (x and y when the points do not span a line)."""
+    centre = points.mean(axis=0)
+    if len(points) < 2 or np.ptp(points, axis=0).max() <= 0:
+        return centre, np.eye(3)[:2]
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    axes = vt[:2] if len(vt) >= 2 else np.vstack([vt[0], np.cross(vt[0], [0.0, 0.0, 1.0])])
+    return centre, axes
+
+
+def _along(polyline: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance along ``polyline`` (K, 3) of the point of it nearest each of ``points`` (M, 3)."""
+    from scipy.spatial import cKDTree
+
+    from damagemap.measure.surface import densify_polyline
+
+    s = arc_length(polyline)
+    step = max(float(s[-1]) / 2000.0, 1e-9) if len(s) > 1 else 1.0
+    fine = densify_polyline(polyline, step)
+    return arc_length(fine)[cKDTree(fine).query(points)[1]]
+
+
+def change_png(before: list[dict], after: dict | None, *, color: str, units: str) -> bytes:
+    """One row of a comparison: the before courses (black) over the after course (``color``), seen
+    in their plane, and the widths along the after course, the before widths placed where their
+    vertices lie on it (a crack's growth at its tips shows as colour past the black)."""
+    from matplotlib.figure import Figure
+
+    k, u = _unit_scale(units)
+    polys = [np.asarray(c.get("polyline") or [c["centroid"]], np.float64).reshape(-1, 3) for c in before]
+    a_poly = None if after is None else np.asarray(after.get("polyline") or [after["centroid"]], np.float64).reshape(-1, 3)
+    centre, axes = _plane(np.concatenate(polys + ([a_poly] if a_poly is not None else [])))
+    fig = Figure(figsize=(9.0, 2.6))
+    plan, prof = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    if a_poly is not None:
+        uv = (a_poly - centre) @ axes.T * k
+        plan.plot(uv[:, 0], uv[:, 1], color=color, lw=5, solid_capstyle="butt", label=f"after {after['id']}")
+    for c, p in zip(before, polys):
+        uv = (p - centre) @ axes.T * k
+        plan.plot(uv[:, 0], uv[:, 1], color="black", lw=1.6, marker="." if len(p) == 1 else None,
+                  label=f"before {c['id']}")
+    plan.set_aspect("equal", adjustable="datalim")
+    plan.set_xlabel(f"along the crack ({u})")
+    plan.set_ylabel(f"across ({u})")
+    plan.legend(fontsize=7, loc="best")
+    plan.grid(alpha=0.3)
+    widths = False
+    ref = a_poly if a_poly is not None and len(a_poly) > 1 else None
+    if after is not None and len(after.get("width_profile_m") or []) == len(a_poly):
+        prof.plot(arc_length(a_poly) * k, np.asarray(after["width_profile_m"]) * k, color=color, lw=1.8,
+                  label=f"after {after['id']}")
+        widths = True
+    for c, p in zip(before, polys):
+        w = np.asarray(c.get("width_profile_m") or [], np.float64)
+        if len(w) == len(p) and len(p):
+            s = _along(ref, p) if ref is not None else arc_length(p)
+            prof.plot(s * k, w * k, color="black", lw=1.2, ls="--", label=f"before {c['id']}")
+            widths = True
+    if widths:
+        prof.set_xlabel(f"distance along the {'after' if ref is not None else 'before'} crack ({u})")
+        prof.set_ylabel(f"width ({u})")
+        prof.set_ylim(bottom=0)
+        prof.legend(fontsize=7, loc="best")
+        prof.grid(alpha=0.3)
+    else:
+        prof.text(0.5, 0.5, "no width profiles", ha="center", va="center", transform=prof.transAxes)
+        prof.set_axis_off()
+    fig.tight_layout()
     return _png(fig)

@@ -103,7 +103,7 @@ def _id_color(i: int) -> tuple[float, float, float]:
 
 
 def render(poly, path: str | Path, *, scalar: str | None = "auto", camera: Camera | None = None,
-           lines: list[np.ndarray] | None = None, line_color: str = "#1060ff", line_width: float = 4.0,
+           lines: list[np.ndarray] | None = None, line_color: str | list[str] = "#1060ff", line_width: float = 4.0,
            window_size: tuple[int, int] = (1200, 900), point_size: float = 3.0,
            title: str | None = None, scalar_bar: bool = True) -> Path:
     """Render ``poly`` (a ``pyvista.PolyData``) off-screen to the PNG ``path``.
@@ -111,7 +111,9 @@ def render(poly, path: str | Path, *, scalar: str | None = "auto", camera: Camer
     Args:
         scalar: point-data name to colour by; "auto" picks :func:`default_scalar`; None = grey.
         camera: (position, focal_point, view_up) in the data's frame; default: isometric.
-        lines: polylines, each (K, 3), drawn on top (crack skeletons).
+        lines: polylines, each (K, 3), drawn on top (crack skeletons), in order (a later one over an
+            earlier one).
+        line_color: one colour for every line, or one per line.
         point_size: pixels, for clouds (meshes ignore it).
         scalar_bar: show the colour bar of the scalar.
     """
@@ -128,10 +130,14 @@ def render(poly, path: str | Path, *, scalar: str | None = "auto", camera: Camer
         plotter.add_mesh(poly, point_size=point_size, render_points_as_spheres=False,
                          style="points" if is_cloud else None, smooth_shading=not is_cloud, ambient=0.35,
                          diffuse=0.75, **style)
-        for line in lines or []:
+        lines = lines or []
+        colors = [line_color] * len(lines) if isinstance(line_color, str) else list(line_color)
+        if len(colors) != len(lines):
+            raise ValueError(f"{len(colors)} line colours for {len(lines)} lines")
+        for line, color in zip(lines, colors):
             line = np.asarray(line, dtype=np.float64)
             if len(line) >= 2:
-                plotter.add_mesh(pv.lines_from_points(line), color=line_color, line_width=line_width)
+                plotter.add_mesh(pv.lines_from_points(line), color=color, line_width=line_width)
         if title:
             plotter.add_text(title, font_size=10, color="black")
         if camera is None:
