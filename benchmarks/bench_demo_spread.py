@@ -31,7 +31,7 @@ def scene_and_masks(cache: Path, kind: str = "pier") -> tuple[Path, Path]:
     if not (scene / "gt.json").exists():
         make_scene(scene, kind=kind, seed=0, views=35, size=(480, 360))
     if not masks.is_dir():
-        _segment_used(scene, masks, max_views=None, tta=False)
+        _segment_used(scene, masks, max_views=None, tta=False, upscale="fine")  # as every preset
     return scene, masks
 
 

@@ -216,3 +216,28 @@ def test_crack_over_a_rounded_edge_behind_floaters_is_measured_whole(exact_views
     monkeypatch.setattr(grid, "FOOTPRINT_DEPTH_SPACINGS", 0)
     _, old = _measure(views, sweep_rel=0.05)
     assert max(k.length_m for k in old.cracks) < 0.6 * TRUE_LENGTH
+
+
+def test_cells_whose_cloud_turns_away_are_voted_with_its_normal():
+    """surface_normals: a cell over a cloud that turns less than ``turn_deg`` from its facet keeps
+    the facet's normal; one turned more (a rounded edge, the next face) takes the cloud's mean
+    normal; a cell with no cloud within 3 spacings keeps its facet's."""
+    from scipy.spatial import cKDTree
+
+    from damagemap.measure.grid import surface_normals
+
+    sp = 0.002
+    pts, nrm = [], []
+    for k, deg in enumerate((10.0, 45.0, 90.0)):  # how far the cloud's normals turn under cells 0, 1, 2
+        a = np.radians(deg)
+        for d in np.linspace(-sp, sp, 3):
+            pts.append([0.0, 0.1 * k + d, 0.0])
+            nrm.append([np.cos(a), np.sin(a), 0.0])
+    tree, cloud_nrm = cKDTree(np.array(pts)), np.array(nrm, np.float32)
+    cells = np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.2, 0.0], [0.0, 0.5, 0.0]])
+    facet = np.tile([1.0, 0.0, 0.0], (4, 1))
+    out = surface_normals(tree, cloud_nrm, cells, facet, spacing=sp, turn_deg=30.0)
+    assert np.allclose(out[[0, 3]], facet[[0, 3]])
+    assert np.allclose(out[1], [np.cos(np.radians(45)), np.sin(np.radians(45)), 0.0], atol=1e-6)
+    assert np.allclose(out[2], [0.0, 1.0, 0.0], atol=1e-6)
+    assert np.allclose(surface_normals(tree, cloud_nrm, cells, facet, spacing=sp, turn_deg=50.0)[1], facet[1])

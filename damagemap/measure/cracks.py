@@ -20,9 +20,10 @@ its :class:`~damagemap.fusion.VoteResult` (per-point probability) and the
    ``FOOTPRINT_DEPTH_SPACINGS`` spacings in front or behind (the cloud gives the surface's
    footprint, the sweep its depth).
    The probability on the grid is **voted again** from the views (``fusion.vote`` on the grid
-   points with the facet normals), not rasterised from the sparse cloud; cells the sweep moved
-   more than 2 spacings off the fitted patch are voted with the sweep's loose depth test (the
-   depth maps there are what the sweep found wrong).
+   points with the facet normals, or the cloud's where it turns more than ``surface_normal_deg``
+   from them: a rounded edge, the strip past a facet's edge), not rasterised from the sparse
+   cloud; cells the sweep moved more than 2 spacings off the fitted patch are voted with the
+   sweep's loose depth test (the depth maps there are what the sweep found wrong).
 3. **2-D measurement** on that grid: :func:`damagemap.measure.trace2d.trace_cracks` (hysteresis,
    skeleton graph, pruning, smoothed length with end correction, integrated and DT widths).
    Every trace that covers at least a fifth of the instance's points is kept (two cracks closer
@@ -183,7 +184,8 @@ def _measure_instance(inst, cloud, votes, views, tree, params: MeasureParams, sp
         def refine(patch):
             return sweep_patch(patch, cloud.points[inst], views, spacing=spacing, rel_range=params.sweep_rel)[0]
     grid = surface_grid(cloud.points[inst], tree, cloud, cell=cell, margin=params.margin(spacing), spacing=spacing,
-                        cover=cover, refine=refine, fill_gap=params.fill_gap(spacing))
+                        cover=cover, refine=refine, fill_gap=params.fill_gap(spacing),
+                        surface_normal_deg=params.surface_normal_deg)
     if grid is UNCOVERED:
         return UNCOVERED
     if grid is None or len(grid.flat) == 0:

@@ -4,14 +4,15 @@ Input: the instance's points (N, 3), the cloud around them (a :class:`~damagemap
 and its cKDTree; scene frame, metres in a metric scene), a cell size and margin (scene units).
 Output: a :class:`Grid` of (H, W) cells over the (u, v) frame of the instance's
 :class:`~damagemap.measure.surface.Patch` (rows along v, columns along u), holding the valid cells'
-flat indices, their 3-D points and the facet normals.
+flat indices, their 3-D points and the normals they are voted with.
 
 A cell is valid when the cloud shows the surface there: a cloud point within 2 spacings of it, or
 (for a patch the plane sweep moved, :mod:`damagemap.measure.sweep`) at its place on the patch as
 fitted, or within 2 spacings of its normal line up to ``FOOTPRINT_DEPTH_SPACINGS`` spacings in
 front or behind; cells in gaps narrower than ``2 x fill_gap`` between valid cells are kept too
 (:func:`~damagemap.measure.surface.fill_gaps`). Each valid cell is snapped along its normal onto
-the cloud (mean offset of its 4 nearest cloud points, at most 2 spacings).
+the cloud (mean offset of its 4 nearest cloud points, at most 2 spacings), and voted with its
+facet's normal, or with the cloud's where that turns far from it (:func:`surface_normals`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class Grid:
     shape: tuple[int, int]
     flat: np.ndarray  # (M,) flat indices of the valid cells
     points: np.ndarray  # (M, 3) their surface points
-    normals: np.ndarray  # (M, 3)
+    normals: np.ndarray  # (M, 3) unit: the normals the cells are voted with (surface_normals)
     off_cloud: np.ndarray | None = None  # (M,) bool: cells the sweep moved > 2 spacings off the fitted patch
 
     def cells_to_uv(self, rc: np.ndarray) -> np.ndarray:
@@ -59,12 +60,13 @@ UNCOVERED = object()  # a surface grid that reaches beyond the candidates' neigh
 
 
 def surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=None, refine=None,
-                 fill_gap=None) -> Grid | None:
+                 fill_gap=None, surface_normal_deg: float = 180.0) -> Grid | None:
     """The :class:`Grid` of the instance ``inst_pts`` (see the module docstring): cells within
     ``margin`` of it, ``cell`` apart (coarsened, with a warning, past ``MAX_CELLS``), on its patch
     fitted to the cloud within ``margin`` and moved by ``refine(patch)`` (the sweep) if given.
     ``cover`` = (tree, radius): :data:`UNCOVERED` when a cell lies farther than ``radius`` from
-    that tree's points (it would read cloud outside the loaded neighbourhood)."""
+    that tree's points (it would read cloud outside the loaded neighbourhood).
+    ``surface_normal_deg``: see :func:`surface_normals` (180: every cell takes its facet's normal)."""
     idx = near_indices(cloud_tree, cloud.points, inst_pts, margin)
     patch = fitted = fit_patch(cloud.points[idx], cloud.normals[idx], crack_points=inst_pts,
                                min_crack_extent=MIN_CRACK_EXTENT_SPACINGS * spacing)
@@ -91,7 +93,29 @@ def surface_grid(inst_pts, cloud_tree, cloud, *, cell, margin, spacing, cover=No
         ok = fill_gaps(flat, ok, shape, radius_cells=fill_gap / cell)
     flat, pts, nrm, nn, dist = flat[ok], pts[ok], nrm[ok], nn[ok], dist[ok]
     pts = pts + np.clip(cloud_offset(cloud.points, pts, nrm, nn, np.isfinite(dist)), -2 * spacing, 2 * spacing)[:, None] * nrm
+    if surface_normal_deg < 180.0:
+        nrm = surface_normals(cloud_tree, cloud.normals, pts, nrm, spacing=spacing, turn_deg=surface_normal_deg)
     return Grid(patch, cell, lo, shape, flat, pts, nrm, None if off_cloud is None else off_cloud[ok])
+
+
+def surface_normals(cloud_tree, cloud_normals, pts, nrm, *, spacing: float, turn_deg: float) -> np.ndarray:
+    """(M, 3) the normals the snapped cells ``pts`` (M, 3) are voted with: their facet's ``nrm``,
+    or the mean normal of their 4 nearest cloud points within 3 spacings where that turns more
+    than ``turn_deg`` from it (a rounded edge, or past a single facet's edge onto the next face).
+
+    Voted with the facet's normal, such a cell is seen head-on by a view that sees its surface
+    edge-on, where the masks mark the sliver of the next face as a crack, and it shuts out the
+    views that see that surface head-on: on a field's pier corner a trace ran 55 mm on along the
+    edge (docs/benchmarks/measure.md, session 23). A cell with no cloud point that near keeps
+    its facet's normal."""
+    dist, nn = cloud_tree.query(pts, k=4, distance_upper_bound=3.0 * spacing)
+    valid = np.isfinite(dist)
+    n = np.asarray(cloud_normals, np.float64)[np.where(valid, nn, 0)]  # (M, 4, 3)
+    mean = np.sum(np.where(valid[..., None], n, 0.0), axis=1)
+    length = np.linalg.norm(mean, axis=1)
+    unit = mean / np.maximum(length, 1e-12)[:, None]
+    turned = (length > 1e-6) & (np.einsum("mj,mj->m", unit, nrm) < np.cos(np.radians(turn_deg)))
+    return np.where(turned[:, None], unit, nrm)
 
 
 #: a swept cell is over the cloud's footprint when a cloud point lies within 2 spacings of its

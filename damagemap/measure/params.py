@@ -56,6 +56,10 @@ class MeasureParams:
     #: 1). Views that see the crack coarser read a thin crack too wide (STRNet's thinnest stroke is
     #: ~2 px), so the finer views decide its width and trace (docs/benchmarks/measure.md, session 18)
     gsd_power: float = 4.0
+    #: a crack grid's cell is voted with its cloud's normal where that turns more than this
+    #: (degrees) from its facet's: a rounded edge, or past a facet's edge (measure/grid.py
+    #: surface_normals; docs/benchmarks/measure.md, session 23); 180 = always the facet's
+    surface_normal_deg: float = 30.0
 
     def resolved(self, *, from_field: bool) -> "MeasureParams":
         """These settings with ``sweep_rel=None`` (auto) decided for the depth source."""
