@@ -43,6 +43,7 @@ FULL = [
     ("extremes", "bench_extremes.py", False),
     ("compare", "bench_compare.py --kinds pier wall --seeds 0 1", False),
     ("register", "bench_register.py --kinds pier wall --seeds 0 1", False),
+    ("register-sfm", "bench_register_sfm.py --kinds pier wall --seeds 0", False),
     ("mesh", "mesh.py", False),
     ("trade_presets", "trade.py --settings presets --seeds 60 61 62", False),
 ]

@@ -51,7 +51,10 @@ TRIES = 10  # RANSAC runs (cheap: edges only); each distinct pose they find is r
 FINE_CANDIDATES = 2  # the best this many by their coarse score are refined on the fine clouds
 SLIDE_VOXELS = 15  # the weakest motion is searched this far either way (_slide)
 SLIDE_POINTS = 50_000  # after points (an even share) whose grey levels the search correlates
-GOOD_SCORE = 0.3  # below this the result is reported as doubtful
+#: below this the result is reported as doubtful. Right registrations of the toy piers and walls
+#: score 0.74-0.89 (moved copies and two SfM runs); a wall slid 0.53 m along itself, where RANSAC
+#: on a loaded CPU found no better start, scored 0.32 (docs/benchmarks/compare.md, session 23)
+GOOD_SCORE = 0.5
 
 
 @dataclass
