@@ -13,9 +13,11 @@ precision:
 1. both clouds voxel-downsampled, at ``voxel_m`` (default 4 mm: the toy scenes' 2 mm GSD twice)
    and at five times it, crack points (``crack_prob`` >= 0.5) left out: they are what changed;
 2. starts: the identity (frames already shared or close) and, with ``coarse``, ``tries``
-   FPFH + RANSAC global registrations (seeded, so runs repeat) of the coarse clouds' points *off a
-   plane* (edges, corners, the structure's foot): a ground or a wall face matches itself under any
-   slide or turn within it and, being most of the points, outvotes the rest;
+   FPFH + RANSAC global registrations of the coarse clouds' points *off a plane* (edges, corners,
+   the structure's foot): a ground or a wall face matches itself under any slide or turn within
+   it and, being most of the points, outvotes the rest. Each run is seeded, but Open3D's parallel
+   RANSAC stops on a confidence its threads update as they go, so on a loaded CPU it can return
+   other poses;
 3. each distinct start refined by point-to-plane ICP on the coarse clouds and scored there, then
    the best pose's symmetric twins likewise (:func:`_turns`: a square pier fits itself turned);
    the best ``FINE_CANDIDATES`` refined again on the fine clouds and scored there. (Open3D's
@@ -27,7 +29,8 @@ precision:
 5. ``score`` = ``fitness`` (share of after points with a before point within 1.5 voxels) times the
    correlation of the two clouds' grey levels over those pairs; the best fine score wins. A box's
    symmetric poses fit its shape equally well; only the right one also matches the texture. A
-   ``score`` under ``GOOD_SCORE`` is reported as doubtful.
+   ``score`` under ``GOOD_SCORE`` first gets ``RETRY_TRIES`` more RANSAC starts (steps 2-5 again
+   for the new ones), and is reported as doubtful if it stays there.
 
 ``benchmarks/bench_register.py`` measures it on the toy scenes (docs/benchmarks/compare.md).
 """
@@ -55,6 +58,7 @@ SLIDE_POINTS = 50_000  # after points (an even share) whose grey levels the sear
 #: score 0.74-0.89 (moved copies and two SfM runs); a wall slid 0.53 m along itself, where RANSAC
 #: on a loaded CPU found no better start, scored 0.32 (docs/benchmarks/compare.md, session 23)
 GOOD_SCORE = 0.5
+RETRY_TRIES = 20  # when the best score is doubtful, this many more RANSAC runs (seeded on from TRIES)
 
 
 @dataclass
@@ -155,8 +159,9 @@ def _edges(pc, voxel: float):
     return np.nonzero(ev[:, 0] / np.maximum(ev.sum(axis=1), 1e-30) > EDGE_VARIATION)[0]
 
 
-def _coarse(src, dst, voxel: float, tries: int) -> list[np.ndarray]:
-    """``tries`` FPFH + RANSAC global registrations (each seeded) of the points off a plane.
+def _coarse(src, dst, voxel: float, tries: int, first_seed: int = 0) -> list[np.ndarray]:
+    """``tries`` FPFH + RANSAC global registrations (seeded ``first_seed``, ``first_seed + 1``, ...)
+    of the points off a plane.
 
     A ground or a wall face matches itself under any slide or turn within it and outweighs the rest;
     its edges, corners and the structure's foot do not.
@@ -175,7 +180,7 @@ def _coarse(src, dst, voxel: float, tries: int) -> list[np.ndarray]:
     if min(len(es.points), len(ed.points)) < 3:
         return []
     out = []
-    for k in range(tries):
+    for k in range(first_seed, first_seed + tries):
         o3d.utility.random.seed(k)
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # "too few after mutual filter"
             result = reg.registration_ransac_based_on_feature_matching(
@@ -284,6 +289,20 @@ def _distinct(poses: list[tuple[str, np.ndarray]], deg: float, metres: float) ->
     return out
 
 
+def _fine(rows: list[dict], src, dst, dst_all, voxel_m: float) -> dict:
+    """Refine the best ``FINE_CANDIDATES`` rows by their coarse score (not yet refined) on the fine
+    clouds, with the slide search; the best refined row by its score."""
+    rows.sort(key=lambda r: -r["coarse_score"])
+    for row in rows[:FINE_CANDIDATES]:
+        if "score" in row:
+            continue
+        row["t"], slide, ratio = _slide(src, dst_all, _refine(src, dst, row["t"], (2.0 * voxel_m, voxel_m)), voxel_m)
+        fit, rmse, corr = _figures(src, dst_all, row["t"], 1.5 * voxel_m)
+        row.update(fitness=fit, rmse_m=rmse, colour_corr=corr, score=fit * max(corr, 0.0), slide_m=slide,
+                   weakest_ratio=ratio)
+    return max((r for r in rows if "score" in r), key=lambda r: r["score"])
+
+
 def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = VOXEL_M, coarse: bool = True,
                     tries: int = TRIES) -> Registration:
     """The after->before transform of the module docstring for two ``cloud.ply`` files."""
@@ -298,8 +317,6 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
     for name, pc in ((before, dst_c), (after, src_c)):
         if len(pc.points) < MIN_POINTS:
             raise InputError(f"{len(pc.points)} points at a {big * 1000:g} mm voxel, too few to register", name)
-    starts = [("identity", np.eye(4))] + ([(f"ransac{k}", t) for k, t in enumerate(_coarse(src_c, dst_c, big, tries))]
-                                          if coarse else [])
     rows: list[dict] = []
 
     def try_start(name: str, init: np.ndarray) -> None:
@@ -307,20 +324,24 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
         fit, _, corr = _figures(src_c, dst_c_all, t, 1.5 * big)
         rows.append({"start": name, "coarse_score": fit * max(corr, 0.0), "t": t})
 
-    for name, init in _distinct(starts, 10.0, 10.0 * big):  # RANSAC lands near one pose often: refine it once
-        try_start(name, init)
-    if coarse:  # the best pose's symmetric twins
-        lead = max(rows, key=lambda r: r["coarse_score"])
-        for k, turn in enumerate(_turns(dst_c, big)):
-            try_start(f"{lead['start']}+turn{k}", turn @ lead["t"])
-    rows.sort(key=lambda r: -r["coarse_score"])
+    def round_of(starts: list[tuple[str, np.ndarray]]) -> None:
+        """Refine the distinct new starts (RANSAC lands near one pose often), then the best pose's twins."""
+        known = [(r["start"], r["t"]) for r in rows]
+        for name, init in _distinct(known + starts, 10.0, 10.0 * big)[len(_distinct(known, 10.0, 10.0 * big)):]:
+            try_start(name, init)
+        if coarse:
+            lead = max(rows, key=lambda r: r["coarse_score"])
+            for k, turn in enumerate(_turns(dst_c, big)):
+                try_start(f"{lead['start']}+turn{k}", turn @ lead["t"])
+
     (dst, dst_all), (src, _) = _o3d_cloud(pb, cb, voxel_m), _o3d_cloud(pa, ca, voxel_m)
-    for row in rows[:FINE_CANDIDATES]:
-        row["t"], slide, ratio = _slide(src, dst_all, _refine(src, dst, row["t"], (2.0 * voxel_m, voxel_m)), voxel_m)
-        fit, rmse, corr = _figures(src, dst_all, row["t"], 1.5 * voxel_m)
-        row.update(fitness=fit, rmse_m=rmse, colour_corr=corr, score=fit * max(corr, 0.0), slide_m=slide,
-                   weakest_ratio=ratio)
-    best = max(rows[:FINE_CANDIDATES], key=lambda r: r["score"])
+    ransac = [(f"ransac{k}", t) for k, t in enumerate(_coarse(src_c, dst_c, big, tries))] if coarse else []
+    round_of([("identity", np.eye(4))] + ransac)
+    best = _fine(rows, src, dst, dst_all, voxel_m)
+    if coarse and best["score"] < GOOD_SCORE:  # RANSAC's result depends on its threads' timing: try again
+        more = _coarse(src_c, dst_c, big, RETRY_TRIES, first_seed=tries)
+        round_of([(f"ransac{tries + k}", t) for k, t in enumerate(more)])
+        best = _fine(rows, src, dst, dst_all, voxel_m)
     t = best["t"]
     # back about the true origin: p_b - o = R (p_a - o) + t'  =>  p_b = R p_a + (t' + o - R o)
     full = t.copy()

@@ -230,12 +230,24 @@ def test_compare_register_refuses_what_it_cannot_do(tmp_path, capsys):
     assert code == 2 and "--voxel-mm" in err
 
 
-def test_a_registration_of_unrelated_clouds_is_called_doubtful(tmp_path):
+def test_a_registration_of_unrelated_clouds_is_called_doubtful(tmp_path, monkeypatch):
     from damagemap.compare import compare_files
 
     pb = sample_scene(0)
     flat = np.c_[np.random.default_rng(2).uniform(-1, 1, (60000, 2)), np.zeros(60000)]
     before = extract_folder(tmp_path / "b", pb, pb, [])
     other = extract_folder(tmp_path / "o", flat, flat[:, [2, 1, 0]] * 40.0, [])  # another texture
+    import damagemap.register as register
+
+    calls = []
+    real = register._coarse
+
+    def counted(src, dst, voxel, tries, first_seed=0):
+        calls.append((first_seed, tries))
+        return real(src, dst, voxel, tries, first_seed)
+
+    monkeypatch.setattr(register, "_coarse", counted)
     with pytest.warns(UserWarning, match="registration doubtful"):
         compare_files(before, other, register=True, voxel_m=VOXEL)
+    # doubtful after the first round of RANSAC, so a second round was tried, seeded on from the first
+    assert calls == [(0, register.TRIES), (register.TRIES, register.RETRY_TRIES)]
