@@ -331,10 +331,11 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
             try_start(name, init)
         if coarse:
             lead = max(rows, key=lambda r: r["coarse_score"])
-            for k, turn in enumerate(_turns(dst_c, big)):
+            for k, turn in enumerate(twins):
                 try_start(f"{lead['start']}+turn{k}", turn @ lead["t"])
 
     (dst, dst_all), (src, _) = _o3d_cloud(pb, cb, voxel_m), _o3d_cloud(pa, ca, voxel_m)
+    twins = _turns(dst_c, big) if coarse else []  # the before structure's own symmetries, for every round
     ransac = [(f"ransac{k}", t) for k, t in enumerate(_coarse(src_c, dst_c, big, tries))] if coarse else []
     round_of([("identity", np.eye(4))] + ransac)
     best = _fine(rows, src, dst, dst_all, voxel_m)

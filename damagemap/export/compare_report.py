@@ -22,6 +22,7 @@ from pathlib import Path
 
 from damagemap.atomic import write_text
 from damagemap.export.report import CSS, _fmt, _geometry, _img, _kv_table
+from damagemap.export.report_figures import _unit_scale
 
 MAX_FIGURES = 24
 STATUS_COLORS = {"longer": "#ff7f0e", "wider": "#d4b000", "longer, wider": "#e01010", "shorter": "#7a3db8",
@@ -95,14 +96,16 @@ def _legend(statuses: list[str]) -> str:
     return f'<p class="caption">{items}</p>'
 
 
-def _overview(cmp, before_dir: Path) -> tuple[list[bytes | None], str]:
+def _by_id(cracks: list[dict]) -> dict[int, dict]:
+    return {int(c["id"]): c for c in cracks}
+
+
+def _overview(cmp, before_dir: Path, before: dict[int, dict], after: dict[int, dict]) -> tuple[list[bytes | None], str]:
     from damagemap.export import report_figures as figs
 
     poly, _, _, sources = _geometry(before_dir)
     if poly is None:
         return [None], "no mesh.ply or cloud.ply beside the before cracks.json"
-    after = {int(c["id"]): c for c in cmp.after_cracks}
-    before = {int(c["id"]): c for c in cmp.before_cracks}
     cracks, colors = [], []
     for row in cmp.changes:
         picks = [after[row.after_id]] if row.after_id is not None else [before[i] for i in row.before_ids]
@@ -114,11 +117,10 @@ def _overview(cmp, before_dir: Path) -> tuple[list[bytes | None], str]:
     return pngs, f"the before {sources[0].name}"
 
 
-def _figures(cmp, units: str, k: float, unit: str, max_figures: int) -> str:
+def _figures(cmp, before: dict[int, dict], after: dict[int, dict], k: float, unit: str, max_figures: int) -> str:
     from damagemap.export.report_figures import change_png
 
-    after = {int(c["id"]): c for c in cmp.after_cracks}
-    before = {int(c["id"]): c for c in cmp.before_cracks}
+    units = cmp.units
     nd_l, nd_w = (1, 2) if units == "m" else (None, None)
     order = sorted(cmp.changes, key=lambda c: (c.status == "unchanged", -(c.length_after or c.length_before or 0)))
     blocks = []
@@ -142,12 +144,13 @@ def write_compare_report(out: str | Path, cmp, *, max_figures: int = MAX_FIGURES
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metric = cmp.units == "m"
-    k, unit = (1000.0, "mm") if metric else (1.0, cmp.units)
+    k, unit = _unit_scale(cmp.units)
     counts = cmp.to_dict()["counts"]
+    before, after = _by_id(cmp.before_cracks), _by_id(cmp.after_cracks)
     step("overview")
-    overviews, source = _overview(cmp, Path(cmp.before).parent)
+    overviews, source = _overview(cmp, Path(cmp.before).parent, before, after)
     step("figures")
-    figures = _figures(cmp, cmp.units, k, unit, max_figures)
+    figures = _figures(cmp, before, after, k, unit, max_figures)
     shown = [s for s in STATUS_COLORS if any(c.status == s for c in cmp.changes)]
     shown += sorted({c.status for c in cmp.changes} - set(STATUS_COLORS))
     note = "" if metric else (f'<p class="warn">Not metric: every length is in {html.escape(cmp.units)}; two '

@@ -198,9 +198,8 @@ def _plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     centre = points.mean(axis=0)
     if len(points) < 2 or np.ptp(points, axis=0).max() <= 0:
         return centre, np.eye(3)[:2]
-    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
-    axes = vt[:2] if len(vt) >= 2 else np.vstack([vt[0], np.cross(vt[0], [0.0, 0.0, 1.0])])
-    return centre, axes
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)  # >= 2 points: >= 2 rows
+    return centre, vt[:2]
 
 
 def _along(polyline: np.ndarray, points: np.ndarray) -> np.ndarray:
