@@ -5,7 +5,12 @@
 For each scene: registration rate, median / max rotation error (deg) and camera-position error
 (% of the scene size = bounding-box diagonal of the true camera centres) after a similarity
 alignment of the camera centres, focal error (%), marker scale error (% = |alignment scale - 1|,
-the recovered frame is metric so it should need none), wall and CPU time of ``sfm``.
+the recovered frame is metric so it should need none), wall and CPU time of ``sfm``; and the
+model's self-checks (damagemap/sfm/checks.py): ``pieces`` (rigid pieces of the mapped model,
+before any rebuild), ``crossing`` (verified pairs contradicted between them) and ``left_out``
+(images the rebuild could not register). ``--no-rebuild`` keeps the mapped model as it is.
+
+    .venv/bin/python benchmarks/bench_sfm.py --kind pier --views 28 --seed 0 1 2 3 [--no-rebuild]
 """
 
 from __future__ import annotations
@@ -42,6 +47,14 @@ def evaluate(scene_dir: Path, true_dir: Path) -> dict:
             "units": est.units, "scene_size_m": e["scene_size"]}
 
 
+def _checks(checks: dict) -> dict:
+    first = checks.get("rebuilt", {}).get("before", checks)
+    pieces = "+".join(map(str, first.get("rigid_pieces", []))) + (f"+{len(first['loose_images'])} loose"
+                                                                 if first.get("loose_images") else "")
+    return {"pieces": pieces, "crossing": len(first.get("contradicted_crossing", [])),
+            "left_out": len(checks.get("rebuilt", {}).get("dropped", []))}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kind", default="pier", choices=["pier", "wall"])
@@ -51,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mapper", default="auto", choices=["auto", "incremental", "global"])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--keep", type=Path, default=None, help="keep scenes under this folder")
+    ap.add_argument("--no-rebuild", action="store_true", help="keep the mapped model whatever its checks say")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.split("x"))
 
@@ -69,17 +83,19 @@ def main(argv: list[str] | None = None) -> int:
             size_m = json.loads((truth / "gt.json").read_text())["markers"][0]["size_m"]
             t0, c0 = time.perf_counter(), time.process_time()
             res = sfm(truth / "images", base / f"{truth.name}_sfm", options=SfmOptions(
-                marker_size_m=size_m, mapper=args.mapper, num_threads=args.threads, seed=seed))
+                marker_size_m=size_m, mapper=args.mapper, num_threads=args.threads, seed=seed,
+                rebuild=not args.no_rebuild))
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             row = evaluate(base / f"{truth.name}_sfm", truth)
             row.update(seed=seed, wall_s=wall, cpu_s=cpu, mapper=res.mapper, reproj_px=res.mean_reprojection_px,
-                       markers=res.markers.get("num_markers", 0))
+                       markers=res.markers.get("num_markers", 0), **_checks(res.checks))
             rows.append(row)
     cols = [("seed", "{:d}"), ("registered", "{:d}"), ("total", "{:d}"), ("mapper", "{}"), ("reproj_px", "{:.3f}"),
             ("rot_med_deg", "{:.4f}"), ("rot_max_deg", "{:.4f}"), ("pos_med_pct", "{:.4f}"), ("pos_max_pct", "{:.4f}"),
             ("focal_err_pct", "{:.3f}"), ("markers", "{:d}"), ("scale_err_pct", "{:.3f}"), ("wall_s", "{:.1f}"),
-            ("cpu_s", "{:.1f}")]
-    print(f"# {args.kind}, {args.views} views {w}x{h}, mapper {args.mapper}, {args.threads} threads")
+            ("cpu_s", "{:.1f}"), ("pieces", "{}"), ("crossing", "{:d}"), ("left_out", "{:d}")]
+    print(f"# {args.kind}, {args.views} views {w}x{h}, mapper {args.mapper}, {args.threads} threads"
+          f"{', no rebuild' if args.no_rebuild else ''}")
     print("| " + " | ".join(c for c, _ in cols) + " |")
     print("|" + "---|" * len(cols))
     for r in rows:

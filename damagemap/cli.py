@@ -141,6 +141,10 @@ def sfm_cmd(
     mapper: str = typer.Option("auto", help="auto (both, the better model kept) | global | incremental."),
     threads: int = typer.Option(2, help="CPU threads."),
     seed: int = typer.Option(0, help="Random seed of the mapper."),
+    rebuild: bool = typer.Option(True, "--rebuild/--no-rebuild",
+                                 help="Rebuild the model from its largest rigid piece when verified image pairs "
+                                      "contradict how its pieces are tied (images that cannot be registered onto "
+                                      "it are left out); --no-rebuild keeps it and warns (default: rebuild)."),
 ) -> None:
     """Camera poses from photos (pycolmap SfM), metric scale from ArUco markers."""
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
@@ -149,7 +153,7 @@ def sfm_cmd(
         raise InputError(f"--matcher {matcher!r} / --mapper {mapper!r}: unknown choice")
     opts = SfmOptions(intrinsics=parse_intrinsics(intrinsics) if intrinsics else None, camera_model=camera_model,
                       matcher=matcher, mapper=mapper, num_threads=threads, marker_size_m=marker_size,  # type: ignore[arg-type]
-                      marker_dict=marker_dict, marker_up=marker_up, seed=seed)
+                      marker_dict=marker_dict, marker_up=marker_up, seed=seed, rebuild=rebuild)
     with count_bars() as progress:
         result = sfm(images, out, options=opts, progress=progress)
     typer.echo(result.summary())

@@ -75,3 +75,27 @@ def cloudcompare_fields(ply_path: Path, work: Path) -> list[str] | None:
                    env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(work)},
                    capture_output=True)
     return out.read_text().splitlines()[0].lstrip("/").split()
+
+
+def build_tiny_pier(root: Path) -> Path:
+    """12 cameras (320x240) on a 100 deg arc round the synth pier at two heights, the 0.10 m ground
+    markers in view; images named 0000-0011 in azimuth order (two heights per azimuth)."""
+    import math
+
+    from damagemap.atomic import write_json
+    from damagemap.cameras import Camera, look_at
+    from damagemap.synth import build, write_views
+    from damagemap.synth.make import ground_truth
+
+    spec = build("pier", seed=3, gsd_m=0.002, markers=True, crack_width_mm=(3.0, 9.0), n_cracks=2)
+    assert spec.markers[0].size_m == 0.10
+    az0 = math.atan2(spec.markers[0].center[1], spec.markers[0].center[0])
+    cams = []
+    for k in range(12):
+        az = az0 - 0.9 + 1.8 * (k // 2) / 5
+        z, z_target = (0.75, 0.45) if k % 2 == 0 else (1.25, 0.25)
+        eye = [1.3 * math.cos(az), 1.3 * math.sin(az), z]
+        cams.append(Camera(320, 240, 333.0, 333.0, 160.0, 120.0, look_at(eye, [0.0, 0.0, z_target])))
+    write_views(root, spec.world, cams, supersample=2)
+    write_json(root / "gt.json", ground_truth(spec, seed=3, gsd_m=0.002, size=(320, 240)))
+    return root

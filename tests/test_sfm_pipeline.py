@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 import warnings
@@ -19,25 +18,9 @@ MARKER_M = 0.10
 
 @pytest.fixture(scope="module")
 def tiny_pier(tmp_path_factory) -> Path:
-    """12 cameras on a 100 deg arc round the synth pier, two heights, the ground markers in view."""
-    from damagemap.atomic import write_json
-    from damagemap.cameras import Camera, look_at
-    from damagemap.synth import build, write_views
-    from damagemap.synth.make import ground_truth
+    from conftest import build_tiny_pier
 
-    root = tmp_path_factory.mktemp("tiny_pier")
-    spec = build("pier", seed=3, gsd_m=0.002, markers=True, crack_width_mm=(3.0, 9.0), n_cracks=2)
-    assert spec.markers[0].size_m == MARKER_M
-    az0 = math.atan2(spec.markers[0].center[1], spec.markers[0].center[0])
-    cams = []
-    for k in range(12):
-        az = az0 - 0.9 + 1.8 * (k // 2) / 5
-        z, z_target = (0.75, 0.45) if k % 2 == 0 else (1.25, 0.25)
-        eye = [1.3 * math.cos(az), 1.3 * math.sin(az), z]
-        cams.append(Camera(320, 240, 333.0, 333.0, 160.0, 120.0, look_at(eye, [0.0, 0.0, z_target])))
-    write_views(root, spec.world, cams, supersample=2)
-    write_json(root / "gt.json", ground_truth(spec, seed=3, gsd_m=0.002, size=(320, 240)))
-    return root
+    return build_tiny_pier(tmp_path_factory.mktemp("tiny_pier"))
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
@@ -63,6 +46,9 @@ def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, cli_scene) -> None:
     data = json.loads((out / "transforms.json").read_text())
     assert data["units"] == "m" and data["scale_source"] == "markers" and data["sfm"]["registered"] == 12
     assert 0.0 <= data["sfm"]["mapper_agreement_deg"] < 0.5  # global and incremental models agree
+    checks = data["sfm"]["checks"]  # damagemap/sfm/checks.py: one rigid piece, no pair contradicted across it
+    assert checks["rigid_pieces"] == [12] and checks["loose_images"] == [] and checks["contradicted_crossing"] == []
+    assert checks["verified_pairs"] >= 20 and "rebuilt" not in checks and "one rigid piece" in run.stdout
     est, true = load_scene(out), load_scene(tiny_pier)
     assert [f.name for f in est.frames] == [f.name for f in true.frames]
     assert all(f.image_path.parent == out / "images" for f in est.frames)

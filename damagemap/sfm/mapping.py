@@ -43,7 +43,8 @@ def mapping_threads(opts: SfmOptions) -> int:
     return 1 if opts.deterministic else opts.num_threads
 
 
-def incremental_mapping(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress) -> dict:
+def incremental_options(pycolmap, opts: SfmOptions):
+    """COLMAP's incremental pipeline options for small, low-texture captures."""
     o = pycolmap.IncrementalPipelineOptions()
     o.num_threads = mapping_threads(opts)
     o.random_seed = opts.seed
@@ -58,6 +59,11 @@ def incremental_mapping(pycolmap, db: Path, folder: Path, work: Path, n: int, op
     if opts.intrinsics is not None:
         o.ba_refine_focal_length = o.ba_refine_extra_params = False
         o.mapper.abs_pose_refine_focal_length = o.mapper.abs_pose_refine_extra_params = False
+    return o
+
+
+def incremental_mapping(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress) -> dict:
+    o = incremental_options(pycolmap, opts)
     count = [0]
 
     def next_image() -> None:

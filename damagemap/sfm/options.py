@@ -45,6 +45,9 @@ class SfmOptions:
         guided_matching: re-match each verified pair along its epipolar geometry (more inliers).
         retriangulate: re-triangulate all verified matches on the mapped poses before the final
             bundle adjustment.
+        rebuild: when the model's rigid pieces are tied by cameras that verified pairs contradict
+            (:mod:`damagemap.sfm.checks`), rebuild it from the largest piece (images that cannot
+            be registered onto it are left out); False keeps the model and warns.
         marker_size_m: side of the ArUco markers' black square in metres, or None (no scale).
         marker_dict: OpenCV ArUco dictionary name.
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
@@ -67,6 +70,7 @@ class SfmOptions:
     undistort: bool = True
     retriangulate: bool = False
     guided_matching: bool = False
+    rebuild: bool = True
     marker_size_m: float | None = None
     marker_dict: str = "DICT_4X4_50"
     marker_up: bool = True
@@ -85,13 +89,26 @@ class SfmResult:
     num_points: int
     mapper: str
     markers: dict[str, Any] = field(default_factory=dict)
+    checks: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> str:
         scale = (f"metric scale from {self.markers.get('num_markers', 0)} marker(s) "
                  f"(spread {self.markers.get('scale_spread', 0.0) * 100:.2f} %)" if self.poses.units == "m"
                  else f"scene units (scale unknown{': ' + self.markers['reason'] if self.markers.get('reason') else ''})")
         return (f"registered {self.registered}/{self.total_images} images ({self.mapper} mapper), "
-                f"mean reprojection error {self.mean_reprojection_px:.3f} px, {self.num_points} points; {scale}")
+                f"mean reprojection error {self.mean_reprojection_px:.3f} px, {self.num_points} points; {scale}"
+                f"{self._rigidity()}")
+
+    def _rigidity(self) -> str:
+        pieces = self.checks.get("rigid_pieces")
+        if pieces is None:
+            return ""
+        rebuilt = self.checks.get("rebuilt")
+        text = "one rigid piece" if len(pieces) == 1 and not self.checks.get("loose_images") else (
+            f"{len(pieces)} rigid pieces {pieces}, {len(self.checks.get('loose_images', []))} loose (scale at their hinges unchecked)")
+        if rebuilt:
+            text += f", rebuilt from the largest of {rebuilt['before']['rigid_pieces']} ({len(rebuilt['dropped'])} left out)"
+        return f"; {text}"
 
 
 def no_progress(stage: str, done: int, total: int) -> None:

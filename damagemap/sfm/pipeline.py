@@ -5,7 +5,9 @@ Steps: list and check the images -> SIFT features (one shared camera per image s
 ``intrinsics``) -> matching (exhaustive up to ``exhaustive_max_images``, else sequential) ->
 global mapping (twice without ``intrinsics``: the second pass takes the first pass's intrinsics as
 focal priors) and incremental mapping, each bundle-adjusted to convergence (Cauchy loss, 0.5 px),
-the better model kept (deterministic for a given ``seed``) ->
+the better model kept (deterministic for a given ``seed``) -> the model's self-checks
+(:mod:`damagemap.sfm.checks`: rigid pieces, verified pairs the poses contradict; rebuilt from its
+largest rigid piece when both fail) ->
 undistortion when the camera has distortion (:mod:`damagemap.sfm.undistort`: same size and
 intrinsics, so masks of the original images stay aligned) -> optional ArUco marker scale and up
 (:mod:`damagemap.sfm.markers`) -> the scene folder: ``transforms.json`` (OpenGL camera-to-world,
@@ -70,6 +72,7 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
             raise InputError("no two images could be matched into a model (the images share too few "
                              "features: too little overlap or texture)", folder)
         progress("mapping", len(names), len(names))
+        rec, check = _checked(pycolmap, rec, db, folder, work, options, progress)
         if options.retriangulate:
             progress("bundle adjustment", 0, 1)
             rec = retriangulate(pycolmap, rec, db, folder, work, options)
@@ -87,7 +90,7 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
 
             image_dir = work / "undistorted"
             poses = undistort_folder(poses, folder, image_dir, progress=lambda d, t: progress("undistorting", d, t))
-        result = SfmResult(poses, len(names), n_reg, float(mean_err), int(n_pts), mapper)
+        result = SfmResult(poses, len(names), n_reg, float(mean_err), int(n_pts), mapper, checks=check)
         if options.marker_size_m is not None:
             from damagemap.sfm.markers import apply_marker_scale
 
@@ -104,11 +107,44 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
         result.poses = replace(result.poses, meta={**result.poses.meta, "sfm": {
             "registered": n_reg, "total": len(names), "mean_reprojection_px": float(mean_err),
             "points": int(n_pts), "mapper": mapper, "mapper_agreement_deg": agreement, "estimated_camera": estimated,
-            "undistorted": image_dir != folder}})
+            "undistorted": image_dir != folder, "checks": check}})
         progress("writing", 0, 1)
         _write(result.poses, out, image_dir)
         progress("writing", 1, 1)
     return result
+
+
+def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOptions, progress: Progress):
+    """The model after the rigidity and pair checks (:mod:`damagemap.sfm.checks`), rebuilt from
+    its largest rigid piece when the verified pairs between its pieces contradict it; and the
+    checks' report for transforms.json."""
+    import warnings
+
+    from damagemap.sfm.checks import check_model, rebuild_from
+
+    check = check_model(pycolmap, db, rec)
+    report = check.to_json()
+    if check.needs_rebuild and options.rebuild:
+        progress("rebuilding", 0, 1)
+        before = sorted(im.name for im in rec.images.values() if im.has_pose)
+        rebuilt = rebuild_from(pycolmap, rec, check.pieces[0], db, folder, work, options)
+        bundle_adjust(pycolmap, rebuilt, options)
+        after = check_model(pycolmap, db, rebuilt)
+        dropped = sorted(set(before) - {im.name for im in rebuilt.images.values() if im.has_pose})
+        warnings.warn(f"{folder}: {check.describe()}; rebuilt from the largest piece ({len(check.pieces[0])} images): "
+                      f"{len(dropped)} image(s) could not be registered onto it and are left out"
+                      + (f" ({', '.join(dropped[:8])}{', ...' if len(dropped) > 8 else ''})" if dropped else ""),
+                      stacklevel=3)
+        progress("rebuilding", 1, 1)
+        rec, check = rebuilt, after
+        report = {**after.to_json(), "rebuilt": {"before": report, "dropped": dropped}}
+    if check.needs_rebuild:
+        warnings.warn(f"{folder}: {check.describe()}: its poses are likely wrong "
+                      f"({'even after the rebuild' if 'rebuilt' in report else 'rebuilding is off'})", stacklevel=3)
+    elif len(check.pieces) > 1 or check.loose:
+        warnings.warn(f"{folder}: {check.describe()}; nothing contradicts the poses, but the scale at those "
+                      "cameras is unchecked: more overlap between the views ties them", stacklevel=3)
+    return rec, report
 
 
 def _write(poses: PoseSet, out: Path, image_dir: Path) -> None:
