@@ -22,6 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from damagemap.errors import InputError
+from damagemap.sfm.checks import pose_provenance
 
 Log = Callable[[str], None]
 #: ``progress(stage, fraction_done)``, called during the long stages (for a progress bar).
@@ -77,6 +78,15 @@ def _timed(timings: dict, name: str, log: Log | None):
     return _T()
 
 
+def _warn_of_poses(scene) -> None:
+    """Say so when the scene's own SfM checks (transforms.json ``sfm.checks``) doubt its poses."""
+    import warnings
+
+    note = pose_provenance(scene.meta)
+    if note.get("pose_warning"):
+        warnings.warn(f"{scene.root}: {note['pose_warning']} ({note['poses']})", stacklevel=3)
+
+
 def select_frames(scene, max_views: int | None):
     """The scene with only ``max_views`` of its frames, evenly spaced (all when None)."""
     import dataclasses
@@ -104,6 +114,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
     with _timed(timings, "load", log):
         scene = load_scene(scene_dir)
         scene = select_frames(scene, params.max_views)
+        _warn_of_poses(scene)
         masks = Path(masks_dir) if masks_dir else scene.root / "masks"
         if not masks.is_dir():
             raise InputError("masks folder not found (give --masks or run `damagemap segment`)", masks)
@@ -198,7 +209,7 @@ def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure
         write_cracks_json(stage / "cracks.json", cracks, units=units, scene=str(scene.root), params=settings)
         write_cracks_csv(stage / "cracks.csv", cracks, units=units)
         summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
-                   "scale_source": scene.scale_source, "n_points": int(len(cloud.points)),
+                   "scale_source": scene.scale_source, **pose_provenance(scene.meta), "n_points": int(len(cloud.points)),
                    "spacing_m": float(cloud.spacing_m), "n_crack_points": int(sel.sum()),
                    "n_cracks": len(cracks), "n_unsupported": result.unsupported, "n_ghosts": result.ghosts,
                    "n_linked": result.linked,

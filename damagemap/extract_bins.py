@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from damagemap.sfm.checks import pose_provenance
+
 #: scalars of cloud.ply and the bin fields they come from
 _SCALARS = {"crack_prob": ("prob", "f4"), "views": ("views", "i4"), "crack_id": (None, "i4"),
             "confidence": ("confidence", "f4"), "prob_spread": ("spread", "f4"), "support": ("support", "i4")}
@@ -205,7 +207,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
                              comments=comments)
             timings["write"] = round(time.perf_counter() - t0, 3)
             summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
-                       "scale_source": scene.scale_source, "n_points": binned.n_points,
+                       "scale_source": scene.scale_source, **pose_provenance(scene.meta), "n_points": binned.n_points,
                        "spacing_m": float(binned.spacing_m), "n_crack_points": n_crack,
                        "n_cracks": len(cracks), "n_unsupported": dropped[0], "n_ghosts": dropped[1],
                        "n_linked": n_linked,

@@ -77,7 +77,7 @@ def cloudcompare_fields(ply_path: Path, work: Path) -> list[str] | None:
     return out.read_text().splitlines()[0].lstrip("/").split()
 
 
-def build_tiny_pier(root: Path) -> Path:
+def build_sfm_pier(root: Path) -> Path:
     """12 cameras (320x240) on a 100 deg arc round the synth pier at two heights, the 0.10 m ground
     markers in view; images named 0000-0011 in azimuth order (two heights per azimuth)."""
     import math

@@ -160,3 +160,25 @@ def test_failed_run_keeps_previous_outputs(extracted, tiny_pier, tmp_path, capsy
     code, _, _ = run_cli(["extract", str(scene), "--out", str(out)], capsys)
     assert code == 2 and (out / "cracks.json").read_bytes() == before
     assert not list(out.glob(".staging-*"))
+
+
+def test_doubtful_sfm_poses_are_carried_to_the_summary_and_report(tiny_pier, tmp_path, capsys):
+    """transforms.json from `damagemap sfm` whose checks found contradicted hinges (sfm.checks):
+    extract warns, summary.json says how the poses were made, report.html shows the doubt."""
+    scene = _copy(tiny_pier, tmp_path)
+    data = json.loads((scene / "transforms.json").read_text())
+    data["sfm"] = {"registered": 8, "total": 8, "mapper": "global", "mean_reprojection_px": 0.2,
+                   "checks": {"rigid_pieces": [5, 4], "loose_images": [], "verified_pairs": 20,
+                              "contradicted_pairs": 1, "contradicted_crossing": [["0001.png", "0006.png", 40, 120.0]]}}
+    (scene / "transforms.json").write_text(json.dumps(data))
+    out = tmp_path / "out"
+    with pytest.warns(UserWarning, match="contradict how the poses' pieces are tied"):
+        code, _, err = run_cli(["extract", str(scene), "--out", str(out)], capsys)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["poses"].startswith("damagemap sfm: 8/8 images registered (global mapper)")
+    assert "2 rigid pieces [5, 4]" in summary["poses"] and "likely wrong" in summary["pose_warning"]
+    code, _, err = run_cli(["report", str(out)], capsys)
+    assert code == 0, err
+    page = (out / "report.html").read_text()
+    assert "Camera poses doubtful" in page and "2 rigid pieces [5, 4]" in page

@@ -113,6 +113,25 @@ def test_model_check_calls_for_a_rebuild_only_on_contradicted_hinges() -> None:
     assert check.to_json()["contradicted_crossing"] == [["a", "x", 120, 300.0]]
 
 
+def test_pose_provenance_by_hand() -> None:
+    from damagemap.sfm.checks import pose_provenance
+
+    assert pose_provenance({}) == {} and pose_provenance({"sfm": {"mapper": "x"}}) == {}
+    base = {"registered": 28, "total": 28, "mapper": "global", "mean_reprojection_px": 0.239}
+    one = pose_provenance({"sfm": {**base, "checks": {"rigid_pieces": [28], "loose_images": []}}})
+    assert one == {"poses": "damagemap sfm: 28/28 images registered (global mapper), mean reprojection "
+                            "error 0.239 px; one rigid piece", "pose_warning": None}
+    assert pose_provenance({"sfm": base})["pose_warning"] is None  # written before the checks existed
+    hinged = pose_provenance({"sfm": {**base, "checks": {"rigid_pieces": [22, 8], "loose_images": ["a.png"]}}})
+    assert "2 rigid pieces [22, 8], 1 loose image(s)" in hinged["poses"] and "unchecked" in hinged["pose_warning"]
+    rebuilt = pose_provenance({"sfm": {**base, "registered": 16, "checks": {
+        "rigid_pieces": [16], "loose_images": [], "contradicted_crossing": [],
+        "rebuilt": {"before": {"rigid_pieces": [16, 7, 7]}, "dropped": ["x"] * 12}}}})
+    assert rebuilt["pose_warning"] is None
+    assert rebuilt["poses"].endswith("one rigid piece; rebuilt from the largest of its rigid pieces [16, 7, 7], "
+                                     "12 image(s) left out")
+
+
 # --- real pycolmap on the tiny pier -------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -127,9 +146,9 @@ def mapped(tmp_path_factory):
     from damagemap.sfm.inputs import list_images
     from damagemap.sfm.mapping import bundle_adjust, map_images
     from damagemap.sfm.options import SfmOptions, no_progress
-    from conftest import build_tiny_pier
+    from conftest import build_sfm_pier
 
-    root = build_tiny_pier(tmp_path_factory.mktemp("tiny_pier"))
+    root = build_sfm_pier(tmp_path_factory.mktemp("tiny_pier"))
     folder, work = root / "images", tmp_path_factory.mktemp("work")
     opts = SfmOptions(mapper="global")
     names = list_images(folder)

@@ -18,9 +18,9 @@ MARKER_M = 0.10
 
 @pytest.fixture(scope="module")
 def tiny_pier(tmp_path_factory) -> Path:
-    from conftest import build_tiny_pier
+    from conftest import build_sfm_pier
 
-    return build_tiny_pier(tmp_path_factory.mktemp("tiny_pier"))
+    return build_sfm_pier(tmp_path_factory.mktemp("tiny_pier"))
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:

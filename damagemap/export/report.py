@@ -2,7 +2,7 @@
 
 Contract:
     reads   ``OUT/cracks.json`` (required, DESIGN.md contract), ``OUT/summary.json`` (optional:
-            n_images, units, scale_source, settings, timings_s as written by extract),
+            n_images, units, scale_source, poses, pose_warning, settings, timings_s as written by extract),
             ``OUT/mesh.ply`` (optional, overview and per-crack area on the mesh) and
             ``OUT/cloud.ply`` (optional, overview when there is no mesh, close-ups).
     writes  ``OUT/report.html`` atomically (and ``OUT/report.pdf`` with ``pdf=True`` when Debian's
@@ -180,6 +180,7 @@ def _scene_section(summary: dict, cracks_doc: dict, units: str) -> str:
     facts = {"scene": summary.get("scene", cracks_doc.get("scene", "–")),
              "images": summary.get("n_images", "–"), "units": units,
              "scale source": summary.get("scale_source", "–"),
+             **({"poses": summary["poses"]} if summary.get("poses") else {}),
              "points in cloud": summary.get("n_points", "–"), "cracks": len(cracks_doc["cracks"])}
     if summary.get("spacing_m") is not None:
         facts["point spacing"] = f"{summary['spacing_m'] * 1e3:.2f} mm" if units == "m" else summary["spacing_m"]
@@ -245,6 +246,8 @@ def write_report(out_dir: str | Path, *, scene_summary: dict | None = None, code
     hist = figs.width_histogram_png(cracks, units=units, limit_m=limit, limit_label=limit_label)
     note = "" if units == "m" else (f'<p class="warn">The scene is not metric: every length is in {html.escape(units)}'
                                     ", and no code limit applies.</p>")
+    if summary.get("pose_warning"):
+        note += f'<p class="warn">Camera poses doubtful: {html.escape(summary["pose_warning"])}.</p>'
     none = '<p class="nocracks">No cracks were found.</p>' if not cracks else ""
     src = ", ".join(sorted({p.name for p in sources if p is not None})) or "no geometry file"
     overview_imgs = "".join(_img(o, "overview render", "overview") for o in overviews)

@@ -217,3 +217,31 @@ def rebuild_from(pycolmap, rec, keep: list[str], db: Path, folder: Path, work: P
     models = pycolmap.incremental_mapping(db, folder, out, options=incremental_options(pycolmap, options),
                                           input_path=core)
     return best_model(models) if models else rec
+
+
+def pose_provenance(meta: dict) -> dict:
+    """How a scene's poses were made, from its transforms.json (``Scene.meta``), for extract's
+    summary.json and report: ``{"poses": one line, "pose_warning": a line or None}``; ``{}`` for a
+    scene that ``damagemap sfm`` did not write."""
+    sfm = meta.get("sfm")
+    if not isinstance(sfm, dict) or "registered" not in sfm:
+        return {}
+    line = (f"damagemap sfm: {sfm['registered']}/{sfm.get('total', '?')} images registered "
+            f"({sfm.get('mapper', '?')} mapper), mean reprojection error {float(sfm.get('mean_reprojection_px', 0)):.3f} px")
+    checks, warning = sfm.get("checks") or {}, None
+    pieces, loose = checks.get("rigid_pieces"), checks.get("loose_images") or []
+    if pieces is not None:
+        if len(pieces) == 1 and not loose:
+            line += "; one rigid piece"
+        else:
+            line += f"; {len(pieces)} rigid pieces {pieces}" + (f", {len(loose)} loose image(s)" if loose else "")
+            warning = ("the poses are rigid pieces tied at single cameras: the scale at those cameras is not "
+                       "fixed by shared points, so lengths across pieces are unchecked")
+        if checks.get("contradicted_crossing"):
+            warning = (f"{len(checks['contradicted_crossing'])} verified image pair(s) contradict how the poses' "
+                       "pieces are tied: the poses are likely wrong")
+        rebuilt = checks.get("rebuilt")
+        if rebuilt:
+            line += (f"; rebuilt from the largest of its rigid pieces {rebuilt['before'].get('rigid_pieces')}, "
+                     f"{len(rebuilt.get('dropped', []))} image(s) left out")
+    return {"poses": line, "pose_warning": warning}
