@@ -8,7 +8,11 @@ not depend on the order in which the modules create their parameters). Regenerat
 purpose: ``python tests/test_segment_legacy.py``.
 
 On the machine kind and torch that made the file the logits must be equal bit for bit; elsewhere
-(another CPU's kernels round differently) within 1e-5.
+(another CPU's kernels round differently) within 1e-5. "The machine kind" is the CPU's vendor and
+its instruction-set flags (:func:`cpu_kind`), not torch's capability string alone: an AMD EPYC
+host with avx512_vp2intersect reports "AVX512" like the host that made the file, and its logits
+differ from the file's by 3e-7 (session 25). The file predates that key, so it is checked within
+1e-5 everywhere until it is regenerated.
 """
 
 from __future__ import annotations
@@ -73,8 +77,22 @@ def _legacy_net():
     return net
 
 
+def cpu_kind() -> str:
+    """The CPU's vendor and its vector instruction-set flags (what picks torch's kernels), from
+    /proc/cpuinfo; torch's capability string where that file is absent."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return torch.backends.cpu.get_cpu_capability()
+    fields = dict(line.split(":", 1) for line in info.splitlines()[:40] if ":" in line)
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    isa = sorted(f for f in fields.get("flags", "").split() if f.startswith(("avx", "amx", "fma", "f16c", "sse")))
+    return f"{fields.get('vendor_id', '?')} {' '.join(isa)}"
+
+
 def _assert_same(got: torch.Tensor, want: torch.Tensor, ref: dict) -> None:
-    same_machine = ref["torch"] == torch.__version__ and ref["cpu"] == torch.backends.cpu.get_cpu_capability()
+    same_machine = (ref["torch"] == torch.__version__ and ref["cpu"] == torch.backends.cpu.get_cpu_capability()
+                    and ref.get("cpu_kind") == cpu_kind())
     assert got.shape == want.shape
     if same_machine:
         assert torch.equal(got, want), f"max |diff| {(got - want).abs().max().item():.3g}"
@@ -133,8 +151,8 @@ def _write_reference() -> None:
     x = reference_input()
     out = logits(_legacy_net(), x)
     REFERENCE.parent.mkdir(exist_ok=True)
-    torch.save({"input": x, **out, "torch": str(torch.__version__), "cpu": torch.backends.cpu.get_cpu_capability()},
-               REFERENCE)
+    torch.save({"input": x, **out, "torch": str(torch.__version__), "cpu": torch.backends.cpu.get_cpu_capability(),
+                "cpu_kind": cpu_kind()}, REFERENCE)
     print(f"wrote {REFERENCE}: eval logits {tuple(out['eval'].shape)}, |max| {out['eval'].abs().max():.3f}")
 
 
