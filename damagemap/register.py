@@ -15,9 +15,10 @@ precision:
 2. starts: the identity (frames already shared or close) and, with ``coarse``, ``tries``
    FPFH + RANSAC global registrations of the coarse clouds' points *off a plane* (edges, corners,
    the structure's foot): a ground or a wall face matches itself under any slide or turn within
-   it and, being most of the points, outvotes the rest. Each run is seeded, but Open3D's parallel
-   RANSAC stops on a confidence its threads update as they go, so on a loaded CPU it can return
-   other poses;
+   it and, being most of the points, outvotes the rest. Each run is seeded and draws from one
+   NumPy random stream (:mod:`damagemap.register_ransac`), so the starts repeat exactly, loaded
+   CPU or not (the final transform to ~1e-15: Open3D's ICP sums on threads); Open3D's parallel
+   RANSAC, used before, returned other poses on a loaded CPU;
 3. each distinct start refined by point-to-plane ICP on the coarse clouds and scored there, then
    the best pose's symmetric twins likewise (:func:`_turns`: a square pier fits itself turned);
    the best ``FINE_CANDIDATES`` refined again on the fine clouds and scored there. (Open3D's
@@ -29,8 +30,8 @@ precision:
 5. ``score`` = ``fitness`` (share of after points with a before point within 1.5 voxels) times the
    correlation of the two clouds' grey levels over those pairs; the best fine score wins. A box's
    symmetric poses fit its shape equally well; only the right one also matches the texture. A
-   ``score`` under ``GOOD_SCORE`` first gets ``RETRY_TRIES`` more RANSAC starts (steps 2-5 again
-   for the new ones), and is reported as doubtful if it stays there.
+   ``score`` under ``GOOD_SCORE`` first gets ``RETRY_TRIES`` more RANSAC starts, seeded on
+   (steps 2-5 again for the new ones), and is reported as doubtful if it stays there.
 
 ``benchmarks/bench_register.py`` measures it on the toy scenes (docs/benchmarks/compare.md).
 """
@@ -168,28 +169,18 @@ def _coarse(src, dst, voxel: float, tries: int, first_seed: int = 0) -> list[np.
     """
     import open3d as o3d
 
+    from damagemap.register_ransac import ransac
+
     reg = o3d.pipelines.registration
     param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
     sides = []
     for pc in (src, dst):
         fpfh, idx = reg.compute_fpfh_feature(pc, param), _edges(pc, voxel)
-        feature = reg.Feature()
-        feature.data = np.asarray(fpfh.data)[:, idx]
-        sides.append((pc.select_by_index(idx.tolist()), feature))
-    (es, fs), (ed, fd) = sides
-    if min(len(es.points), len(ed.points)) < 3:
+        sides.append((np.asarray(pc.points)[idx], np.asarray(fpfh.data)[:, idx].T))
+    (ps, fs), (pd, fd) = sides
+    if min(len(ps), len(pd)) < 3:
         return []
-    out = []
-    for k in range(first_seed, first_seed + tries):
-        o3d.utility.random.seed(k)
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # "too few after mutual filter"
-            result = reg.registration_ransac_based_on_feature_matching(
-                es, ed, fs, fd, True, 1.5 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
-                [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-                 reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel)],
-                reg.RANSACConvergenceCriteria(100000, 0.999))
-        out.append(np.asarray(result.transformation, np.float64))
-    return out
+    return [ransac(ps, pd, fs, fd, dist=1.5 * voxel, seed=k) for k in range(first_seed, first_seed + tries)]
 
 
 def _turns(pc, voxel: float) -> list[np.ndarray]:
@@ -339,7 +330,7 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
     ransac = [(f"ransac{k}", t) for k, t in enumerate(_coarse(src_c, dst_c, big, tries))] if coarse else []
     round_of([("identity", np.eye(4))] + ransac)
     best = _fine(rows, src, dst, dst_all, voxel_m)
-    if coarse and best["score"] < GOOD_SCORE:  # RANSAC's result depends on its threads' timing: try again
+    if coarse and best["score"] < GOOD_SCORE:  # doubtful: more seeded starts before saying so
         more = _coarse(src_c, dst_c, big, RETRY_TRIES, first_seed=tries)
         round_of([(f"ransac{tries + k}", t) for k, t in enumerate(more)])
         best = _fine(rows, src, dst, dst_all, voxel_m)

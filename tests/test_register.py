@@ -251,3 +251,21 @@ def test_a_registration_of_unrelated_clouds_is_called_doubtful(tmp_path, monkeyp
         compare_files(before, other, register=True, voxel_m=VOXEL)
     # doubtful after the first round of RANSAC, so a second round was tried, seeded on from the first
     assert calls == [(0, register.TRIES), (register.TRIES, register.RETRY_TRIES)]
+
+
+def test_the_global_starts_repeat_exactly(clouds):
+    """The RANSAC starts draw from one seeded NumPy stream: the same call gives the same poses bit
+    for bit (Open3D's threaded RANSAC, used before, did not on a loaded CPU)."""
+    import damagemap.register as register
+
+    _, pa, _ = clouds
+    pb = sample_scene(0)
+    t = a_move(90, 500, seed=90)
+    big = register.COARSE_VOXELS * VOXEL
+    grey_b, grey_a = (np.repeat(np.clip(grey(p), 0, 1)[:, None], 3, axis=1) for p in (pb, pa))
+    dst, src = register._o3d_cloud(pb, grey_b, big)[0], register._o3d_cloud(apply(t, pa), grey_a, big)[0]
+    first, again = register._coarse(src, dst, big, 3), register._coarse(src, dst, big, 3)
+    assert len(first) == 3
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)
+        assert np.allclose(a[:3, :3] @ a[:3, :3].T, np.eye(3))
