@@ -113,6 +113,28 @@ def test_model_check_calls_for_a_rebuild_only_on_contradicted_hinges() -> None:
     assert check.to_json()["contradicted_crossing"] == [["a", "x", 120, 300.0]]
 
 
+def test_a_well_matched_contradicted_pair_or_a_diverged_adjustment_is_evidence_anywhere() -> None:
+    """The 24-view pier: four pieces hinged at corners, its strong contradicted pairs inside one
+    piece (or, on the model before the diverged adjustment, none at all)."""
+    from damagemap.sfm.checks import STRONG_INLIERS
+
+    pieces = [["a", "b", "h"], ["h", "x", "y", "k"], ["k", "p", "q"]]
+    strong = ("x", "y", STRONG_INLIERS, 190.0)
+    weak = ("x", "y", STRONG_INLIERS - 1, 190.0)  # a false match's count: not evidence inside a piece
+    assert not ModelCheck(pieces, [], 60, [weak]).needs_rebuild
+    check = ModelCheck(pieces, [], 60, [strong])
+    assert check.needs_rebuild and check.crossing() == [] and check.strong() == [strong]
+    assert check.keep_piece() == ["a", "b", "h"]  # the largest piece holds the contradiction: not kept
+    assert "1 well-matched pair(s)" in check.describe() and "x-y 30 inliers 190 px" in check.describe()
+    assert check.to_json()["contradicted_strong"] == [["x", "y", 30, 190.0]]
+    assert not ModelCheck([pieces[1]], [], 60, [strong]).needs_rebuild  # one piece: nothing to rebuild from
+    diverged = ModelCheck(pieces, [], 60, [], diverged=True)
+    assert diverged.needs_rebuild and diverged.keep_piece() == ["h", "x", "y", "k"]
+    assert "diverged" in diverged.describe() and diverged.to_json()["bundle_adjustment_diverged"]
+    assert not ModelCheck([pieces[1]], [], 60, [], diverged=True).needs_rebuild
+    assert ModelCheck([], [], 0, []).keep_piece() == []
+
+
 def test_pose_provenance_by_hand() -> None:
     from damagemap.sfm.checks import pose_provenance
 
@@ -122,13 +144,20 @@ def test_pose_provenance_by_hand() -> None:
     assert one == {"poses": "damagemap sfm: 28/28 images registered (global mapper), mean reprojection "
                             "error 0.239 px; one rigid piece", "pose_warning": None}
     assert pose_provenance({"sfm": base})["pose_warning"] is None  # written before the checks existed
+    pieces4 = {"rigid_pieces": [7, 7, 7, 7], "loose_images": []}
+    assert "likely wrong" in pose_provenance({"sfm": {**base, "checks": {
+        **pieces4, "contradicted_strong": [["a", "b", 86, 190.3]]}}})["pose_warning"]
+    assert "diverged" in pose_provenance({"sfm": {**base, "checks": {
+        **pieces4, "bundle_adjustment_diverged": True}}})["pose_warning"]
+    assert pose_provenance({"sfm": {**base, "checks": {  # one piece: a divergence alone says nothing of hinges
+        "rigid_pieces": [28], "loose_images": [], "bundle_adjustment_diverged": True}}})["pose_warning"] is None
     hinged = pose_provenance({"sfm": {**base, "checks": {"rigid_pieces": [22, 8], "loose_images": ["a.png"]}}})
     assert "2 rigid pieces [22, 8], 1 loose image(s)" in hinged["poses"] and "unchecked" in hinged["pose_warning"]
     rebuilt = pose_provenance({"sfm": {**base, "registered": 16, "checks": {
         "rigid_pieces": [16], "loose_images": [], "contradicted_crossing": [],
         "rebuilt": {"before": {"rigid_pieces": [16, 7, 7]}, "dropped": ["x"] * 12}}}})
     assert rebuilt["pose_warning"] is None
-    assert rebuilt["poses"].endswith("one rigid piece; rebuilt from the largest of its rigid pieces [16, 7, 7], "
+    assert rebuilt["poses"].endswith("one rigid piece; rebuilt from one of its rigid pieces [16, 7, 7], "
                                      "12 image(s) left out")
 
 
@@ -157,8 +186,8 @@ def mapped(tmp_path_factory):
     db = work / "database.db"
     extract_features(pycolmap, db, folder, names, opts, False, no_progress)
     match_features(pycolmap, db, len(names), opts, no_progress)
-    rec, _, _ = map_images(pycolmap, db, folder, work, len(names), opts, no_progress)
-    bundle_adjust(pycolmap, rec, opts)
+    rec, _, _, _ = map_images(pycolmap, db, folder, work, len(names), opts, no_progress)
+    rec, _ = bundle_adjust(pycolmap, rec, opts)
     assert rec.num_reg_images() == 12
     return pycolmap, db, rec, folder, work, load_scene(root)
 
@@ -241,7 +270,7 @@ def test_a_model_scaled_at_a_hinge_is_caught_and_rebuilt(mapped) -> None:
                                 SfmOptions(rebuild=False), no_progress)
     assert kept.num_reg_images() == 12 and "rebuilt" not in report
     (work / "on").mkdir()
-    with pytest.warns(UserWarning, match="rebuilt from the largest piece"):
+    with pytest.warns(UserWarning, match="rebuilt from a piece of"):
         fixed, report = _checked(pycolmap, cut, db, folder, work / "on", SfmOptions(), no_progress)
     assert report["rebuilt"]["before"]["rigid_pieces"] == [7, 6]  # 0005-0011 (the hinge and the scaled side), 0000-0005
     assert cut.num_reg_images() == 12  # the model handed in is not edited
@@ -264,3 +293,62 @@ def test_an_unchecked_hinge_is_reported(mapped) -> None:
     assert kept.num_reg_images() == 12 and len(report["rigid_pieces"]) == 2 and "rebuilt" not in report
     assert any("unchecked" in str(w.message) for w in seen)
 
+
+
+def test_a_diverged_bundle_adjustment_keeps_the_model_it_started_from(mapped, monkeypatch) -> None:
+    """The real adjustment, then one point's error blown up as the hinged 24-view pier's was
+    (3e153 px): the model comes back as it was, flagged; and pycolmap's bundle_adjustment, which
+    resets glog's level to INFO, leaves it where the caller set it."""
+    from damagemap.sfm.mapping import bundle_adjust
+    from damagemap.sfm.options import SfmOptions
+
+    pycolmap, _, rec, _, _, _ = mapped
+    start = pycolmap.Reconstruction(rec)
+    before = start.compute_mean_reprojection_error()
+    pycolmap.logging.minloglevel = 2
+    fixed, diverged = bundle_adjust(pycolmap, pycolmap.Reconstruction(start), SfmOptions())
+    assert not diverged and fixed.compute_mean_reprojection_error() <= 2 * before + 1.0
+    assert pycolmap.logging.minloglevel == 2
+    real = pycolmap.bundle_adjustment
+
+    def blown(model, options):
+        real(model, options)
+        point = next(iter(model.points3D.values()))
+        point.error = 3e155
+
+    monkeypatch.setattr(pycolmap, "bundle_adjustment", blown)
+    with pytest.warns(UserWarning, match="bundle adjustment diverged"):
+        kept, diverged = bundle_adjust(pycolmap, pycolmap.Reconstruction(start), SfmOptions())
+    assert diverged and kept.compute_mean_reprojection_error() == pytest.approx(before)
+    assert kept.num_reg_images() == start.num_reg_images() and pycolmap.logging.minloglevel == 2
+
+
+def test_the_hinged_24_view_pier_is_never_returned_wrong_in_silence(tmp_path) -> None:
+    """A real capture where the global mapper ties four faces at single cameras (session 25: pier
+    seed 0, 24 views; its model was 3.4 deg and 23 % of the scene off, and its final adjustment
+    diverged to 3e153 px). Whatever this machine's pycolmap maps, what ``sfm`` returns either
+    holds its cameras within 0.5 deg and 0.5 % of the scene or says the poses are likely wrong;
+    and its reprojection error is a number a model can have."""
+    import PIL.Image  # noqa: F401  (before pycolmap)
+
+    from damagemap.scene import load_scene
+    from damagemap.sfm.accuracy import pose_errors
+    from damagemap.sfm.pipeline import SfmOptions, sfm
+    from damagemap.synth import make_scene
+
+    truth = make_scene(tmp_path / "pier24", kind="pier", seed=0, views=24, size=(480, 360), markers=True,
+                       test_views=0)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        res = sfm(tmp_path / "pier24" / "images", tmp_path / "out", options=SfmOptions(num_threads=2, seed=0))
+    said = " ".join(str(w.message) for w in seen)
+    assert np.isfinite(res.mean_reprojection_px) and res.mean_reprojection_px < 4.0
+    est, true = load_scene(tmp_path / "out"), load_scene(truth)
+    by_name = {f.name: f.camera.world_from_camera for f in true.frames}
+    e = pose_errors(np.array([f.camera.world_from_camera for f in est.frames]),
+                    np.array([by_name[f.name] for f in est.frames]))
+    rot, pos = float(np.median(e["rotation_deg"])), float(np.median(e["position"]) / e["scene_size"] * 100)
+    print(f"registered {res.registered}/24, rotation {rot:.3f} deg, position {pos:.3f} %, checks {res.checks}")
+    assert (rot < 0.5 and pos < 0.5) or "likely wrong" in said, said
+    if res.checks.get("rebuilt"):
+        assert rot < 0.5 and pos < 0.5 and "left out" in said  # a rebuild keeps only right cameras

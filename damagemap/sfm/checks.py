@@ -17,11 +17,20 @@ passed. Two checks see it:
   1-3 pairs of 15-18 inliers in 80-165 are contradicted (false matches); wrongly tied pieces
   contradict pairs of up to 139 inliers that cross between them.
 
-A model of one piece is trusted whatever its false matches. Several pieces with a contradicted
-pair between them (or at a loose image) is evidence that a hinge is wrong: :func:`rebuild_from`
-keeps the largest piece and lets COLMAP's incremental mapper register the other images onto it
-(PnP against its points, then triangulation), and drops those it cannot. Several pieces without
-such evidence are kept and reported (a warning: the hinges are not checked).
+A model of one piece is trusted whatever its false matches. A model of several pieces (or with
+loose images) is rebuilt when the evidence says a hinge is wrong:
+- a contradicted pair crosses between two pieces (or reaches a loose image);
+- any contradicted pair is *strong*: ``STRONG_INLIERS`` or more inliers (false matches have
+  15-18, a wrong model's contradicted pairs 34-139);
+- its final bundle adjustment diverged (:func:`damagemap.sfm.mapping.bundle_adjust`). A 24-view
+  pier (session 25) was four pieces of 7 hinged at its corner cameras, 3.4 deg and 23 % of the
+  scene off; it reprojected to 0.257 px and no pair contradicted it, but the adjustment, free to
+  move the hinges' scales, diverged to 3e153 px.
+
+:func:`rebuild_from` keeps the largest piece with the fewest strong contradictions inside it and
+lets COLMAP's incremental mapper register the other images onto it (PnP against its points, then
+triangulation), and drops those it cannot. Several pieces without such evidence are kept and
+reported (a warning: the hinges are not checked).
 
 Frames: keypoints in COLMAP's pixel convention (corner origin, as damagemap), poses are COLMAP
 ``cam_from_world`` (OpenCV axes); the kernels take plain arrays.
@@ -37,6 +46,9 @@ import numpy as np
 
 #: Points three images must see in common to form a rigid triplet.
 MIN_TRIPLET_POINTS = 5
+#: A contradicted pair with this many inliers or more is the model's error, not a false match:
+#: twice COLMAP's 15 needed to verify a pair (false matches on the toy piers' true poses: 15-18).
+STRONG_INLIERS = 30
 #: A track longer than this contributes the triplets of this many of its images (evenly spread),
 #: so the cost stays linear in the points.
 MAX_TRACK_IMAGES = 10
@@ -50,6 +62,7 @@ class ModelCheck:
     loose: list[str]
     pairs: int
     contradicted: list[tuple[str, str, int, float]] = field(default_factory=list)  # (a, b, inliers, median px)
+    diverged: bool = False  # the final bundle adjustment diverged (free scales at the hinges)
 
     def crossing(self) -> list[tuple[str, str, int, float]]:
         """Contradicted pairs whose images lie in different pieces or include a loose image."""
@@ -60,14 +73,32 @@ class ModelCheck:
         return [c for c in self.contradicted
                 if c[0] not in home or c[1] not in home or not home[c[0]] & home[c[1]]]
 
+    def strong(self) -> list[tuple[str, str, int, float]]:
+        """Contradicted pairs of ``STRONG_INLIERS`` or more inliers, wherever they lie."""
+        return [c for c in self.contradicted if c[2] >= STRONG_INLIERS]
+
+    def evidence(self) -> list[tuple[str, str, int, float]]:
+        """The contradicted pairs that say the poses are wrong: crossing or strong."""
+        return sorted(set(self.crossing()) | set(self.strong()))
+
     @property
     def needs_rebuild(self) -> bool:
-        return (len(self.pieces) > 1 or bool(self.loose)) and bool(self.crossing())
+        return (len(self.pieces) > 1 or bool(self.loose)) and (bool(self.evidence()) or self.diverged)
+
+    def keep_piece(self) -> list[str]:
+        """The piece to rebuild from: the largest with the fewest strong contradicted pairs inside."""
+        def inside(piece: list[str]) -> int:
+            names = set(piece)
+            return sum(a in names and b in names for a, b, _, _ in self.strong())
+
+        return min(self.pieces, key=lambda p: (inside(p), -len(p))) if self.pieces else []
 
     def to_json(self) -> dict:
         return {"rigid_pieces": [len(p) for p in self.pieces], "loose_images": self.loose,
                 "verified_pairs": self.pairs, "contradicted_pairs": len(self.contradicted),
-                "contradicted_crossing": [[a, b, n, round(px, 1)] for a, b, n, px in self.crossing()]}
+                "contradicted_crossing": [[a, b, n, round(px, 1)] for a, b, n, px in self.crossing()],
+                "contradicted_strong": [[a, b, n, round(px, 1)] for a, b, n, px in self.strong()],
+                "bundle_adjustment_diverged": self.diverged}
 
     def describe(self) -> str:
         """One line for a warning."""
@@ -76,10 +107,15 @@ class ModelCheck:
             out.append(f"the model is {len(self.pieces)} rigid piece(s) of {[len(p) for p in self.pieces]} images"
                        + (f" and {len(self.loose)} loose image(s)" if self.loose else "")
                        + " tied at single cameras (no shared points fix their relative scale)")
-        cross = self.crossing()
+        cross, strong = self.crossing(), [c for c in self.strong() if c not in self.crossing()]
         if cross:
             out.append(f"{len(cross)} verified pair(s) between them contradict the poses "
                        f"({', '.join(f'{a}-{b} {px:.0f} px' for a, b, _, px in cross[:4])})")
+        if strong:
+            out.append(f"{len(strong)} well-matched pair(s) (>= {STRONG_INLIERS} inliers) contradict the poses "
+                       f"({', '.join(f'{a}-{b} {n} inliers {px:.0f} px' for a, b, n, px in strong[:4])})")
+        if self.diverged and (len(self.pieces) > 1 or self.loose):
+            out.append("bundle adjustment diverged on it (nothing fixes the scale at the hinges)")
         return "; ".join(out)
 
 
@@ -164,8 +200,9 @@ def sampson_px(rays1: np.ndarray, rays2: np.ndarray, cam1_from_world: np.ndarray
     return np.sqrt(num / np.maximum(den, 1e-300)) * focal_px
 
 
-def check_model(pycolmap, db: Path, rec) -> ModelCheck:
-    """Run both checks on ``rec`` against the verified pairs in ``db`` (the database it was mapped from)."""
+def check_model(pycolmap, db: Path, rec, *, diverged: bool = False) -> ModelCheck:
+    """Run both checks on ``rec`` against the verified pairs in ``db`` (the database it was mapped
+    from); ``diverged``: its final bundle adjustment diverged (recorded in the check)."""
     max_px = float(pycolmap.TwoViewGeometryOptions().ransac.max_error)
     reg = {i for i, im in rec.images.items() if im.has_pose}
     tracks = [{e.image_id for e in p.track.elements} for p in rec.points3D.values()]
@@ -197,7 +234,7 @@ def check_model(pycolmap, db: Path, rec) -> ModelCheck:
     finally:
         database.close()
     return ModelCheck([sorted(name[i] for i in p) for p in pieces], sorted(name[i] for i in loose), pairs,
-                      sorted(contradicted))
+                      sorted(contradicted), diverged)
 
 
 def rebuild_from(pycolmap, rec, keep: list[str], db: Path, folder: Path, work: Path, options) -> object:
@@ -240,8 +277,14 @@ def pose_provenance(meta: dict) -> dict:
         if checks.get("contradicted_crossing"):
             warning = (f"{len(checks['contradicted_crossing'])} verified image pair(s) contradict how the poses' "
                        "pieces are tied: the poses are likely wrong")
+        elif checks.get("contradicted_strong"):
+            warning = (f"{len(checks['contradicted_strong'])} well-matched image pair(s) contradict the poses: "
+                       "the poses are likely wrong")
+        elif checks.get("bundle_adjustment_diverged") and warning:
+            warning = ("bundle adjustment diverged on rigid pieces tied at single cameras: the scale at those "
+                       "cameras is free, the poses are likely wrong")
         rebuilt = checks.get("rebuilt")
         if rebuilt:
-            line += (f"; rebuilt from the largest of its rigid pieces {rebuilt['before'].get('rigid_pieces')}, "
+            line += (f"; rebuilt from one of its rigid pieces {rebuilt['before'].get('rigid_pieces')}, "
                      f"{len(rebuilt.get('dropped', []))} image(s) left out")
     return {"poses": line, "pose_warning": warning}

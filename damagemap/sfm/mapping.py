@@ -2,9 +2,10 @@
 
 Contract: functions take the imported ``pycolmap`` module, the database written by
 :mod:`damagemap.sfm.features` and a work folder; they return pycolmap ``Reconstruction`` objects
-(COLMAP's world-to-camera poses, pixels) or edit one in place (:func:`bundle_adjust`);
-:func:`map_images` runs the mapper(s) of ``opts.mapper`` and returns ``(model, mapper name,
-agreement in degrees or None)``. :func:`poses_from_reconstruction` converts a model to damagemap's
+(COLMAP's world-to-camera poses, pixels); :func:`bundle_adjust` edits one in place and returns it,
+or a copy of it as it was when the adjustment diverged, with a flag; :func:`map_images` runs the
+mapper(s) of ``opts.mapper`` and returns ``(model, mapper name, agreement in degrees or None,
+diverged)``. :func:`poses_from_reconstruction` converts a model to damagemap's
 convention (camera-to-world, OpenGL axes, pixel-corner origin) at this boundary. Mapping and bundle
 adjustment run on one thread when ``opts.deterministic`` (bit-identical poses for a seed).
 """
@@ -91,7 +92,7 @@ def global_mapping(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: S
     # (COLMAP guesses 1.2 x width, 15 % off on the toy pier) GLOMAP's positioning collapsed part
     # of the cameras of 2 of 4 35-view piers to a point (32 deg and 0.6 deg median rotation
     # error) while their intrinsics still came out within 0.1 %.
-    bundle_adjust(pycolmap, first, opts)
+    first, _ = bundle_adjust(pycolmap, first, opts)
     calibrated = work / "database_calibrated.db"
     shutil.copy(db, calibrated)
     set_camera_priors(pycolmap, calibrated, first)
@@ -113,20 +114,21 @@ def set_camera_priors(pycolmap, db: Path, rec) -> None:
 
 
 def map_images(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOptions, progress: Progress):
-    """The best bundle-adjusted model and the mapper that made it.
+    """The best bundle-adjusted model, the mapper that made it, the two mappers' agreement (deg or
+    None) and whether the model's final bundle adjustment diverged (:func:`bundle_adjust`).
 
     "auto" runs both mappers (incremental mapping costs seconds next to feature extraction) and
     keeps the model with the most registered images, then the lowest mean reprojection error:
     either mapper alone occasionally returns a poorer model on a tiny scene.
     """
     order = {"auto": ["global", "incremental"], "global": ["global"], "incremental": ["incremental"]}[opts.mapper]
-    best, used, best_key, models = None, opts.mapper, None, {}
+    best, used, best_key, models, diverged = None, opts.mapper, None, {}, {}
     for kind in order:
         run = global_mapping if kind == "global" else incremental_mapping
         rec = best_model(run(pycolmap, db, folder, work, n, opts, progress))
         if rec is None or rec.num_reg_images() < 2:
             continue
-        bundle_adjust(pycolmap, rec, opts)
+        rec, diverged[kind] = bundle_adjust(pycolmap, rec, opts)
         models[kind] = rec
         key = (rec.num_reg_images(), -rec.compute_mean_reprojection_error())
         if best_key is None or key > best_key:
@@ -139,7 +141,7 @@ def map_images(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOp
 
             warnings.warn(f"the global and incremental models disagree by {agreement:.2f} deg (median over the "
                           f"images both registered); keeping the {used} model: check its poses", stacklevel=3)
-    return best, used, agreement
+    return best, used, agreement, diverged.get(used, False)
 
 
 #: Above this median rotation difference between the two mappers' models, ``sfm`` warns. Measured
@@ -165,12 +167,24 @@ def mapper_agreement_deg(rec_a, rec_b) -> float | None:
     return float(np.median(errors["rotation_deg"])) if np.isfinite(errors["scale"]) else None
 
 
-def bundle_adjust(pycolmap, rec, opts: SfmOptions) -> None:
-    """A final bundle adjustment to convergence: the global mapper stops after a few iterations.
+def bundle_adjust(pycolmap, rec, opts: SfmOptions) -> tuple[object, bool]:
+    """A final bundle adjustment to convergence (the global mapper stops after a few iterations);
+    returns (the adjusted model, False), or (``rec`` as it was, True) when the adjustment diverged.
 
     Cauchy loss of scale ``opts.ba_loss_scale_px`` (0.5 px): on four 35-view toy piers the median
     rotation error was 0.078-0.090 deg, against 0.086-0.108 with Huber 1 px (a few observations
-    with 1-3 px residuals, e.g. at the pier's silhouette, pull the poses otherwise)."""
+    with 1-3 px residuals, e.g. at the pier's silhouette, pull the poses otherwise).
+
+    Diverged: a mean reprojection error that is not finite or over twice the one before plus
+    1 px. On a 24-view pier of four pieces hinged at single cameras (free scales: Ceres reported
+    "Eigen failure" steps) it went from 0.257 px to 3e153 px, 272 of 1,076 points over 4 px, and
+    the model it started from was 3.4 deg and 23 % of the scene off: the checks count a divergence
+    as evidence against a hinged model (:class:`damagemap.sfm.checks.ModelCheck`).
+    """
+    import warnings
+
+    before, level = rec.compute_mean_reprojection_error(), pycolmap.logging.minloglevel
+    backup = pycolmap.Reconstruction(rec)
     ba = pycolmap.BundleAdjustmentOptions()
     ba.print_summary = False
     ba.refine_focal_length = ba.refine_extra_params = opts.intrinsics is None
@@ -178,7 +192,16 @@ def bundle_adjust(pycolmap, rec, opts: SfmOptions) -> None:
     ba.ceres.loss_function_scale = opts.ba_loss_scale_px
     ba.ceres.solver_options.num_threads = mapping_threads(opts)
     ba.ceres.solver_options.max_num_iterations = 100
-    pycolmap.bundle_adjustment(rec, ba)
+    try:
+        pycolmap.bundle_adjustment(rec, ba)
+    finally:
+        pycolmap.logging.minloglevel = level  # pycolmap 4.2.1's bundle_adjustment resets it to 0 (INFO)
+    after = rec.compute_mean_reprojection_error()
+    if np.isfinite(after) and after <= 2.0 * before + 1.0:
+        return rec, False
+    warnings.warn(f"bundle adjustment diverged (mean reprojection error {before:.3f} -> {after:.3g} px): "
+                  "kept the model as it was", stacklevel=2)
+    return backup, True
 
 
 def retriangulate(pycolmap, rec, db: Path, folder: Path, work: Path, opts: SfmOptions):

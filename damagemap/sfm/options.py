@@ -45,9 +45,10 @@ class SfmOptions:
         guided_matching: re-match each verified pair along its epipolar geometry (more inliers).
         retriangulate: re-triangulate all verified matches on the mapped poses before the final
             bundle adjustment.
-        rebuild: when the model's rigid pieces are tied by cameras that verified pairs contradict
-            (:mod:`damagemap.sfm.checks`), rebuild it from the largest piece (images that cannot
-            be registered onto it are left out); False keeps the model and warns.
+        rebuild: when the model is rigid pieces tied at single cameras and verified pairs
+            contradict its poses (:mod:`damagemap.sfm.checks`), rebuild it from one piece, the
+            largest of the least contradicted (images that cannot be registered onto it are left
+            out); False keeps the model and warns.
         marker_size_m: side of the ArUco markers' black square in metres, or None (no scale).
         marker_dict: OpenCV ArUco dictionary name.
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
@@ -107,7 +108,7 @@ class SfmResult:
         text = "one rigid piece" if len(pieces) == 1 and not self.checks.get("loose_images") else (
             f"{len(pieces)} rigid pieces {pieces}, {len(self.checks.get('loose_images', []))} loose (scale at their hinges unchecked)")
         if rebuilt:
-            text += f", rebuilt from the largest of {rebuilt['before']['rigid_pieces']} ({len(rebuilt['dropped'])} left out)"
+            text += f", rebuilt from one of {rebuilt['before']['rigid_pieces']} ({len(rebuilt['dropped'])} left out)"
         return f"; {text}"
 
 

@@ -60,23 +60,23 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
     if options.intrinsics is not None and len(sizes) > 1:
         raise InputError(f"--intrinsics needs images of one size, found {len(sizes)} sizes "
                          f"({', '.join(f'{w}x{h}' for w, h in sizes)})", folder)
-    pycolmap.logging.minloglevel = 2  # warnings and errors only
+    pycolmap.logging.minloglevel = 2  # errors only: damagemap reports COLMAP's outcomes itself
     pycolmap.set_random_seed(options.seed)  # RANSAC in matching/verification, not only the mapper
     with tempfile.TemporaryDirectory(prefix="damagemap-sfm-") as tmp:
         work = Path(tmp)
         db = work / "database.db"
         extract_features(pycolmap, db, folder, names, options, len(sizes) > 1, progress)
         match_features(pycolmap, db, len(names), options, progress)
-        rec, mapper, agreement = map_images(pycolmap, db, folder, work, len(names), options, progress)
+        rec, mapper, agreement, diverged = map_images(pycolmap, db, folder, work, len(names), options, progress)
         if rec is None or rec.num_reg_images() < 2:
             raise InputError("no two images could be matched into a model (the images share too few "
                              "features: too little overlap or texture)", folder)
         progress("mapping", len(names), len(names))
-        rec, check = _checked(pycolmap, rec, db, folder, work, options, progress)
+        rec, check = _checked(pycolmap, rec, db, folder, work, options, progress, diverged)
         if options.retriangulate:
             progress("bundle adjustment", 0, 1)
             rec = retriangulate(pycolmap, rec, db, folder, work, options)
-            bundle_adjust(pycolmap, rec, options)
+            rec, _ = bundle_adjust(pycolmap, rec, options)
             progress("bundle adjustment", 1, 1)
         mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
         image_dir = folder
@@ -114,24 +114,26 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
     return result
 
 
-def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOptions, progress: Progress):
+def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOptions, progress: Progress,
+             diverged: bool = False):
     """The model after the rigidity and pair checks (:mod:`damagemap.sfm.checks`), rebuilt from
-    its largest rigid piece when the verified pairs between its pieces contradict it; and the
-    checks' report for transforms.json."""
+    one rigid piece (:meth:`ModelCheck.keep_piece`) when verified pairs contradict how its pieces
+    are tied; and the checks' report for transforms.json."""
     import warnings
 
     from damagemap.sfm.checks import check_model, rebuild_from
 
-    check = check_model(pycolmap, db, rec)
+    check = check_model(pycolmap, db, rec, diverged=diverged)
     report = check.to_json()
     if check.needs_rebuild and options.rebuild:
         progress("rebuilding", 0, 1)
         before = sorted(im.name for im in rec.images.values() if im.has_pose)
-        rebuilt = rebuild_from(pycolmap, rec, check.pieces[0], db, folder, work, options)
-        bundle_adjust(pycolmap, rebuilt, options)
-        after = check_model(pycolmap, db, rebuilt)
+        keep = check.keep_piece()
+        rebuilt = rebuild_from(pycolmap, rec, keep, db, folder, work, options)
+        rebuilt, again = bundle_adjust(pycolmap, rebuilt, options)
+        after = check_model(pycolmap, db, rebuilt, diverged=again)
         dropped = sorted(set(before) - {im.name for im in rebuilt.images.values() if im.has_pose})
-        warnings.warn(f"{folder}: {check.describe()}; rebuilt from the largest piece ({len(check.pieces[0])} images): "
+        warnings.warn(f"{folder}: {check.describe()}; rebuilt from a piece of {len(keep)} images: "
                       f"{len(dropped)} image(s) could not be registered onto it and are left out"
                       + (f" ({', '.join(dropped[:8])}{', ...' if len(dropped) > 8 else ''})" if dropped else ""),
                       stacklevel=3)
