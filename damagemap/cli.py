@@ -143,9 +143,9 @@ def sfm_cmd(
     seed: int = typer.Option(0, help="Random seed of the mapper."),
     rebuild: bool = typer.Option(True, "--rebuild/--no-rebuild",
                                  help="Rebuild the model from one rigid piece (the largest of the least contradicted) "
-                                      "when its pieces are tied at single cameras and verified image pairs "
-                                      "contradict its poses (images that cannot be registered onto it are left "
-                                      "out); --no-rebuild keeps it and warns (default: rebuild)."),
+                                      "when its pieces are tied at single cameras, whose scale nothing fixes "
+                                      "(images that cannot be registered onto it are left out); --no-rebuild "
+                                      "keeps it and warns (default: rebuild)."),
 ) -> None:
     """Camera poses from photos (pycolmap SfM), metric scale from ArUco markers."""
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm

@@ -104,12 +104,12 @@ def test_model_check_calls_for_a_rebuild_only_on_contradicted_hinges() -> None:
     pieces = [["a", "b", "c", "h"], ["h", "x", "y"]]
     inside = ("a", "b", 16, 30.0)  # a false match inside a piece: the piece is still rigid
     across = ("a", "x", 120, 300.0)
-    assert not ModelCheck(pieces, [], 10, [inside]).needs_rebuild
-    assert not ModelCheck([pieces[0]], [], 10, [inside]).needs_rebuild  # one piece: trusted
+    assert not ModelCheck(pieces, [], 10, [inside]).doubted
+    assert not ModelCheck([pieces[0]], [], 10, [inside]).doubted  # one piece: trusted
     check = ModelCheck(pieces, [], 10, [inside, across])
-    assert check.needs_rebuild and check.crossing() == [across]
+    assert check.doubted and check.crossing() == [across]
     assert "2 rigid piece(s)" in check.describe() and "a-x 300 px" in check.describe()
-    assert ModelCheck([pieces[0]], ["z"], 10, [("a", "z", 20, 9.0)]).needs_rebuild  # at a loose image
+    assert ModelCheck([pieces[0]], ["z"], 10, [("a", "z", 20, 9.0)]).doubted  # at a loose image
     assert check.to_json()["contradicted_crossing"] == [["a", "x", 120, 300.0]]
 
 
@@ -121,17 +121,17 @@ def test_a_well_matched_contradicted_pair_or_a_diverged_adjustment_is_evidence_a
     pieces = [["a", "b", "h"], ["h", "x", "y", "k"], ["k", "p", "q"]]
     strong = ("x", "y", STRONG_INLIERS, 190.0)
     weak = ("x", "y", STRONG_INLIERS - 1, 190.0)  # a false match's count: not evidence inside a piece
-    assert not ModelCheck(pieces, [], 60, [weak]).needs_rebuild
+    assert not ModelCheck(pieces, [], 60, [weak]).doubted
     check = ModelCheck(pieces, [], 60, [strong])
-    assert check.needs_rebuild and check.crossing() == [] and check.strong() == [strong]
+    assert check.doubted and check.crossing() == [] and check.strong() == [strong]
     assert check.keep_piece() == ["a", "b", "h"]  # the largest piece holds the contradiction: not kept
     assert "1 well-matched pair(s)" in check.describe() and "x-y 30 inliers 190 px" in check.describe()
     assert check.to_json()["contradicted_strong"] == [["x", "y", 30, 190.0]]
-    assert not ModelCheck([pieces[1]], [], 60, [strong]).needs_rebuild  # one piece: nothing to rebuild from
+    assert not ModelCheck([pieces[1]], [], 60, [strong]).doubted  # one piece: nothing to rebuild from
     diverged = ModelCheck(pieces, [], 60, [], diverged=True)
-    assert diverged.needs_rebuild and diverged.keep_piece() == ["h", "x", "y", "k"]
+    assert diverged.doubted and diverged.keep_piece() == ["h", "x", "y", "k"]
     assert "diverged" in diverged.describe() and diverged.to_json()["bundle_adjustment_diverged"]
-    assert not ModelCheck([pieces[1]], [], 60, [], diverged=True).needs_rebuild
+    assert not ModelCheck([pieces[1]], [], 60, [], diverged=True).doubted
     assert ModelCheck([], [], 0, []).keep_piece() == []
 
 
@@ -218,7 +218,7 @@ def test_a_healthy_model_is_one_rigid_piece_with_no_contradicted_pair(mapped) ->
     pycolmap, db, rec, *_ = mapped
     check = check_model(pycolmap, db, rec)
     assert check.pieces == [sorted(_centers(rec))] and check.loose == []
-    assert check.pairs >= 20 and check.crossing() == [] and not check.needs_rebuild
+    assert check.pairs >= 20 and check.crossing() == [] and not check.doubted
 
 
 def _hinged(pycolmap, rec, factor: float):
@@ -259,7 +259,7 @@ def test_a_model_scaled_at_a_hinge_is_caught_and_rebuilt(mapped) -> None:
     # what reprojection sees: nothing changed
     assert abs(cut.compute_mean_reprojection_error() - rec.compute_mean_reprojection_error()) < 0.05
     check = check_model(pycolmap, db, cut)
-    assert len(check.pieces) == 2 and check.needs_rebuild, check.to_json()
+    assert len(check.pieces) == 2 and check.doubted, check.to_json()
     assert _median_error(cut, truth) > 20 * good
     # the scaled side contradicts the pairs that cross the cut, by far more than the 4 px
     assert min(px for *_, px in check.crossing()) > 4.0 and len(check.crossing()) >= 3
@@ -279,20 +279,30 @@ def test_a_model_scaled_at_a_hinge_is_caught_and_rebuilt(mapped) -> None:
     assert _median_error(fixed, truth) < 3 * good + 1e-4, (good, _median_error(fixed, truth))
 
 
-def test_an_unchecked_hinge_is_reported(mapped) -> None:
-    """Cut but not scaled: nothing contradicts the poses, the model is kept with a warning."""
+def test_an_unchecked_hinge_is_rebuilt_or_with_no_rebuild_reported(mapped) -> None:
+    """Cut but not scaled: nothing contradicts the poses. By default the model is rebuilt from a
+    piece anyway (hinged models with no evidence against them were wrong in 2 of the 3 measured,
+    docs/benchmarks/sfm.md session 25); here PnP ties the rest back in. ``--no-rebuild`` keeps it
+    with the "unchecked" warning."""
     from damagemap.sfm.options import SfmOptions, no_progress
     from damagemap.sfm.pipeline import _checked
 
-    pycolmap, db, rec, folder, work, _ = mapped
+    pycolmap, db, rec, folder, work, truth = mapped
     (work / "unscaled").mkdir()
+    (work / "unscaled_on").mkdir()
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         kept, report = _checked(pycolmap, _hinged(pycolmap, rec, 1.0), db, folder, work / "unscaled",
-                                SfmOptions(), no_progress)
+                                SfmOptions(rebuild=False), no_progress)
     assert kept.num_reg_images() == 12 and len(report["rigid_pieces"]) == 2 and "rebuilt" not in report
     assert any("unchecked" in str(w.message) for w in seen)
-
+    assert not any("likely wrong" in str(w.message) for w in seen)
+    with pytest.warns(UserWarning, match="rebuilt from a piece of"):
+        fixed, report = _checked(pycolmap, _hinged(pycolmap, rec, 1.0), db, folder, work / "unscaled_on",
+                                 SfmOptions(), no_progress)
+    assert report["rebuilt"]["before"]["rigid_pieces"] == [7, 6] and report["rebuilt"]["dropped"] == []
+    assert fixed.num_reg_images() == 12
+    assert _median_error(fixed, truth) < 3 * _median_error(rec, truth) + 1e-4
 
 
 def test_a_diverged_bundle_adjustment_keeps_the_model_it_started_from(mapped, monkeypatch) -> None:

@@ -18,19 +18,21 @@ passed. Two checks see it:
   contradict pairs of up to 139 inliers that cross between them.
 
 A model of one piece is trusted whatever its false matches. A model of several pieces (or with
-loose images) is rebuilt when the evidence says a hinge is wrong:
+loose images) is *hinged*: by default :func:`rebuild_from` keeps one piece (the largest with the
+fewest strong contradictions inside it) and lets COLMAP's incremental mapper register the other
+images onto it (PnP against its points, then triangulation), dropping those it cannot. Hinged
+models with nothing against them were wrong in 2 of the 3 measured (docs/benchmarks/sfm.md,
+session 25: a 20-view pier 21.6 deg off, a 24-view pier 3.4 deg off; another 24-view pier right
+to 0.37 % of the scene), and nothing in the data told them apart.
+
+What is reported (and, with rebuilding off, decides between "likely wrong" and "unchecked") is the
+evidence that a hinge is wrong (:attr:`ModelCheck.doubted`):
 - a contradicted pair crosses between two pieces (or reaches a loose image);
 - any contradicted pair is *strong*: ``STRONG_INLIERS`` or more inliers (false matches have
   15-18, a wrong model's contradicted pairs 34-139);
-- its final bundle adjustment diverged (:func:`damagemap.sfm.mapping.bundle_adjust`). A 24-view
-  pier (session 25) was four pieces of 7 hinged at its corner cameras, 3.4 deg and 23 % of the
-  scene off; it reprojected to 0.257 px and no pair contradicted it, but the adjustment, free to
+- its final bundle adjustment diverged (:func:`damagemap.sfm.mapping.bundle_adjust`). The
+  24-view pier reprojected to 0.257 px and no pair contradicted it, but the adjustment, free to
   move the hinges' scales, diverged to 3e153 px.
-
-:func:`rebuild_from` keeps the largest piece with the fewest strong contradictions inside it and
-lets COLMAP's incremental mapper register the other images onto it (PnP against its points, then
-triangulation), and drops those it cannot. Several pieces without such evidence are kept and
-reported (a warning: the hinges are not checked).
 
 Frames: keypoints in COLMAP's pixel convention (corner origin, as damagemap), poses are COLMAP
 ``cam_from_world`` (OpenCV axes); the kernels take plain arrays.
@@ -82,8 +84,14 @@ class ModelCheck:
         return sorted(set(self.crossing()) | set(self.strong()))
 
     @property
-    def needs_rebuild(self) -> bool:
-        return (len(self.pieces) > 1 or bool(self.loose)) and (bool(self.evidence()) or self.diverged)
+    def hinged(self) -> bool:
+        """Several pieces, or loose images: something is tied at single cameras."""
+        return len(self.pieces) > 1 or bool(self.loose)
+
+    @property
+    def doubted(self) -> bool:
+        """Hinged, and the evidence (or a diverged adjustment) says a hinge is wrong."""
+        return self.hinged and (bool(self.evidence()) or self.diverged)
 
     def keep_piece(self) -> list[str]:
         """The piece to rebuild from: the largest with the fewest strong contradicted pairs inside."""

@@ -45,10 +45,10 @@ class SfmOptions:
         guided_matching: re-match each verified pair along its epipolar geometry (more inliers).
         retriangulate: re-triangulate all verified matches on the mapped poses before the final
             bundle adjustment.
-        rebuild: when the model is rigid pieces tied at single cameras and verified pairs
-            contradict its poses (:mod:`damagemap.sfm.checks`), rebuild it from one piece, the
-            largest of the least contradicted (images that cannot be registered onto it are left
-            out); False keeps the model and warns.
+        rebuild: when the model is rigid pieces tied at single cameras (:mod:`damagemap.sfm.checks`),
+            rebuild it from one piece, the largest of the least contradicted (images that cannot
+            be registered onto it are left out); False keeps the model and warns ("likely wrong"
+            when pairs or a diverged adjustment contradict it, else "unchecked").
         marker_size_m: side of the ArUco markers' black square in metres, or None (no scale).
         marker_dict: OpenCV ArUco dictionary name.
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).

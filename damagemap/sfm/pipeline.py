@@ -117,15 +117,15 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
 def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOptions, progress: Progress,
              diverged: bool = False):
     """The model after the rigidity and pair checks (:mod:`damagemap.sfm.checks`), rebuilt from
-    one rigid piece (:meth:`ModelCheck.keep_piece`) when verified pairs contradict how its pieces
-    are tied; and the checks' report for transforms.json."""
+    one rigid piece (:meth:`ModelCheck.keep_piece`) when its pieces are tied at single cameras
+    (``options.rebuild``); and the checks' report for transforms.json."""
     import warnings
 
     from damagemap.sfm.checks import check_model, rebuild_from
 
     check = check_model(pycolmap, db, rec, diverged=diverged)
     report = check.to_json()
-    if check.needs_rebuild and options.rebuild:
+    if check.hinged and options.rebuild:
         progress("rebuilding", 0, 1)
         before = sorted(im.name for im in rec.images.values() if im.has_pose)
         keep = check.keep_piece()
@@ -135,15 +135,16 @@ def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOpti
         dropped = sorted(set(before) - {im.name for im in rebuilt.images.values() if im.has_pose})
         warnings.warn(f"{folder}: {check.describe()}; rebuilt from a piece of {len(keep)} images: "
                       f"{len(dropped)} image(s) could not be registered onto it and are left out"
-                      + (f" ({', '.join(dropped[:8])}{', ...' if len(dropped) > 8 else ''})" if dropped else ""),
+                      + (f" ({', '.join(dropped[:8])}{', ...' if len(dropped) > 8 else ''}): more photos "
+                         "overlapping both sides of each hinge (e.g. at a pier's corners) tie them in" if dropped else ""),
                       stacklevel=3)
         progress("rebuilding", 1, 1)
         rec, check = rebuilt, after
         report = {**after.to_json(), "rebuilt": {"before": report, "dropped": dropped}}
-    if check.needs_rebuild:
+    if check.doubted:
         warnings.warn(f"{folder}: {check.describe()}: its poses are likely wrong "
                       f"({'even after the rebuild' if 'rebuilt' in report else 'rebuilding is off'})", stacklevel=3)
-    elif len(check.pieces) > 1 or check.loose:
+    elif check.hinged:
         warnings.warn(f"{folder}: {check.describe()}; nothing contradicts the poses, but the scale at those "
                       "cameras is unchecked: more overlap between the views ties them", stacklevel=3)
     return rec, report
