@@ -143,24 +143,22 @@ def rigid_pieces(tracks: list[set], images: set, *, min_points: int = MIN_TRIPLE
         for tri in combinations(ims, 3):
             count[tri] = count.get(tri, 0) + 1
     triplets = [t for t, c in count.items() if c >= min_points]
-    parent = list(range(len(triplets)))
-
-    def root(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
+    # triplets sharing an image pair share their scale: the connected components of that relation
     owner: dict[tuple, int] = {}
+    links = []
     for k, tri in enumerate(triplets):
         for edge in combinations(tri, 2):
-            if edge in owner:
-                parent[root(k)] = root(owner[edge])
-            else:
-                owner[edge] = k
+            links.append((owner.setdefault(edge, k), k))
     pieces: dict[int, set] = {}
-    for k, tri in enumerate(triplets):
-        pieces.setdefault(root(k), set()).update(tri)
+    if triplets:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        a, b = np.array(links).T
+        _, label = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(len(triplets),) * 2),
+                                        directed=False)
+        for k, tri in enumerate(triplets):
+            pieces.setdefault(int(label[k]), set()).update(tri)
     merged = _merge_sharing_two(list(pieces.values()))
     ordered = sorted(merged, key=lambda p: (-len(p), min(p)))
     return ordered, set(images) - set().union(*ordered) if ordered else set(images)
