@@ -111,18 +111,19 @@ class ModelCheck:
     def describe(self) -> str:
         """One line for a warning."""
         out = []
-        if len(self.pieces) > 1 or self.loose:
+        if self.hinged:
             out.append(f"the model is {len(self.pieces)} rigid piece(s) of {[len(p) for p in self.pieces]} images"
                        + (f" and {len(self.loose)} loose image(s)" if self.loose else "")
                        + " tied at single cameras (no shared points fix their relative scale)")
-        cross, strong = self.crossing(), [c for c in self.strong() if c not in self.crossing()]
+        cross = self.crossing()
+        strong = [c for c in self.strong() if c not in cross]
         if cross:
             out.append(f"{len(cross)} verified pair(s) between them contradict the poses "
                        f"({', '.join(f'{a}-{b} {px:.0f} px' for a, b, _, px in cross[:4])})")
         if strong:
             out.append(f"{len(strong)} well-matched pair(s) (>= {STRONG_INLIERS} inliers) contradict the poses "
                        f"({', '.join(f'{a}-{b} {n} inliers {px:.0f} px' for a, b, n, px in strong[:4])})")
-        if self.diverged and (len(self.pieces) > 1 or self.loose):
+        if self.diverged and self.hinged:
             out.append("bundle adjustment diverged on it (nothing fixes the scale at the hinges)")
         return "; ".join(out)
 
