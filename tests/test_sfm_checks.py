@@ -91,13 +91,18 @@ def test_sampson_is_zero_on_true_poses_and_large_on_a_moved_camera() -> None:
 @settings(max_examples=40, deadline=None)
 @given(st.floats(1e-3, 1e6), st.floats(-1e6, 1e6), st.floats(0.1, 10.0))
 def test_sampson_is_invariant_to_a_similarity_of_the_world(scale: float, offset: float, focal: float) -> None:
-    """Geo-referenced and tiny frames alike: moving and scaling the world changes nothing."""
+    """Geo-referenced and tiny frames alike: moving and scaling the world changes nothing, to what
+    float64 poses hold. A cam_from_world translation of size |offset| carries eps * |offset| of
+    rounding, so the baseline's direction (all Sampson sees) is good to about eps * |offset| /
+    (scale * baseline): hypothesis found a 1e-3-scale pair 7.8e5 off the origin at 1.3e-5
+    relative, the bound below allows 6 times that."""
     r1, r2, t1, t2, c1, c2 = _two_views(1)
     base = sampson_px(r1 + 0.01, r2, t1, t2, focal)
     shift = np.array([offset, -offset, 0.5 * offset])
     s1 = _cam_from_world(t1[:, :3], scale * c1 + shift)
     s2 = _cam_from_world(t2[:, :3], scale * c2 + shift)
-    np.testing.assert_allclose(sampson_px(r1 + 0.01, r2, s1, s2, focal), base, rtol=1e-5, atol=1e-9 * focal)
+    rtol = 1e-5 + 1e-13 * abs(offset) / scale
+    np.testing.assert_allclose(sampson_px(r1 + 0.01, r2, s1, s2, focal), base, rtol=rtol, atol=1e-9 * focal)
 
 
 def test_model_check_calls_for_a_rebuild_only_on_contradicted_hinges() -> None:
