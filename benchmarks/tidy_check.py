@@ -12,7 +12,11 @@ Rows:
 Each old module runs in a subprocess of its own (two pymeshlab pipelines in one process crashed
 once here), so one row's failure cannot hide another's.
 
-    nice -n 10 .venv/bin/python benchmarks/tidy_check.py --base 68da02c [--sfm]
+    nice -n 10 .venv/bin/python benchmarks/tidy_check.py [--base REV] [--sfm]
+
+``--base`` defaults to HEAD: a refactor in the working tree against the last commit. An older base
+reports rows DIFFERENT where a commit since changed the behaviour on purpose (make_mesh against
+68da02c, the first base this script had).
 """
 
 from __future__ import annotations
@@ -133,7 +137,9 @@ def make_inputs(work: Path, with_sfm: bool) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--base", default="68da02c", help="git revision of the modules before the refactor")
+    ap.add_argument("--base", default="HEAD",
+                    help="git revision of the modules before the refactor (default: HEAD, the last commit, "
+                         "against the working tree)")
     ap.add_argument("--sfm", action="store_true", help="also the sfm row (a 12-view toy wall, ~25 s of CPU)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
