@@ -367,3 +367,19 @@ def test_the_hinged_24_view_pier_is_never_returned_wrong_in_silence(tmp_path) ->
     assert (rot < 0.5 and pos < 0.5) or "likely wrong" in said, said
     if res.checks.get("rebuilt"):
         assert rot < 0.5 and pos < 0.5 and "left out" in said  # a rebuild keeps only right cameras
+
+
+def test_the_summary_line_says_likely_wrong_only_on_evidence() -> None:
+    from types import SimpleNamespace
+
+    from damagemap.sfm.options import SfmResult
+
+    four = {"rigid_pieces": [7, 7, 7, 7], "loose_images": []}
+
+    def line(checks: dict) -> str:
+        return SfmResult(SimpleNamespace(units="scene"), 24, 24, 0.257, 1076, "global", checks=checks).summary()
+
+    assert line(four).endswith("4 rigid pieces [7, 7, 7, 7], 0 loose (scale at their hinges unchecked)")
+    assert line({**four, "bundle_adjustment_diverged": True}).endswith("(poses likely wrong)")
+    assert line({**four, "contradicted_strong": [["a", "b", 86, 190.3]]}).endswith("(poses likely wrong)")
+    assert line({"rigid_pieces": [24], "loose_images": []}).endswith("; one rigid piece")

@@ -105,8 +105,11 @@ class SfmResult:
         if pieces is None:
             return ""
         rebuilt = self.checks.get("rebuilt")
+        doubted = (self.checks.get("contradicted_crossing") or self.checks.get("contradicted_strong")
+                   or self.checks.get("bundle_adjustment_diverged"))
         text = "one rigid piece" if len(pieces) == 1 and not self.checks.get("loose_images") else (
-            f"{len(pieces)} rigid pieces {pieces}, {len(self.checks.get('loose_images', []))} loose (scale at their hinges unchecked)")
+            f"{len(pieces)} rigid pieces {pieces}, {len(self.checks.get('loose_images', []))} loose "
+            f"({'poses likely wrong' if doubted else 'scale at their hinges unchecked'})")
         if rebuilt:
             text += f", rebuilt from one of {rebuilt['before']['rigid_pieces']} ({len(rebuilt['dropped'])} left out)"
         return f"; {text}"
