@@ -156,6 +156,8 @@ def test_pose_provenance_by_hand() -> None:
         **pieces4, "bundle_adjustment_diverged": True}}})["pose_warning"]
     assert pose_provenance({"sfm": {**base, "checks": {  # one piece: a divergence alone says nothing of hinges
         "rigid_pieces": [28], "loose_images": [], "bundle_adjustment_diverged": True}}})["pose_warning"] is None
+    assert pose_provenance({"sfm": {**base, "checks": {  # one piece is trusted, as sfm itself does
+        "rigid_pieces": [28], "loose_images": [], "contradicted_strong": [["a", "b", 86, 190.3]]}}})["pose_warning"] is None
     hinged = pose_provenance({"sfm": {**base, "checks": {"rigid_pieces": [22, 8], "loose_images": ["a.png"]}}})
     assert "2 rigid pieces [22, 8], 1 loose image(s)" in hinged["poses"] and "unchecked" in hinged["pose_warning"]
     rebuilt = pose_provenance({"sfm": {**base, "registered": 16, "checks": {

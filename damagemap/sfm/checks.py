@@ -263,6 +263,25 @@ def rebuild_from(pycolmap, rec, keep: list[str], db: Path, folder: Path, work: P
     return best_model(models) if models else rec
 
 
+def reported_doubt(checks: dict) -> str | None:
+    """From a transforms.json ``sfm.checks`` report (:meth:`ModelCheck.to_json`): why a hinged
+    model's poses are likely wrong, or None (one piece, or no evidence): the report's form of
+    :attr:`ModelCheck.doubted`."""
+    pieces = checks.get("rigid_pieces")
+    if pieces is None or (len(pieces) == 1 and not checks.get("loose_images")):
+        return None
+    if checks.get("contradicted_crossing"):
+        return (f"{len(checks['contradicted_crossing'])} verified image pair(s) contradict how the poses' "
+                "pieces are tied: the poses are likely wrong")
+    if checks.get("contradicted_strong"):
+        return (f"{len(checks['contradicted_strong'])} well-matched image pair(s) contradict the poses: "
+                "the poses are likely wrong")
+    if checks.get("bundle_adjustment_diverged"):
+        return ("bundle adjustment diverged on rigid pieces tied at single cameras: the scale at those "
+                "cameras is free, the poses are likely wrong")
+    return None
+
+
 def pose_provenance(meta: dict) -> dict:
     """How a scene's poses were made, from its transforms.json (``Scene.meta``), for extract's
     summary.json and report: ``{"poses": one line, "pose_warning": a line or None}``; ``{}`` for a
@@ -279,17 +298,9 @@ def pose_provenance(meta: dict) -> dict:
             line += "; one rigid piece"
         else:
             line += f"; {len(pieces)} rigid pieces {pieces}" + (f", {len(loose)} loose image(s)" if loose else "")
-            warning = ("the poses are rigid pieces tied at single cameras: the scale at those cameras is not "
-                       "fixed by shared points, so lengths across pieces are unchecked")
-        if checks.get("contradicted_crossing"):
-            warning = (f"{len(checks['contradicted_crossing'])} verified image pair(s) contradict how the poses' "
-                       "pieces are tied: the poses are likely wrong")
-        elif checks.get("contradicted_strong"):
-            warning = (f"{len(checks['contradicted_strong'])} well-matched image pair(s) contradict the poses: "
-                       "the poses are likely wrong")
-        elif checks.get("bundle_adjustment_diverged") and warning:
-            warning = ("bundle adjustment diverged on rigid pieces tied at single cameras: the scale at those "
-                       "cameras is free, the poses are likely wrong")
+            warning = reported_doubt(checks) or (
+                "the poses are rigid pieces tied at single cameras: the scale at those cameras is not "
+                "fixed by shared points, so lengths across pieces are unchecked")
         rebuilt = checks.get("rebuilt")
         if rebuilt:
             line += (f"; rebuilt from one of its rigid pieces {rebuilt['before'].get('rigid_pieces')}, "

@@ -105,8 +105,9 @@ class SfmResult:
         if pieces is None:
             return ""
         rebuilt = self.checks.get("rebuilt")
-        doubted = (self.checks.get("contradicted_crossing") or self.checks.get("contradicted_strong")
-                   or self.checks.get("bundle_adjustment_diverged"))
+        from damagemap.sfm.checks import reported_doubt
+
+        doubted = reported_doubt(self.checks)
         text = "one rigid piece" if len(pieces) == 1 and not self.checks.get("loose_images") else (
             f"{len(pieces)} rigid pieces {pieces}, {len(self.checks.get('loose_images', []))} loose "
             f"({'poses likely wrong' if doubted else 'scale at their hinges unchecked'})")
