@@ -66,9 +66,8 @@ def capture(work: Path, kind: str, seed: int, stage: float, views: int) -> tuple
         est, true = load_scene(rec), load_scene(truth)
     true_by = {f.name: f.camera.center for f in true.frames}
     common = [f for f in est.frames if f.name in true_by]
-    scale, rot, trans = similarity_align(np.array([f.camera.center for f in common]),
-                                         np.array([true_by[f.name] for f in common]))
     est_c, true_c = np.array([f.camera.center for f in common]), np.array([true_by[f.name] for f in common])
+    scale, rot, trans = similarity_align(est_c, true_c)
     resid = float(np.median(np.linalg.norm(scale * est_c @ rot.T + trans - true_c, axis=1)))
     return out_rec, out_true, (float(scale), rot, trans), resid
 
