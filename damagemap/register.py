@@ -19,7 +19,8 @@ precision:
    NumPy random stream (:mod:`damagemap.register_ransac`), so the starts repeat exactly, loaded
    CPU or not (the final transform to ~1e-15: Open3D's ICP sums on threads); Open3D's parallel
    RANSAC, used before, returned other poses on a loaded CPU;
-3. each distinct start refined by point-to-plane ICP on the coarse clouds and scored there, then
+3. the identity and each RANSAC start that is not near an earlier one (:func:`_worth_refining`)
+   refined by point-to-plane ICP on the coarse clouds and scored there, then
    the best pose's symmetric twins likewise (:func:`_turns`: a square pier fits itself turned);
    the best ``FINE_CANDIDATES`` refined again on the fine clouds and scored there. (Open3D's
    coloured ICP was tried first: from the true pose it drifted 14 mm on the toy pier, where
@@ -55,6 +56,12 @@ TRIES = 10  # RANSAC runs (cheap: edges only); each distinct pose they find is r
 FINE_CANDIDATES = 2  # the best this many by their coarse score are refined on the fine clouds
 SLIDE_VOXELS = 15  # the weakest motion is searched this far either way (_slide)
 SLIDE_POINTS = 50_000  # after points (an even share) whose grey levels the search correlates
+#: RANSAC starts within (degrees, coarse voxels at the after cloud's centroid) of an earlier kept
+#: one are not refined, nor those within NEAR_OTHER of a refined pose (the identity's among them).
+#: One 10 deg / 10 voxel rule for all had merged every start on wall 0 moved 5 deg / 100 mm (0.1 deg
+#: from the truth) into the identity, which ICP slid to the wrong place: only the retry round found
+#: it (docs/benchmarks/compare.md, session 26)
+NEAR_FRESH, NEAR_OTHER = (10.0, 10.0), (3.0, 3.0)
 #: below this the result is reported as doubtful. Right registrations of the toy piers and walls
 #: score 0.74-0.89 (moved copies and two SfM runs); a wall slid 0.53 m along itself, where RANSAC
 #: on a loaded CPU found no better start, scored 0.32 (docs/benchmarks/compare.md, session 23)
@@ -160,37 +167,38 @@ def _edges(pc, voxel: float):
     return np.nonzero(ev[:, 0] / np.maximum(ev.sum(axis=1), 1e-30) > EDGE_VARIATION)[0]
 
 
-def _coarse(src, dst, voxel: float, tries: int, first_seed: int = 0) -> list[np.ndarray]:
+def _off_plane(pc, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """The points off a plane (:func:`_edges`) of ``pc`` (m, 3) and their FPFH features (m, 33),
+    computed once per cloud for every round of :func:`_coarse` and for :func:`_turns`."""
+    import open3d as o3d
+
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    fpfh, idx = o3d.pipelines.registration.compute_fpfh_feature(pc, param), _edges(pc, voxel)
+    return np.asarray(pc.points)[idx], np.asarray(fpfh.data)[:, idx].T
+
+
+def _coarse(src: tuple, dst: tuple, voxel: float, tries: int, first_seed: int = 0) -> list[np.ndarray]:
     """``tries`` FPFH + RANSAC global registrations (seeded ``first_seed``, ``first_seed + 1``, ...)
-    of the points off a plane.
+    of the points off a plane, ``src`` and ``dst`` as :func:`_off_plane` returns them.
 
     A ground or a wall face matches itself under any slide or turn within it and outweighs the rest;
     its edges, corners and the structure's foot do not.
     """
-    import open3d as o3d
-
     from damagemap.register_ransac import ransac
 
-    reg = o3d.pipelines.registration
-    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
-    sides = []
-    for pc in (src, dst):
-        fpfh, idx = reg.compute_fpfh_feature(pc, param), _edges(pc, voxel)
-        sides.append((np.asarray(pc.points)[idx], np.asarray(fpfh.data)[:, idx].T))
-    (ps, fs), (pd, fd) = sides
+    (ps, fs), (pd, fd) = src, dst
     if min(len(ps), len(pd)) < 3:
         return []
     return [ransac(ps, pd, fs, fd, dist=1.5 * voxel, seed=k) for k in range(first_seed, first_seed + tries)]
 
 
-def _turns(pc, voxel: float) -> list[np.ndarray]:
-    """Quarter, half and three-quarter turns about the principal axes of ``pc``'s points off a plane,
-    through their centroid: a square pier's, a box's or a cylinder's symmetries, which RANSAC and
-    ICP cannot tell from the truth by shape. Only the half of those points nearest their median
-    count: the noisy border of a wide ground is "off a plane" too, and far out."""
+def _turns(pts: np.ndarray) -> list[np.ndarray]:
+    """Quarter, half and three-quarter turns about the principal axes of ``pts`` (a cloud's points
+    off a plane), through their centroid: a square pier's, a box's or a cylinder's symmetries, which
+    RANSAC and ICP cannot tell from the truth by shape. Only the half of those points nearest their
+    median count: the noisy border of a wide ground is "off a plane" too, and far out."""
     from scipy.spatial.transform import Rotation
 
-    pts = np.asarray(pc.points)[_edges(pc, voxel)]
     if len(pts) < 6:
         return []
     far = np.linalg.norm(pts - np.median(pts, axis=0), axis=1)
@@ -270,12 +278,24 @@ def _slide(src, dst: tuple, transform: np.ndarray, voxel: float) -> tuple[np.nda
     return _moved_along(twist, best, centre, scale) @ transform, best, ratio
 
 
-def _distinct(poses: list[tuple[str, np.ndarray]], deg: float, metres: float) -> list[tuple[str, np.ndarray]]:
-    """``poses`` without those within ``deg`` and ``metres`` (at the origin) of an earlier one."""
+def _near(t: np.ndarray, u: np.ndarray, deg: float, metres: float, centre: np.ndarray) -> bool:
+    """Two poses within ``deg`` degrees of each other that move ``centre`` (the after cloud's
+    centroid) to within ``metres``. (At the origin, a turn's lever arm counts: RANSAC's starts 1 deg
+    apart on the toy pier were ~100 mm apart there.)"""
+    moved = (t[:3, :3] - u[:3, :3]) @ centre + t[:3, 3] - u[:3, 3]
+    return rotation_angle_deg(t[:3, :3] @ u[:3, :3].T) < deg and float(np.linalg.norm(moved)) < metres
+
+
+def _worth_refining(fresh: list[tuple[str, np.ndarray]], others: list[np.ndarray], big: float,
+                    centre: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """The RANSAC starts ``fresh`` that ICP would not bring to a pose it reaches anyway: those not
+    within ``NEAR_FRESH`` of an earlier kept one (RANSAC lands near one pose often, scattered by a
+    degree or two) nor within ``NEAR_OTHER`` of ``others`` (poses already refined: the identity's
+    among them); :func:`_near` about ``centre``."""
     out: list[tuple[str, np.ndarray]] = []
-    for name, t in poses:
-        if not any(rotation_angle_deg(t[:3, :3] @ u[:3, :3].T) < deg and np.linalg.norm(t[:3, 3] - u[:3, 3]) < metres
-                   for _, u in out):
+    for name, t in fresh:
+        if not (any(_near(t, u, NEAR_OTHER[0], NEAR_OTHER[1] * big, centre) for u in others)
+                or any(_near(t, u, NEAR_FRESH[0], NEAR_FRESH[1] * big, centre) for _, u in out)):
             out.append((name, t))
     return out
 
@@ -315,10 +335,11 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
         fit, _, corr = _figures(src_c, dst_c_all, t, 1.5 * big)
         rows.append({"start": name, "coarse_score": fit * max(corr, 0.0), "t": t})
 
-    def round_of(starts: list[tuple[str, np.ndarray]]) -> None:
-        """Refine the distinct new starts (RANSAC lands near one pose often), then the best pose's twins."""
-        known = [(r["start"], r["t"]) for r in rows]
-        for name, init in _distinct(known + starts, 10.0, 10.0 * big)[len(_distinct(known, 10.0, 10.0 * big)):]:
+    def round_of(starts: list[tuple[str, np.ndarray]], fresh: list[tuple[str, np.ndarray]]) -> None:
+        """Refine ``starts`` and the RANSAC starts ``fresh`` worth it, then the best pose's twins."""
+        for name, init in starts:
+            try_start(name, init)
+        for name, init in _worth_refining(fresh, [r["t"] for r in rows], big, centre):
             try_start(name, init)
         if coarse:
             lead = max(rows, key=lambda r: r["coarse_score"])
@@ -326,13 +347,15 @@ def register_clouds(before: str | Path, after: str | Path, *, voxel_m: float = V
                 try_start(f"{lead['start']}+turn{k}", turn @ lead["t"])
 
     (dst, dst_all), (src, _) = _o3d_cloud(pb, cb, voxel_m), _o3d_cloud(pa, ca, voxel_m)
-    twins = _turns(dst_c, big) if coarse else []  # the before structure's own symmetries, for every round
-    ransac = [(f"ransac{k}", t) for k, t in enumerate(_coarse(src_c, dst_c, big, tries))] if coarse else []
-    round_of([("identity", np.eye(4))] + ransac)
+    centre = np.asarray(src_c.points).mean(axis=0)
+    sides = (_off_plane(src_c, big), _off_plane(dst_c, big)) if coarse else None
+    twins = _turns(sides[1][0]) if coarse else []  # the before structure's own symmetries, for every round
+    ransac = [(f"ransac{k}", t) for k, t in enumerate(_coarse(*sides, big, tries))] if coarse else []
+    round_of([("identity", np.eye(4))], ransac)
     best = _fine(rows, src, dst, dst_all, voxel_m)
     if coarse and best["score"] < GOOD_SCORE:  # doubtful: more seeded starts before saying so
-        more = _coarse(src_c, dst_c, big, RETRY_TRIES, first_seed=tries)
-        round_of([(f"ransac{tries + k}", t) for k, t in enumerate(more)])
+        more = _coarse(*sides, big, RETRY_TRIES, first_seed=tries)
+        round_of([], [(f"ransac{tries + k}", t) for k, t in enumerate(more)])
         best = _fine(rows, src, dst, dst_all, voxel_m)
     t = best["t"]
     # back about the true origin: p_b - o = R (p_a - o) + t'  =>  p_b = R p_a + (t' + o - R o)

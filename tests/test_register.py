@@ -264,8 +264,32 @@ def test_the_global_starts_repeat_exactly(clouds):
     big = register.COARSE_VOXELS * VOXEL
     grey_b, grey_a = (np.repeat(np.clip(grey(p), 0, 1)[:, None], 3, axis=1) for p in (pb, pa))
     dst, src = register._o3d_cloud(pb, grey_b, big)[0], register._o3d_cloud(apply(t, pa), grey_a, big)[0]
-    first, again = register._coarse(src, dst, big, 3), register._coarse(src, dst, big, 3)
+    sides = register._off_plane(src, big), register._off_plane(dst, big)
+    first, again = register._coarse(*sides, big, 3), register._coarse(*sides, big, 3)
     assert len(first) == 3
     for a, b in zip(first, again):
         np.testing.assert_array_equal(a, b)
         assert np.allclose(a[:3, :3] @ a[:3, :3].T, np.eye(3))
+
+
+def test_a_ransac_start_near_but_not_at_the_identity_is_still_refined():
+    """RANSAC's runs land near one pose, a degree or two apart: refined once. A start 5 deg / 100 mm
+    from the identity's refined pose is a pose of its own, which ICP from the identity did not reach
+    (wall 0 of bench_register: one 10 deg / 10 voxel rule had merged it into the identity)."""
+    import damagemap.register as register
+
+    big = register.COARSE_VOXELS * register.VOXEL_M  # 20 mm
+    centre = np.array([0.0, 0.0, 0.6])  # the after cloud's centroid: a turn's lever arm counts from here
+    identity, moved = np.eye(4), a_move(5, 100, seed=5)
+    tilt = np.eye(4)
+    tilt[:3, :3] = Rotation.from_euler("x", 2, degrees=True).as_matrix()
+    tilt[:3, 3] = centre - tilt[:3, :3] @ centre  # 2 deg about the centre: the centre stays put
+    fresh = [("ransac0", moved), ("ransac1", moved @ tilt), ("ransac2", a_move(1, 20, seed=1))]
+    kept = register._worth_refining(fresh, [identity], big, centre)
+    assert [name for name, _ in kept] == ["ransac0"]  # ransac1 is ransac0's scatter, ransac2 the identity's
+    far = [("ransac3", a_move(30, 300, seed=3))]
+    assert [name for name, _ in register._worth_refining(fresh + far, [], big, centre)] == ["ransac0", "ransac3"]
+    # the same 2 deg turned about a point 5 m off: 175 mm at the centre, no longer one pose
+    lever = tilt.copy()
+    lever[:3, 3] = np.array([0.0, 5.0, 0.0]) - tilt[:3, :3] @ np.array([0.0, 5.0, 0.0])
+    assert not register._near(lever, identity, 10.0, 0.1, centre)
