@@ -146,6 +146,8 @@ def sfm_cmd(
                                       "when its pieces are tied at single cameras, whose scale nothing fixes "
                                       "(images that cannot be registered onto it are left out); --no-rebuild "
                                       "keeps it and warns (default: rebuild)."),
+    colmap_log: bool = typer.Option(False, "--colmap-log", help="Print COLMAP's own log lines on stderr (off: "
+                                                                "damagemap reports each outcome itself)."),
 ) -> None:
     """Camera poses from photos (pycolmap SfM), metric scale from ArUco markers."""
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
@@ -154,7 +156,7 @@ def sfm_cmd(
         raise InputError(f"--matcher {matcher!r} / --mapper {mapper!r}: unknown choice")
     opts = SfmOptions(intrinsics=parse_intrinsics(intrinsics) if intrinsics else None, camera_model=camera_model,
                       matcher=matcher, mapper=mapper, num_threads=threads, marker_size_m=marker_size,  # type: ignore[arg-type]
-                      marker_dict=marker_dict, marker_up=marker_up, seed=seed, rebuild=rebuild)
+                      marker_dict=marker_dict, marker_up=marker_up, seed=seed, rebuild=rebuild, colmap_log=colmap_log)
     with count_bars() as progress:
         result = sfm(images, out, options=opts, progress=progress)
     typer.echo(result.summary())

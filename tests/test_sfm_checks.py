@@ -312,30 +312,42 @@ def test_an_unchecked_hinge_is_rebuilt_or_with_no_rebuild_reported(mapped) -> No
     assert _median_error(fixed, truth) < 3 * _median_error(rec, truth) + 1e-4
 
 
-def test_a_diverged_bundle_adjustment_keeps_the_model_it_started_from(mapped, monkeypatch) -> None:
+def test_a_diverged_bundle_adjustment_keeps_the_model_it_started_from(mapped, monkeypatch, capfd) -> None:
     """The real adjustment, then one point's error blown up as the hinged 24-view pier's was
-    (3e153 px): the model comes back as it was, flagged; and pycolmap's bundle_adjustment, which
-    resets glog's level to INFO, leaves it where the caller set it."""
-    from damagemap.sfm.mapping import bundle_adjust
+    (3e153 px): the model comes back as it was, flagged. The adjustment prints nothing and leaves
+    glog's level where the caller set it (pycolmap 4.2.1's ``bundle_adjustment``, used before,
+    reset it to INFO and printed its heading and timer)."""
+    import damagemap.sfm.mapping as mapping
     from damagemap.sfm.options import SfmOptions
 
     pycolmap, _, rec, _, _, _ = mapped
     start = pycolmap.Reconstruction(rec)
     before = start.compute_mean_reprojection_error()
     pycolmap.logging.minloglevel = 2
-    fixed, diverged = bundle_adjust(pycolmap, pycolmap.Reconstruction(start), SfmOptions())
+    capfd.readouterr()
+    fixed, diverged = mapping.bundle_adjust(pycolmap, pycolmap.Reconstruction(start), SfmOptions())
     assert not diverged and fixed.compute_mean_reprojection_error() <= 2 * before + 1.0
-    assert pycolmap.logging.minloglevel == 2
-    real = pycolmap.bundle_adjustment
+    assert pycolmap.logging.minloglevel == 2 and capfd.readouterr().err == ""
+    # the same adjustment as pycolmap's own wrapper, to the bit
+    theirs, ba = pycolmap.Reconstruction(start), pycolmap.BundleAdjustmentOptions()
+    ours = pycolmap.Reconstruction(start)
+    pycolmap.bundle_adjustment(theirs, ba)
+    mapping._adjust(pycolmap, ours, ba)
+    pycolmap.logging.minloglevel = 2
+    for image_id, image in theirs.images.items():
+        if image.has_pose:
+            assert np.array_equal(image.cam_from_world().matrix(), ours.images[image_id].cam_from_world().matrix())
+    assert theirs.compute_mean_reprojection_error() == ours.compute_mean_reprojection_error()
+    real = mapping._adjust
 
-    def blown(model, options):
-        real(model, options)
+    def blown(pycolmap, model, options):
+        real(pycolmap, model, options)
         point = next(iter(model.points3D.values()))
         point.error = 3e155
 
-    monkeypatch.setattr(pycolmap, "bundle_adjustment", blown)
+    monkeypatch.setattr(mapping, "_adjust", blown)
     with pytest.warns(UserWarning, match="bundle adjustment diverged"):
-        kept, diverged = bundle_adjust(pycolmap, pycolmap.Reconstruction(start), SfmOptions())
+        kept, diverged = mapping.bundle_adjust(pycolmap, pycolmap.Reconstruction(start), SfmOptions())
     assert diverged and kept.compute_mean_reprojection_error() == pytest.approx(before)
     assert kept.num_reg_images() == start.num_reg_images() and pycolmap.logging.minloglevel == 2
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import warnings
@@ -105,7 +106,9 @@ def test_sfm_with_fixed_intrinsics(tiny_pier: Path, tmp_path: Path) -> None:
     assert "scene units (scale unknown" in res.summary()
 
 
-def test_sfm_bad_input(tmp_path: Path) -> None:
+def test_sfm_bad_input(tmp_path: Path, capfd) -> None:
+    import pycolmap
+
     from damagemap.scene import write_image
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
 
@@ -122,8 +125,15 @@ def test_sfm_bad_input(tmp_path: Path) -> None:
     noise = tmp_path / "noise"  # two unrelated images: no shared features
     write_image(noise / "a.png", rng.integers(0, 255, (120, 160, 3)))
     write_image(noise / "b.png", rng.integers(0, 255, (120, 160, 3)))
-    with pytest.raises(InputError, match="noise: no two images could be matched"):
+    pycolmap.logging.minloglevel, glog = 1, re.compile(r"^[IWEF]\d{8} ", re.M)
+    capfd.readouterr()
+    with pytest.raises(InputError, match="noise: no two images could be matched.*--colmap-log shows"):
         sfm(noise, tmp_path / "o", options=SfmOptions(affine_sift=False))
+    # COLMAP's own "failed" lines would only repeat the error; the caller's glog level comes back
+    assert not glog.search(capfd.readouterr().err) and pycolmap.logging.minloglevel == 1
+    with pytest.raises(InputError, match=r"could be matched into a model \(.*texture\)"):
+        sfm(noise, tmp_path / "o", options=SfmOptions(affine_sift=False, colmap_log=True))
+    assert glog.search(capfd.readouterr().err) and pycolmap.logging.minloglevel == 1
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
     write_image(noise / "c.png", rng.integers(0, 255, (100, 160, 3)))
     with pytest.raises(InputError, match="needs images of one size, found 2 sizes"):

@@ -183,7 +183,7 @@ def bundle_adjust(pycolmap, rec, opts: SfmOptions) -> tuple[object, bool]:
     """
     import warnings
 
-    before, level = rec.compute_mean_reprojection_error(), pycolmap.logging.minloglevel
+    before = rec.compute_mean_reprojection_error()
     backup = pycolmap.Reconstruction(rec)
     ba = pycolmap.BundleAdjustmentOptions()
     ba.print_summary = False
@@ -192,16 +192,28 @@ def bundle_adjust(pycolmap, rec, opts: SfmOptions) -> tuple[object, bool]:
     ba.ceres.loss_function_scale = opts.ba_loss_scale_px
     ba.ceres.solver_options.num_threads = mapping_threads(opts)
     ba.ceres.solver_options.max_num_iterations = 100
-    try:
-        pycolmap.bundle_adjustment(rec, ba)
-    finally:
-        pycolmap.logging.minloglevel = level  # pycolmap 4.2.1's bundle_adjustment resets it to 0 (INFO)
+    _adjust(pycolmap, rec, ba)
     after = rec.compute_mean_reprojection_error()
     if np.isfinite(after) and after <= 2.0 * before + 1.0:
         return rec, False
     warnings.warn(f"bundle adjustment diverged (mean reprojection error {before:.3f} -> {after:.3g} px): "
                   "kept the model as it was", stacklevel=2)
     return backup, True
+
+
+def _adjust(pycolmap, rec, ba) -> None:
+    """What ``pycolmap.bundle_adjustment`` does (COLMAP's global bundle adjustment controller),
+    without its log: that wrapper resets glog's level to INFO in pycolmap 4.2.1, so every later
+    COLMAP step printed its INFO lines, and it printed its own heading and timer. Observations
+    behind their camera are dropped, every registered image is adjusted, the gauge fixed by two
+    cameras' poses, and the points' errors updated."""
+    pycolmap.ObservationManager(rec).filter_observations_with_negative_depth()
+    config = pycolmap.BundleAdjustmentConfig()
+    for image_id in rec.reg_image_ids():
+        config.add_image(image_id)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
+    rec.update_point_3d_errors()
 
 
 def retriangulate(pycolmap, rec, db: Path, folder: Path, work: Path, opts: SfmOptions):

@@ -54,6 +54,10 @@ class SfmOptions:
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
         seed: random seed of the mapper (reproducible poses).
         max_runtime_s: wall-clock cap of the mapper, seconds.
+        colmap_log: print COLMAP's own log lines (INFO and up) on stderr. Off, only its fatal
+            errors print: damagemap reports each outcome itself (``InputError`` when no model
+            forms, warnings from the self-checks), and COLMAP's "Global mapping failed" lines
+            would repeat that.
     """
 
     intrinsics: tuple[float, float, float, float] | None = None
@@ -77,6 +81,7 @@ class SfmOptions:
     marker_up: bool = True
     seed: int = 0
     max_runtime_s: float = 900.0
+    colmap_log: bool = False
 
 
 @dataclass

@@ -60,7 +60,17 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
     if options.intrinsics is not None and len(sizes) > 1:
         raise InputError(f"--intrinsics needs images of one size, found {len(sizes)} sizes "
                          f"({', '.join(f'{w}x{h}' for w, h in sizes)})", folder)
-    pycolmap.logging.minloglevel = 2  # errors only: damagemap reports COLMAP's outcomes itself
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 0 if options.colmap_log else 3  # glog: 0 INFO ... 3 FATAL
+    try:
+        return _run(pycolmap, folder, out, names, sizes, options, progress)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
+def _run(pycolmap, folder: Path, out: Path, names: list[str], sizes, options: SfmOptions,
+         progress: Progress) -> SfmResult:
+    """The steps of :func:`sfm` once its inputs are checked and COLMAP's log level is set."""
     pycolmap.set_random_seed(options.seed)  # RANSAC in matching/verification, not only the mapper
     with tempfile.TemporaryDirectory(prefix="damagemap-sfm-") as tmp:
         work = Path(tmp)
@@ -69,8 +79,9 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
         match_features(pycolmap, db, len(names), options, progress)
         rec, mapper, agreement, diverged = map_images(pycolmap, db, folder, work, len(names), options, progress)
         if rec is None or rec.num_reg_images() < 2:
+            hint = "" if options.colmap_log else "; --colmap-log shows COLMAP's own lines"
             raise InputError("no two images could be matched into a model (the images share too few "
-                             "features: too little overlap or texture)", folder)
+                             f"features: too little overlap or texture{hint})", folder)
         progress("mapping", len(names), len(names))
         rec, check = _checked(pycolmap, rec, db, folder, work, options, progress, diverged)
         if options.retriangulate:
@@ -137,16 +148,16 @@ def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOpti
                       f"{len(dropped)} image(s) could not be registered onto it and are left out"
                       + (f" ({', '.join(dropped[:8])}{', ...' if len(dropped) > 8 else ''}): more photos "
                          "overlapping both sides of each hinge (e.g. at a pier's corners) tie them in" if dropped else ""),
-                      stacklevel=3)
+                      stacklevel=4)
         progress("rebuilding", 1, 1)
         rec, check = rebuilt, after
         report = {**after.to_json(), "rebuilt": {"before": report, "dropped": dropped}}
     if check.doubted:
         warnings.warn(f"{folder}: {check.describe()}: its poses are likely wrong "
-                      f"({'even after the rebuild' if 'rebuilt' in report else 'rebuilding is off'})", stacklevel=3)
+                      f"({'even after the rebuild' if 'rebuilt' in report else 'rebuilding is off'})", stacklevel=4)
     elif check.hinged:
         warnings.warn(f"{folder}: {check.describe()}; nothing contradicts the poses, but the scale at those "
-                      "cameras is unchecked: more overlap between the views ties them", stacklevel=3)
+                      "cameras is unchecked: more overlap between the views ties them", stacklevel=4)
     return rec, report
 
 
