@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from damagemap.errors import InputError
+from damagemap.rigid import rotation_angle_deg
 
 VOXEL_M = 0.004
 COARSE_VOXELS = 5.0  # the global step and the first refinement work at this many voxels
@@ -100,11 +101,6 @@ class Registration:
                 "colour_corr": self.colour_corr, "score": self.score, "voxel_m": self.voxel_m,
                 "slide_m": self.slide_m, "rotation_deg": self.rotation_deg, "centre": self.centre.tolist(),
                 "centre_shift_m": self.centre_shift_m, "candidates": self.candidates}
-
-
-def rotation_angle_deg(r: np.ndarray) -> float:
-    """The angle of rotation matrix ``r`` (degrees, 0..180)."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from damagemap.rigid import fit
+
 BATCH = 4096  # hypotheses drawn at once
 EVAL_CHUNK = 256  # hypotheses scored at once against every source point
 MIN_MUTUAL = 9  # three samples' worth, Open3D's rule too
@@ -48,19 +50,6 @@ def correspondences(src_features: np.ndarray, dst_features: np.ndarray,
     if mutual.sum() >= min_mutual:
         return src[mutual], fwd[mutual]
     return src, fwd
-
-
-def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched rigid fits: (B, K, 3) point sets -> rotations (B, 3, 3), translations (B, 3) with
-    ``dst ~ R @ src + t``."""
-    cs, cd = src.mean(axis=1, keepdims=True), dst.mean(axis=1, keepdims=True)
-    h = np.einsum("bki,bkj->bij", src - cs, dst - cd)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", vt.transpose(0, 2, 1), u.transpose(0, 2, 1))))
-    fix = np.ones((len(h), 3))
-    fix[:, 2] = np.where(d == 0, 1.0, d)
-    rot = np.einsum("bji,bj,bkj->bik", vt, fix, u)
-    return rot, cd[:, 0] - np.einsum("bij,bj->bi", rot, cs[:, 0])
 
 
 def ransac(src: np.ndarray, dst: np.ndarray, src_features: np.ndarray, dst_features: np.ndarray, *,
@@ -108,7 +97,7 @@ def _hypotheses(ps: np.ndarray, pd: np.ndarray, idx: np.ndarray, dist: float,
     es = np.linalg.norm(s[:, [0, 0, 1]] - s[:, [1, 2, 2]], axis=2)
     et = np.linalg.norm(t[:, [0, 0, 1]] - t[:, [1, 2, 2]], axis=2)
     ok = np.all((es >= edge_ratio * et) & (et >= edge_ratio * es), axis=1)
-    rot, tr = kabsch(s[ok], t[ok])
+    _, rot, tr = fit(s[ok], t[ok])
     moved = np.einsum("bij,bkj->bki", rot, s[ok]) + tr[:, None]
     close = np.all(np.linalg.norm(moved - t[ok], axis=2) < dist, axis=1)
     return rot[close], tr[close]

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from damagemap.register_ransac import correspondences, kabsch, ransac
+from damagemap.register_ransac import correspondences, ransac
 
 
 def _moved(seed: int, n: int = 400, outliers: float = 0.5, scale: float = 1.0, offset: float = 0.0):
@@ -25,19 +23,6 @@ def _moved(seed: int, n: int = 400, outliers: float = 0.5, scale: float = 1.0, o
     truth = np.eye(4)
     truth[:3, :3], truth[:3, 3] = rot, t
     return pts, moved, feats, dst_feats, truth
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.integers(0, 10_000), st.integers(3, 50))
-def test_kabsch_recovers_a_rigid_motion_exactly(seed: int, k: int) -> None:
-    rng = np.random.default_rng(seed)
-    src = rng.normal(size=(2, k, 3))
-    rot = Rotation.random(2, random_state=seed).as_matrix()
-    t = rng.normal(size=(2, 3)) * 100
-    r, tr = kabsch(src, np.einsum("bij,bkj->bki", rot, src) + t[:, None])
-    np.testing.assert_allclose(r, rot, atol=1e-9)
-    np.testing.assert_allclose(tr, t, atol=1e-7)
-    assert np.allclose(np.linalg.det(r), 1.0)  # a rotation, never a reflection
 
 
 def test_ransac_recovers_the_move_through_half_false_matches_and_repeats_it() -> None:

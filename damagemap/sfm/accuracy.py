@@ -1,7 +1,7 @@
 """Accuracy of recovered camera poses against true ones (used by tests and benchmarks/bench_sfm.py).
 
-:func:`similarity_align` is Umeyama's closed form: the ``scale, rotation (3, 3), translation (3,)``
-minimising ``sum |scale * R @ src_i + t - dst_i|²``. :func:`pose_errors` aligns recovered camera
+:func:`similarity_align` is Umeyama's closed form (:func:`damagemap.rigid.fit`): the ``scale,
+rotation (3, 3), translation (3,)`` minimising ``sum |scale * R @ src_i + t - dst_i|²``. :func:`pose_errors` aligns recovered camera
 centres onto the true ones and reports, per camera, the rotation error (degrees, the angle of
 ``R_trueᵀ R_align R_est``) and the position error (same units as the truth), plus the scene size
 used for relative errors: the diagonal of the bounding box of the true camera centres.
@@ -11,30 +11,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from damagemap.rigid import fit, rotation_angle_deg
+
 
 def similarity_align(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Umeyama alignment of (N, 3) ``src`` onto (N, 3) ``dst`` (N >= 3, not collinear)."""
+    """Umeyama alignment of (N, 3) ``src`` onto (N, 3) ``dst`` (N >= 3, not collinear):
+    :func:`damagemap.rigid.fit` with scale, for one set."""
     src, dst = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
         raise ValueError(f"need two (N>=3, 3) arrays of the same shape, got {src.shape} and {dst.shape}")
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    xs, xd = src - mu_s, dst - mu_d
-    cov = xd.T @ xs / len(src)
-    u, sig, vt = np.linalg.svd(cov)
-    d = np.eye(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        d[2, 2] = -1.0
-    rot = u @ d @ vt
-    var_s = (xs ** 2).sum() / len(src)
-    scale = float(np.trace(np.diag(sig) @ d) / var_s)
-    return scale, rot, mu_d - scale * rot @ mu_s
-
-
-def rotation_angle_deg(r: np.ndarray) -> float:
-    """Angle of a (3, 3) rotation in degrees (robust near 0)."""
-    c = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
-    s = np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2.0
-    return float(np.degrees(np.arctan2(s, c)))
+    scale, rot, trans = fit(src[None], dst[None], with_scale=True)
+    return float(scale[0]), rot[0], trans[0]
 
 
 def pose_errors(est_world_from_camera: np.ndarray, true_world_from_camera: np.ndarray) -> dict[str, np.ndarray | float]:
