@@ -140,7 +140,7 @@ def map_images(pycolmap, db: Path, folder: Path, work: Path, n: int, opts: SfmOp
             import warnings
 
             warnings.warn(f"the global and incremental models disagree by {agreement:.2f} deg (median over the "
-                          f"images both registered); keeping the {used} model: check its poses", stacklevel=3)
+                          f"images both registered); keeping the {used} model: check its poses", stacklevel=4)
     return best, used, agreement, diverged.get(used, False)
 
 
