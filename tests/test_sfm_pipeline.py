@@ -42,6 +42,7 @@ def test_sfm_cli_recovers_metric_poses(tiny_pier: Path, cli_scene) -> None:
 
     out, run = cli_scene
     assert run.returncode == 0, run.stderr[-2000:]
+    assert not re.search(r"^[IWEF]\d{8} ", run.stderr, re.M), run.stderr[-2000:]  # COLMAP's log stays silent
     summary = [ln for ln in run.stdout.splitlines() if "registered" in ln]
     assert "registered 12/12 images" in run.stdout and "metric scale from 5 marker(s)" in run.stdout, summary
     data = json.loads((out / "transforms.json").read_text())

@@ -1,10 +1,11 @@
 """Accuracy of recovered camera poses against true ones (used by tests and benchmarks/bench_sfm.py).
 
 :func:`similarity_align` is Umeyama's closed form (:func:`damagemap.rigid.fit`): the ``scale,
-rotation (3, 3), translation (3,)`` minimising ``sum |scale * R @ src_i + t - dst_i|²``. :func:`pose_errors` aligns recovered camera
-centres onto the true ones and reports, per camera, the rotation error (degrees, the angle of
-``R_trueᵀ R_align R_est``) and the position error (same units as the truth), plus the scene size
-used for relative errors: the diagonal of the bounding box of the true camera centres.
+rotation (3, 3), translation (3,)`` minimising ``sum |scale * R @ src_i + t - dst_i|²``.
+:func:`pose_errors` aligns recovered camera centres onto the true ones and reports, per camera,
+the rotation error (degrees, the angle of ``R_trueᵀ R_align R_est``) and the position error (same
+units as the truth), plus the scene size used for relative errors: the diagonal of the bounding
+box of the true camera centres.
 """
 
 from __future__ import annotations
