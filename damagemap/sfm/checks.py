@@ -79,10 +79,6 @@ class ModelCheck:
         """Contradicted pairs of ``STRONG_INLIERS`` or more inliers, wherever they lie."""
         return [c for c in self.contradicted if c[2] >= STRONG_INLIERS]
 
-    def evidence(self) -> list[tuple[str, str, int, float]]:
-        """The contradicted pairs that say the poses are wrong: crossing or strong."""
-        return sorted(set(self.crossing()) | set(self.strong()))
-
     @property
     def hinged(self) -> bool:
         """Several pieces, or loose images: something is tied at single cameras."""
@@ -90,8 +86,10 @@ class ModelCheck:
 
     @property
     def doubted(self) -> bool:
-        """Hinged, and the evidence (or a diverged adjustment) says a hinge is wrong."""
-        return self.hinged and (bool(self.evidence()) or self.diverged)
+        """Hinged, and the evidence (a crossing or strong contradicted pair, or a diverged
+        adjustment) says a hinge is wrong: :func:`reported_doubt` of this check's report, the one
+        home of that rule."""
+        return reported_doubt(self.to_json()) is not None
 
     def keep_piece(self) -> list[str]:
         """The piece to rebuild from: the largest with the fewest strong contradicted pairs inside."""
@@ -268,7 +266,7 @@ def reported_doubt(checks: dict) -> str | None:
     model's poses are likely wrong, or None (one piece, or no evidence): the report's form of
     :attr:`ModelCheck.doubted`."""
     pieces = checks.get("rigid_pieces")
-    if pieces is None or (len(pieces) == 1 and not checks.get("loose_images")):
+    if pieces is None or not (len(pieces) > 1 or checks.get("loose_images")):  # not hinged
         return None
     if checks.get("contradicted_crossing"):
         return (f"{len(checks['contradicted_crossing'])} verified image pair(s) contradict how the poses' "
