@@ -47,7 +47,7 @@ def _one_throughput(preset: str, rays: int, steps: int, threads: int, scene: str
         from damagemap.scene import load_scene
 
         sc = load_scene(scene)
-        cfg, _ = resolve_config(sc, _load_images(sc), preset="auto", iters=None, overrides={})
+        cfg, _ = resolve_config(sc, _load_images(sc)[0], preset="auto", iters=None, overrides={})
         if preset == "auto+attention":
             cfg = cfg.with_overrides({"attention": True, "layers": 2, "layers_color": 2, "hidden": 64, "hidden_color": 64})
     else:

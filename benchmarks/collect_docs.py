@@ -9,7 +9,8 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "docs"
-ORDER = ["extract", "measure", "compare", "fusion", "synth", "segment", "field", "consensus", "sfm", "mesh", "trade", "scaling", "tidy"]
+ORDER = ["extract", "measure", "compare", "fusion", "valid", "synth", "segment", "field", "consensus", "sfm", "mesh",
+         "trade", "scaling", "tidy"]
 IMAGE = re.compile(r"(!\[[^\]]*\]\()(?!https?:|/)([^)]+\))")  # a relative image link of a page
 
 

@@ -140,13 +140,14 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
             depths, _acc = render_depth_maps(Path(run_dir), views.cameras, device=device,
                                              min_accumulation=params.min_accumulation, scale=params.field_depth_scale,
                                              progress=_count_progress(progress, "render depth"))
-            views.depths = depths
+            views.depths = views.without_invalid(depths)
     consensus = resolve_method(params.consensus, from_field=from_field)
     if consensus != "none":
         with _timed(timings, "consensus", log):
-            views.depths = apply_consensus(views.depths, views.cameras, method=consensus,
-                                           voxel_m=params.consensus_voxel_m, trunc_rel=params.consensus_trunc_rel,
-                                           tol_rel=params.consensus_tol_rel, progress=_progress(progress, "consensus"))
+            views.depths = views.without_invalid(apply_consensus(
+                views.depths, views.cameras, method=consensus, voxel_m=params.consensus_voxel_m,
+                trunc_rel=params.consensus_trunc_rel, tol_rel=params.consensus_tol_rel,
+                progress=_progress(progress, "consensus")))
     settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
                             rendered=rendered)
     return extract_views(scene, views, Path(out_dir), params=params, measure_params=measure_params, settings=settings,

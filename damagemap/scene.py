@@ -10,6 +10,8 @@ Intrinsics are nerfstudio's ``fl_x``/``fl_y``/``cx``/``cy``/``w``/``h`` (pixels,
 origin), top-level or per frame. The Blender / instant-ngp form is read too: ``camera_angle_x``
 (and ``camera_angle_y``), the full field of view in radians, stands for a missing ``fl_x``
 (``fl_y``), and a missing ``w``/``h`` is read from the image's header.
+A frame's ``mask_path`` is nerfstudio's validity mask (0 = ignore the pixel; it is no crack mask):
+see :mod:`damagemap.valid`, which also reads the images' alpha channel.
 Extension keys: ``"units": "m"`` when the frame is metric, ``"scale_source"``.
 Images are read as stored: an EXIF orientation tag is not applied (pycolmap reads them so too),
 and a camera whose size is the image's turned by its tag gets an error that says so.
@@ -41,6 +43,7 @@ class Frame:
     name: str  # image stem, the key for masks/ and depth/
     image_path: Path
     camera: Camera
+    valid_path: Path | None = None  # the frame's ``mask_path``: which pixels count (see damagemap.valid)
 
 
 @dataclass
@@ -145,6 +148,18 @@ def _image_path(base: Path, file_path: str) -> Path:
     return image_path
 
 
+def _valid_path(base: Path, entry: dict, where: str, path: Path, *, check: bool) -> Path | None:
+    """The frame's ``mask_path`` (nerfstudio's validity mask), resolved; with ``check`` it must exist."""
+    if entry.get("mask_path") in (None, ""):
+        return None
+    if not isinstance(entry["mask_path"], str):
+        raise InputError(f"'mask_path' is not a file name ({where})", path)
+    valid_path = (base / entry["mask_path"]).resolve()
+    if check and not valid_path.exists():
+        raise InputError(f"the validity mask of {where} is missing: {valid_path}", path)
+    return valid_path
+
+
 def load_scene(root: str | Path, *, require_images: bool = True) -> Scene:
     """Read ``root/transforms.json`` (``root`` may also be the json file itself).
 
@@ -173,7 +188,8 @@ def load_scene(root: str | Path, *, require_images: bool = True) -> Scene:
         if require_images and not image_path.exists():
             missing.append(str(entry["file_path"]))
             continue
-        frames.append(Frame(Path(entry["file_path"]).stem, image_path, camera))
+        valid_path = _valid_path(base, entry, where, path, check=require_images)
+        frames.append(Frame(Path(entry["file_path"]).stem, image_path, camera, valid_path))
     if missing:
         warnings.warn(f"{path}: skipped {len(missing)} frame(s) whose image is missing: {', '.join(missing[:5])}"
                       + (" ..." if len(missing) > 5 else ""), stacklevel=2)
@@ -197,10 +213,13 @@ def camera_to_entries(camera: Camera) -> dict[str, Any]:
 
 
 def write_transforms(path: str | Path, cameras: list[Camera], file_paths: list[str], *, units: str | None = None,
-                     scale_source: str = "unknown", extra: dict[str, Any] | None = None) -> None:
-    """Write a transforms.json atomically. Intrinsics shared by all cameras go to the top level."""
-    if len(cameras) != len(file_paths):
-        raise ValueError("cameras and file_paths differ in length")
+                     scale_source: str = "unknown", extra: dict[str, Any] | None = None,
+                     valid_paths: list[str | None] | None = None) -> None:
+    """Write a transforms.json atomically. Intrinsics shared by all cameras go to the top level;
+    ``valid_paths`` (relative to the json's folder, None for a frame without one) become the
+    frames' ``mask_path``."""
+    if len(cameras) != len(file_paths) or (valid_paths is not None and len(valid_paths) != len(cameras)):
+        raise ValueError("cameras, file_paths and valid_paths differ in length")
     entries = [camera_to_entries(c) for c in cameras]
     shared = {k: v for k, v in entries[0].items() if all(e.get(k) == v for e in entries)} if entries else {}
     data: dict[str, Any] = dict(shared)
@@ -208,16 +227,17 @@ def write_transforms(path: str | Path, cameras: list[Camera], file_paths: list[s
         data["units"] = "m"
     data["scale_source"] = scale_source
     data.update(extra or {})
+    valid_paths = valid_paths or [None] * len(cameras)
     data["frames"] = [
-        {"file_path": fp, **{k: v for k, v in e.items() if k not in shared},
+        {"file_path": fp, **({"mask_path": vp} if vp else {}), **{k: v for k, v in e.items() if k not in shared},
          "transform_matrix": c.world_from_camera.tolist()}
-        for c, fp, e in zip(cameras, file_paths, entries)
+        for c, fp, vp, e in zip(cameras, file_paths, valid_paths, entries)
     ]
     write_json(path, data)
 
 
 # ---- images, masks, depth --------------------------------------------------------------------
-def _open_image(path: Path):
+def open_image(path: Path):
     from PIL import Image, UnidentifiedImageError
 
     if not path.exists():
@@ -233,19 +253,29 @@ def _open_image(path: Path):
 EXIF_ORIENTATION = 0x0112  # 5-8 turn the stored pixels by 90 degrees for display
 
 
-def image_size(path: str | Path) -> tuple[int, int]:
-    """(height, width) in pixels of an image file as stored, read from its header only."""
+def _header(path: Path) -> tuple[tuple[int, int], str, bool]:
+    """(width, height), PIL's mode and whether a transparent colour is named: the header only."""
     from PIL import Image, UnidentifiedImageError
 
-    path = Path(path)
     if not path.exists():
         raise InputError("image not found", path)
     try:
         with Image.open(path) as img:
-            width, height = img.size
+            return img.size, img.mode, "transparency" in img.info
     except (UnidentifiedImageError, OSError, SyntaxError) as err:
         raise InputError(f"unreadable image ({err.__class__.__name__})", path) from None
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(height, width) in pixels of an image file as stored, read from its header only."""
+    (width, height), _, _ = _header(Path(path))
     return height, width
+
+
+def image_mode(path: str | Path) -> tuple[str, bool]:
+    """PIL's mode of an image file and whether it names a transparent colour, from its header only."""
+    _, mode, transparency = _header(Path(path))
+    return mode, transparency
 
 
 def exif_orientation(path: str | Path) -> int:
@@ -278,9 +308,10 @@ def check_image_size(path: str | Path, shape: tuple[int, ...], camera: Camera) -
 
 
 def read_image(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB. Grey, RGBA, palette and 16-bit images are converted (see :func:`grey_to_8bit`)."""
+    """(H, W, 3) uint8 RGB. Grey, RGBA, palette and 16-bit images are converted (see :func:`grey_to_8bit`);
+    the alpha channel is read as a validity mask by :mod:`damagemap.valid`."""
     path = Path(path)
-    img = _open_image(path)
+    img = open_image(path)
     if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
         arr = grey_to_8bit(np.asarray(img), float_image=img.mode == "F")
         return np.repeat(arr[..., None], 3, axis=-1)
@@ -304,7 +335,7 @@ def grey_to_8bit(arr: np.ndarray, *, float_image: bool = False) -> np.ndarray:
 def read_probability_png(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
     """(H, W) float32 in [0, 1] from an 8- or 16-bit PNG (colour images use their first channel)."""
     path = Path(path)
-    img = _open_image(path)
+    img = open_image(path)
     arr = np.asarray(img)
     if arr.ndim == 3:
         arr = arr[..., 0]
@@ -340,7 +371,7 @@ def read_depth(path: str | Path, shape: tuple[int, int] | None = None) -> np.nda
             raise InputError(f"expected a 2-D numeric depth array, got shape {depth.shape} {depth.dtype}", path)
         depth = depth.astype(np.float32)
     elif path.suffix == ".png":
-        arr = np.asarray(_open_image(path))
+        arr = np.asarray(open_image(path))
         if arr.ndim != 2 or arr.dtype != np.uint16:
             raise InputError("a depth PNG must be single-channel 16-bit (millimetres)", path)
         depth = arr.astype(np.float32) / 1000.0

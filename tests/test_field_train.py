@@ -233,14 +233,15 @@ def test_auto_preset_sizes_from_the_scene(tmp_path):
 
     with_depth = make_plane_scene(tmp_path / "d", n=6, n_test=0)
     scene = load_scene(with_depth)
-    cfg, stats = resolve_config(scene, _load_images(scene), preset="auto", iters=None, overrides={})
+    cfg, stats = resolve_config(scene, _load_images(scene)[0], preset="auto", iters=None, overrides={})
     assert stats.source == "depth maps" and stats.bounded and not cfg.contract and cfg.spacing == "uniform"
     assert cfg.appearance_dim == 0 and not stats.exposure_varies
     # the surface (GSD ~ 1 m / 36 px over a ~1 m region) needs a few hundred cells
     assert 128 <= cfg.max_res <= 2048
     no_depth = make_plane_scene(tmp_path / "n", n=6, n_test=0, depth=False)
     scene = load_scene(no_depth)
-    cfg2, stats2 = resolve_config(scene, _load_images(scene), preset="auto", iters=None, overrides={"nerf_samples": "20"})
+    cfg2, stats2 = resolve_config(scene, _load_images(scene)[0], preset="auto", iters=None,
+                                  overrides={"nerf_samples": "20"})
     assert stats2.source == "cameras" and cfg2.contract and cfg2.nerf_samples == 20
     # unbounded: no samples closer than 0.8x the nearest surface (floaters in front of the cameras),
     # a grid no finer than AUTO_MAX_RES, proposal samples 2x / 1x the (auto) NeRF samples
@@ -249,7 +250,7 @@ def test_auto_preset_sizes_from_the_scene(tmp_path):
     assert cfg2.near == pytest.approx(max(0.02, AUTO_NEAR_FRACTION * stats2.depth_range_field[0]))
     assert cfg2.max_res <= AUTO_MAX_RES and cfg2.proposal_samples_2 < cfg2.proposal_samples_1 <= 64
     with pytest.raises(InputError, match="unknown field option"):
-        resolve_config(scene, _load_images(scene), preset="auto", iters=None, overrides={"nope": 1})
+        resolve_config(scene, _load_images(scene)[0], preset="auto", iters=None, overrides={"nope": 1})
 
 
 def test_depth_only_rendering_matches_full_rendering(trained):

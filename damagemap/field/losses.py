@@ -49,21 +49,28 @@ def distortion_loss(bins: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     return torch.mean(inter + intra)
 
 
-def mse(pred: np.ndarray, target: np.ndarray) -> float:
-    return float(np.mean((np.asarray(pred, np.float64) - np.asarray(target, np.float64)) ** 2))
+def mse(pred: np.ndarray, target: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Mean squared error, over the ``valid`` (H, W) pixels only when given."""
+    err = (np.asarray(pred, np.float64) - np.asarray(target, np.float64)) ** 2
+    return float(np.mean(err if valid is None else err[valid]))
 
 
-def psnr(pred: np.ndarray, target: np.ndarray) -> float:
-    """Peak signal-to-noise ratio in dB for images in [0, 1] (eq. 17); 100 dB for identical images."""
-    m = mse(pred, target)
+def psnr(pred: np.ndarray, target: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Peak signal-to-noise ratio in dB for images in [0, 1] (eq. 17); 100 dB for identical images.
+    With ``valid`` ((H, W) bool), over those pixels only."""
+    m = mse(pred, target, valid)
     return 100.0 if m <= 1e-10 else float(10.0 * np.log10(1.0 / m))
 
 
-def ssim(pred: np.ndarray, target: np.ndarray) -> float:
-    """Mean structural similarity (eq. 19) of two (H, W, 3) images in [0, 1]."""
+def ssim(pred: np.ndarray, target: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Mean structural similarity (eq. 19) of two (H, W, 3) images in [0, 1]. With ``valid``
+    ((H, W) bool) the map is averaged over those pixels, the prediction's invalid pixels replaced by
+    the target's first (so windows at a mask's edge compare only what was rendered there)."""
     from scipy.ndimage import gaussian_filter
 
     a, b = np.asarray(pred, np.float64), np.asarray(target, np.float64)
+    if valid is not None:
+        a = np.where(valid[..., None], a, b)
     c1, c2 = 0.01**2, 0.03**2
     blur = lambda x: gaussian_filter(x, sigma=(1.5, 1.5, 0), truncate=3.5)  # noqa: E731  11x11 window
     mu_a, mu_b = blur(a), blur(b)
@@ -71,7 +78,7 @@ def ssim(pred: np.ndarray, target: np.ndarray) -> float:
     var_b = blur(b * b) - mu_b**2
     cov = blur(a * b) - mu_a * mu_b
     s = ((2 * mu_a * mu_b + c1) * (2 * cov + c2)) / ((mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2))
-    return float(s.mean())
+    return float(s.mean() if valid is None else s[valid].mean())
 
 
 #: optical depth at which the sparse depth prior is met (transmittance e^-3 = 5 %): beyond it the

@@ -33,13 +33,28 @@ AUTO_BASE = dict(iters=4000, max_time_s=540.0, rays_per_batch=4096, lr_final=2e-
 
 
 class RayBatcher:
-    """Random pixels of the training images -> field-frame rays and target colours (float32 tensors)."""
+    """Random pixels of the training images -> field-frame rays and target colours (float32 tensors).
 
-    def __init__(self, cameras, images: list[np.ndarray], frame, seed: int):
+    Only valid pixels are drawn (``valid[i]``: (H, W) bool of image ``i``, or None when all of its
+    pixels count; see :mod:`damagemap.valid`).
+    """
+
+    def __init__(self, cameras, images: list[np.ndarray], frame, seed: int,
+                 valid: list[np.ndarray | None] | None = None):
         self.cameras, self.frame = cameras, frame
-        self.sizes = np.array([img.shape[0] * img.shape[1] for img in images])
+        if valid is None or all(v is None for v in valid):
+            kept = None  # every pixel counts: no index table
+            self.sizes = np.array([img.shape[0] * img.shape[1] for img in images])
+            self.pixels = np.concatenate([img.reshape(-1, 3) for img in images])  # (P, 3) uint8
+        else:  # the kept pixels' flat index within their image (int32: 4 bytes a pixel)
+            kept = [np.arange(img.shape[0] * img.shape[1], dtype=np.int32) if v is None
+                    else np.flatnonzero(v).astype(np.int32) for img, v in zip(images, valid)]
+            self.sizes = np.array([len(k) for k in kept])
+            self.pixels = np.concatenate([img.reshape(-1, 3)[k] for img, k in zip(images, kept)])
+        if self.sizes.sum() == 0:
+            raise ValueError("no valid pixel in any image")
+        self.kept = None if kept is None else np.concatenate(kept)
         self.offsets = np.concatenate([[0], np.cumsum(self.sizes)])
-        self.pixels = np.concatenate([img.reshape(-1, 3) for img in images])  # (P, 3) uint8
         self.widths = np.array([img.shape[1] for img in images])
         self.rng = np.random.default_rng(seed)
 
@@ -50,7 +65,7 @@ class RayBatcher:
         img = np.searchsorted(self.offsets, flat, side="right") - 1
         order = np.argsort(img, kind="stable")
         flat, img = flat[order], img[order]
-        local = flat - self.offsets[img]
+        local = flat - self.offsets[img] if self.kept is None else self.kept[flat]
         uv = np.stack([local % self.widths[img] + self.rng.random(n), local // self.widths[img] + self.rng.random(n)], -1)
         origins, dirs = np.empty((n, 3)), np.empty((n, 3))
         bounds = np.searchsorted(img, np.arange(len(self.cameras) + 1))
@@ -99,14 +114,14 @@ class SparseRays:
         return pts[:, :s], seg[0], pts[:, s:], seg[1]
 
 
-def _sparse_rays(scene, images, frame, cfg):
+def _sparse_rays(scene, images, frame, cfg, valid=None):
     """:class:`SparseRays` of the scene when the depth prior is on (None when off or nothing matched)."""
     if cfg.depth_weight <= 0:
         return None, {}
     from damagemap.sfm.sparse_depth import sparse_points
 
     t0 = time.perf_counter()
-    sparse = sparse_points(scene.cameras, images)
+    sparse = sparse_points(scene.cameras, images, valid=valid)
     info = {"rows": len(sparse), "time_s": round(time.perf_counter() - t0, 2)}
     if len(sparse) == 0:
         return None, info
@@ -114,21 +129,26 @@ def _sparse_rays(scene, images, frame, cfg):
                       seed=cfg.seed), info
 
 
-def _load_images(scene) -> list[np.ndarray]:
+def _load_images(scene) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+    """The frames' RGB images and validity masks (None where every pixel counts)."""
     from damagemap.scene import check_image_size, read_image
+    from damagemap.valid import frame_valid
 
-    images = []
+    images, valid = [], []
     for f in scene.frames:
         img = read_image(f.image_path)
         check_image_size(f.image_path, img.shape, f.camera)
         images.append(img)
-    return images
+        valid.append(frame_valid(f))
+    return images, valid
 
 
-def _check_trainable(scene, images: list[np.ndarray]) -> None:
+def _check_trainable(scene, images: list[np.ndarray], valid: list[np.ndarray | None]) -> None:
     path = scene.root / "transforms.json"
     if len(images) < 2:
         raise InputError(f"a field needs at least 2 images, the scene has {len(images)}", path)
+    if sum(v is None or bool(v.any()) for v in valid) < 2:
+        raise InputError("fewer than 2 images have a valid pixel (their validity masks or alpha hide the rest)", path)
     digests = {hashlib.sha1(img.tobytes()).hexdigest() for img in images}
     if len(digests) == 1:
         raise InputError("all images are identical: nothing to reconstruct", path)
@@ -196,27 +216,36 @@ def evaluate(run, scene_dir: Path, *, max_views: int | None = None, scale: float
 
     ``scale`` < 1 renders the cameras at that fraction of their size (against area-averaged true
     images): the cheap periodic evaluation. Where the folder has true ``depth/`` maps (toy scenes)
-    the median relative depth errors and accumulation are reported too.
+    the median relative depth errors and accumulation are reported too. Only valid pixels count
+    (:mod:`damagemap.valid`); a view with none is left out.
     """
     from damagemap.field.losses import mse, psnr, ssim
     from damagemap.field.inference import render_camera
     from damagemap.scene import load_scene, read_depth, read_image
+    from damagemap.valid import frame_valid, without_invalid
 
     scene = load_scene(scene_dir)
     frames = scene.frames[:max_views] if max_views else scene.frames
     per = []
     for f in frames:
         cam = f.camera if scale == 1.0 else f.camera.scaled(scale)
+        valid = frame_valid(f)
+        valid = None if valid is None else _resize(valid, cam, nearest=True)
+        if valid is not None and not valid.any():
+            continue  # nothing of this view counts
         rendered = render_camera(run, cam)
         true = _resize(read_image(f.image_path).astype(np.float32) / 255.0, cam)
         pred = rendered["rgb"]
-        item = {"image": f.name, "psnr": psnr(pred, true), "ssim": ssim(pred, true), "mse": mse(pred, true)}
+        item = {"image": f.name, "psnr": psnr(pred, true, valid), "ssim": ssim(pred, true, valid),
+                "mse": mse(pred, true, valid)}
         depth_path = scene.depth_path(f)
         if depth_path is not None:
             true_z = read_depth(depth_path, (f.camera.height, f.camera.width))
-            item.update(_depth_errors(rendered, _resize(true_z, cam, nearest=True)))
+            item.update(_depth_errors(rendered, without_invalid(_resize(true_z, cam, nearest=True), valid)))
+        if valid is not None:
+            item["valid_fraction"] = float(valid.mean())
         per.append(item)
-    keys = [k for k in per[0] if k != "image"] if per else []
+    keys = [k for k in per[0] if k not in ("image", "valid_fraction")] if per else []
     return {"views": len(per), "scale": scale, **{k: float(np.mean([p[k] for p in per if k in p])) for k in keys},
             "per_image": per}
 
@@ -253,8 +282,8 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
     device = check_device(device)
     scene_dir, out_dir = Path(scene_dir), Path(out_dir)
     scene = load_scene(scene_dir)
-    images = _load_images(scene)
-    _check_trainable(scene, images)
+    images, valid = _load_images(scene)
+    _check_trainable(scene, images, valid)
     cfg, stats = resolve_config(scene, images, preset=preset, iters=iters, overrides=dict(overrides or {}))
     payload = None
     if resume and (out_dir / CHECKPOINT).exists():
@@ -282,8 +311,8 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
                                                "depth_range_field": list(stats.depth_range_field),
                                                "bounded": bool(stats.bounded), "exposure_varies": bool(stats.exposure_varies)})
 
-    batcher = RayBatcher(scene.cameras, images, stats.frame, seed=cfg.seed + step)
-    sparse_rays, sparse_info = _sparse_rays(scene, images, stats.frame, cfg)
+    batcher = RayBatcher(scene.cameras, images, stats.frame, seed=cfg.seed + step, valid=valid)
+    sparse_rays, sparse_info = _sparse_rays(scene, images, stats.frame, cfg, valid)
     model.train()
     test_dir = scene_dir / "test"
     has_test = (test_dir / "transforms.json").exists()

@@ -27,6 +27,7 @@ from damagemap.cameras import Camera
 from damagemap.errors import InputError
 from damagemap.fusion.views import ViewSet, _as_probability
 from damagemap.scene import Scene, check_image_size, read_depth, read_image, read_probability_png
+from damagemap.valid import frame_valid, without_invalid
 
 BYTES_PER_PIXEL = 4 + 4 + 3  # probability float32 + depth float32 + RGB uint8
 
@@ -121,10 +122,12 @@ def stream_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path
         check_image_size(frames[i].image_path, rgb.shape, frames[i].camera)
         return rgb
 
+    def load_depth(i: int) -> np.ndarray:  # NaN at invalid pixels, as ViewSet's
+        return without_invalid(np.asarray(read_depth(depths[i], shape(i)), dtype=np.float32), frame_valid(frames[i]))
+
     return StreamedViews([f.camera for f in frames], [f.name for f in frames],
                          lambda i: _as_probability(read_probability_png(masks[i], shape(i))),
-                         lambda i: np.asarray(read_depth(depths[i], shape(i)), dtype=np.float32),
-                         load_color if with_colors else None, view_chunk=view_chunk)
+                         load_depth, load_color if with_colors else None, view_chunk=view_chunk)
 
 
 def view_bytes(cameras: Sequence[Camera]) -> list[int]:

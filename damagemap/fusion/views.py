@@ -6,7 +6,10 @@ A :class:`ViewSet` holds, per view ``i`` (all lists have the same length ``V``):
 - ``probs[i]``: (H, W) float32 crack probability in [0, 1] (NaN is read as 0, values clipped);
 - ``depths[i]``: (H, W) float32 z-depth in scene units, NaN where there is no surface;
 - ``colors[i]``: (H, W, 3) uint8 RGB, or ``colors is None`` when colours were not loaded;
-- ``names[i]``: the image stem (key of ``masks/`` and ``depth/``).
+- ``names[i]``: the image stem (key of ``masks/`` and ``depth/``);
+- ``valid[i]``: (H, W) bool of the pixels that count, None when all do, or ``valid is None``
+  (:mod:`damagemap.valid`). Depths are NaN at invalid pixels, so they make no point and cast no
+  vote; depths assigned later (rendered from a field, consensus) go through :meth:`ViewSet.without_invalid`.
 
 ``(H, W)`` is ``(camera.height, camera.width)`` of that view. :func:`load_views` reads a scene
 folder with the readers of :mod:`damagemap.scene`; a missing or mis-sized file raises
@@ -23,6 +26,7 @@ import numpy as np
 from damagemap.cameras import Camera
 from damagemap.errors import InputError
 from damagemap.scene import Scene, check_image_size, image_size, read_depth, read_image, read_probability_png
+from damagemap.valid import frame_valid, without_invalid
 
 
 @dataclass
@@ -34,12 +38,15 @@ class ViewSet:
     depths: list[np.ndarray]
     colors: list[np.ndarray] | None
     names: list[str]
+    valid: list[np.ndarray | None] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.cameras)
         lists = {"probs": self.probs, "depths": self.depths, "names": self.names}
         if self.colors is not None:
             lists["colors"] = self.colors
+        if self.valid is not None:
+            lists["valid"] = self.valid
         for key, values in lists.items():
             if len(values) != n:
                 raise ValueError(f"ViewSet.{key} has {len(values)} entries, cameras has {n}")
@@ -55,9 +62,18 @@ class ViewSet:
             if self.colors is not None and self.colors[i].shape != shape + (3,):
                 raise ValueError(f"ViewSet.colors[{i}] ('{self.names[i]}') is {self.colors[i].shape}, "
                                  f"expected {shape + (3,)}")
+            if self.valid is not None and self.valid[i] is not None and self.valid[i].shape != shape:
+                raise ValueError(f"ViewSet.valid[{i}] ('{self.names[i]}') is {self.valid[i].shape}, camera is {shape}")
+        self.depths = self.without_invalid(self.depths)
 
     def __len__(self) -> int:
         return len(self.cameras)
+
+    def without_invalid(self, depths: list[np.ndarray]) -> list[np.ndarray]:
+        """``depths`` (one per view) with NaN at each view's invalid pixels."""
+        if self.valid is None:
+            return list(depths)
+        return [without_invalid(d, v) for d, v in zip(depths, self.valid)]
 
     def local_frame(self) -> tuple[np.ndarray, list[Camera]]:
         """``(offset (3,), cameras)``: the cameras shifted by ``-offset``, the mean camera centre,
@@ -115,10 +131,11 @@ def load_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path |
     Every file must have the size of its image (and camera); a missing mask or depth map for a
     frame, or a size mismatch, raises :class:`InputError` naming the file. Only when
     ``depth_dir`` is None and the scene has no ``depth/`` folder at all are the depths left
-    all-NaN, to be filled by the caller (e.g. depth rendered from a trained field).
+    all-NaN, to be filled by the caller (e.g. depth rendered from a trained field). Each frame's
+    validity mask and alpha (:mod:`damagemap.valid`) become ``valid``.
     """
     no_depth = depth_dir is None and not (scene.root / "depth").is_dir()
-    cameras, probs, depths, names = [], [], [], []
+    cameras, probs, depths, names, valid = [], [], [], [], []
     colors: list[np.ndarray] | None = [] if with_colors else None
     for frame in scene.frames:
         cam = frame.camera
@@ -140,4 +157,6 @@ def load_views(scene: Scene, *, masks_dir: Path | None = None, depth_dir: Path |
         depths.append(np.full(shape, np.nan, np.float32) if no_depth else read_depth(depth_path, shape))
         cameras.append(cam)
         names.append(frame.name)
-    return ViewSet(cameras=cameras, probs=probs, depths=depths, colors=colors, names=names)
+        valid.append(frame_valid(frame))
+    return ViewSet(cameras=cameras, probs=probs, depths=depths, colors=colors, names=names,
+                   valid=valid if any(v is not None for v in valid) else None)

@@ -108,21 +108,22 @@ def map_images(fn, items: list, *, workers: int = 1):
         torch.set_num_threads(before)
 
 
-def list_images(folder: str | Path) -> list[tuple[str, Path]]:
-    """(stem, path) of a scene folder's frames, or of the images in a plain folder (sorted)."""
+def list_images(folder: str | Path) -> list[tuple[str, Path, Path | None]]:
+    """(stem, path, validity-mask path or None) of a scene folder's frames, or of the images in a
+    plain folder (sorted; no validity masks there, only the images' alpha: :mod:`damagemap.valid`)."""
     from damagemap.segment.data import IMAGE_EXTS
 
     folder = Path(folder)
     if not folder.exists():
         raise InputError("input folder not found", folder)
     if folder.is_file():
-        return [(folder.stem, folder)]
+        return [(folder.stem, folder, None)]
     if (folder / "transforms.json").exists():
         from damagemap.scene import load_scene
 
-        return [(f.name, f.image_path) for f in load_scene(folder).frames]
+        return [(f.name, f.image_path, f.valid_path) for f in load_scene(folder).frames]
     base = folder / "images" if (folder / "images").is_dir() else folder
-    found = [(p.stem, p) for p in sorted(base.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_EXTS]
+    found = [(p.stem, p, None) for p in sorted(base.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_EXTS]
     if not found:
         raise InputError("no images (png, jpg, tif, bmp) in this folder", base)
     return found
@@ -131,9 +132,11 @@ def list_images(folder: str | Path) -> list[tuple[str, Path]]:
 def segment_folder(input: str | Path, out: str | Path | None = None, *, bits: int = 8,
                    progress: Callable[[int], None] | None = None, **options) -> list[Path]:
     """Write ``out/<stem>.png`` for every image of ``input`` (default ``out``: input/masks);
-    ``options`` as :func:`segment_images` (``chosen`` receives the scale used per image)."""
+    ``options`` as :func:`segment_images` (``chosen`` receives the scale used per image).
+    Pixels that do not count (validity mask, alpha: :mod:`damagemap.valid`) get probability 0."""
     from damagemap.atomic import staged_dir
     from damagemap.scene import write_probability_png
+    from damagemap.valid import read_valid
 
     items = list_images(input)
     out = Path(out) if out is not None else Path(input) / "masks"
@@ -144,10 +147,11 @@ def segment_folder(input: str | Path, out: str | Path | None = None, *, bits: in
     def one(item):
         scale: list[float] = []
         prob = segment_images([item[1]], progress=None, chosen=scale, **options)[0]
-        return prob, scale[0]
+        valid = read_valid(item[1], item[2], prob.shape)
+        return (prob if valid is None else np.where(valid, prob, 0.0)), scale[0]
 
     with staged_dir(out) as stage:
-        for (stem, _), (prob, scale) in zip(items, map_images(one, items, workers=workers)):
+        for (stem, _, _), (prob, scale) in zip(items, map_images(one, items, workers=workers)):
             write_probability_png(stage / f"{stem}.png", prob, bits=bits)
             if chosen is not None:
                 chosen.append(scale)

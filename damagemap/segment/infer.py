@@ -1,7 +1,8 @@
 """STRNet inference: any image -> (H, W) float32 crack probability in [0, 1], same size.
 
 Input handling (:func:`as_rgb`): (H, W) grey, (H, W, 1), (H, W, 3) RGB, (H, W, 4) RGBA (alpha
-dropped); uint8, uint16 (scaled by 1/65535) or float in 0..1; or a path read with
+dropped here; :func:`damagemap.segment.api.segment_folder` writes 0 where it is transparent);
+uint8, uint16 (scaled by 1/65535) or float in 0..1; or a path read with
 :func:`damagemap.scene.read_image`. Images smaller than the network's stride or not a multiple
 of it are edge-padded and the output cropped back.
 

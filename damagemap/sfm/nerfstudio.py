@@ -8,6 +8,7 @@ they are damagemap extension keys (``units``, ``scale_source``, ``world_offset``
 ``k1, k2, p1, p2, k3`` is the camera model's; ``k4`` is not representable and is dropped with a
 warning. The Blender / instant-ngp form (``camera_angle_x``, no ``w``/``h``, file paths without a
 suffix, e.g. ``transforms_train.json``) reads as the scene folder does (:mod:`damagemap.scene`).
+A frame's ``mask_path`` (validity mask, :mod:`damagemap.valid`) is carried to the scene written.
 """
 
 from __future__ import annotations
@@ -42,5 +43,7 @@ def read_nerfstudio(path: str | Path) -> tuple[PoseSet, Path]:
         offset = np.asarray(offset, dtype=np.float64)
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise InputError("'world_offset' must be three finite numbers", path)
-    poses = PoseSet(scene.cameras, names, units=scene.units, scale_source=scene.scale_source, world_offset=offset)
+    valid = [f.valid_path for f in scene.frames]
+    poses = PoseSet(scene.cameras, names, units=scene.units, scale_source=scene.scale_source, world_offset=offset,
+                    valid_paths=valid if any(v is not None for v in valid) else None)
     return poses, common

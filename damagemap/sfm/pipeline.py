@@ -162,11 +162,19 @@ def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOpti
 
 
 def _write(poses: PoseSet, out: Path, image_dir: Path) -> None:
-    """Write the scene folder: images first into a staging folder, then transforms.json last."""
+    """Write the scene folder: images (and validity masks) first into a staging folder, then
+    transforms.json last."""
     from damagemap.atomic import staged_dir
 
     with staged_dir(out) as stage:
         for name in poses.names:
             (stage / "images" / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(image_dir / name, stage / "images" / name)
-        write_scene(poses, stage, image_dir=stage / "images")
+        valid = list(poses.valid_paths or [None] * len(poses.names))
+        for k, (name, src) in enumerate(zip(poses.names, valid)):  # validity masks: from the work folder too
+            if src is not None:
+                valid[k] = stage / "valid" / Path(name).with_suffix(".png")
+                valid[k].parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src, valid[k])
+        write_scene(replace(poses, valid_paths=None if poses.valid_paths is None else valid), stage,
+                    image_dir=stage / "images")

@@ -44,6 +44,8 @@ class PoseSet:
         scale_source: "markers", "given", "metashape", "unknown", ...
         world_offset: (3,) float64 added back to get the source's coordinates, or None.
         meta: other facts to record in transforms.json (extension keys).
+        valid_paths: per camera, the file of its validity mask (:mod:`damagemap.valid`) or None;
+            ``valid_paths is None`` when no camera has one.
     """
 
     cameras: list[Camera]
@@ -54,10 +56,13 @@ class PoseSet:
     scale_source: str = "unknown"
     world_offset: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    valid_paths: list[Path | None] | None = None
 
     def __post_init__(self) -> None:
         if len(self.cameras) != len(self.names):
             raise ValueError(f"{len(self.cameras)} cameras but {len(self.names)} names")
+        if self.valid_paths is not None and len(self.valid_paths) != len(self.names):
+            raise ValueError(f"{len(self.names)} names but {len(self.valid_paths)} valid_paths")
 
     @property
     def centers(self) -> np.ndarray:
@@ -109,8 +114,9 @@ def write_scene(poses: PoseSet, out: str | Path, *, image_dir: str | Path | None
 
     ``file_path`` of each frame points at ``image_dir / name``: relative to ``out`` when the
     images stay where they are, or ``images/<name>`` when ``copy_images`` copies them into
-    ``out/images``. Images that are not found are still written as frames (``load_scene`` skips
-    them with a warning) and counted in a warning here.
+    ``out/images``; so does ``mask_path`` at the frame's validity mask (copied into ``out/valid``).
+    Images that are not found are still written as frames (``load_scene`` skips them with a
+    warning) and counted in a warning here.
     """
     from damagemap.export.ply import write_ply
     from damagemap.scene import write_transforms
@@ -145,5 +151,25 @@ def write_scene(poses: PoseSet, out: str | Path, *, image_dir: str | Path | None
                   comments=[f"units {poses.units}", "sparse SfM points, same frame as transforms.json"])
         extra["ply_file_path"] = "sparse.ply"
     write_transforms(out / "transforms.json", poses.cameras, file_paths, units=poses.units,
-                     scale_source=poses.scale_source, extra=extra)
+                     scale_source=poses.scale_source, extra=extra,
+                     valid_paths=_valid_file_paths(poses, out, copy_images))
     return out / "transforms.json"
+
+
+def _valid_file_paths(poses: PoseSet, out: Path, copy: bool) -> list[str | None] | None:
+    """The frames' ``mask_path`` entries: relative to ``out``, or ``valid/<name>`` copied there."""
+    if poses.valid_paths is None:
+        return None
+    paths: list[str | None] = []
+    for name, src in zip(poses.names, poses.valid_paths):
+        if src is None:
+            paths.append(None)
+        elif copy and Path(src).exists():
+            dest = out / "valid" / Path(name).with_suffix(Path(src).suffix)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if Path(src).resolve() != dest.resolve():
+                shutil.copy2(src, dest)
+            paths.append(dest.relative_to(out).as_posix())
+        else:
+            paths.append(_relative_file_path(Path(src), out))
+    return paths

@@ -31,14 +31,14 @@ class SparsePoints:
         return len(self.points)
 
 
-def _features(images: list[np.ndarray], max_features: int):
+def _features(images: list[np.ndarray], max_features: int, valid=None):
     import cv2
 
     sift = cv2.SIFT_create(nfeatures=max_features)
     out = []
-    for img in images:
+    for img, ok in zip(images, valid or [None] * len(images)):
         grey = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
-        kp, desc = sift.detectAndCompute(grey, None)
+        kp, desc = sift.detectAndCompute(grey, None if ok is None else ok.astype(np.uint8))
         uv = np.array([k.pt for k in kp], dtype=np.float64).reshape(-1, 2) + 0.5  # OpenCV: pixel centres at .0
         out.append((uv, desc if desc is not None else np.zeros((0, 128), np.float32)))
     return out
@@ -93,9 +93,11 @@ def triangulate_midpoint(o1, d1, o2, d2) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def sparse_points(cameras, images: list[np.ndarray], *, neighbours: int = 4, max_features: int = 2000,
-                  max_reproj_px: float = 1.0, min_angle_deg: float = 3.0) -> SparsePoints:
-    """Triangulated SIFT matches between neighbouring views (see the module docstring)."""
-    feats = _features(images, max_features)
+                  max_reproj_px: float = 1.0, min_angle_deg: float = 3.0,
+                  valid: list[np.ndarray | None] | None = None) -> SparsePoints:
+    """Triangulated SIFT matches between neighbouring views (see the module docstring); features
+    are only detected on ``valid`` pixels ((H, W) bool per image, None = all; :mod:`damagemap.valid`)."""
+    feats = _features(images, max_features, valid)
     pts, cams, ts = [], [], []
     cos_max = np.cos(np.radians(min_angle_deg))
     for i, j in _pairs(cameras, neighbours):

@@ -1,0 +1,105 @@
+"""Validity masks (transforms.json ``mask_path``, the alpha channel): what an occluder costs with
+and without one (damagemap/valid.py).
+
+1. **Field.** The analytic plane of ``tests/test_field_train.py`` (10 training views at 40x30, 2
+   clean held-out views); a magenta block (a passer-by) covers 16 % of every training image at a
+   place drawn from the seed. Trained four ways with the same config: clean, occluded, occluded
+   with a ``mask_path`` file over the block, occluded with the block transparent (alpha 0).
+   Held-out PSNR / SSIM of each.
+2. **Extract, exact inputs.** A toy scene (true depth, true crack masks) with a crack that is not
+   there drawn into the probability masks of the views that see it (``tests/test_valid.py``
+   ``false_crack``: a line on the surface, far from the true cracks, as a segmenter marks a cable
+   or a passer-by's edge), extracted without and with validity masks over it. Cracks found,
+   missed and false against gt.json, and the median length / mean-width errors.
+
+    nice -n 5 .venv/bin/python benchmarks/bench_valid.py [--seeds 0 1 2] [--iters 300] \\
+        [--kinds pier wall] [--picks 0.25 0.5 0.75] [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+
+def field_rows(seeds: list[int], iters: int, work: Path) -> list[str]:
+    import torch
+
+    from test_field_train import TINY, make_plane_scene
+    from test_valid import occlude
+
+    from damagemap.field import train
+
+    torch.set_num_threads(1)
+    rows = []
+    for seed in seeds:
+        for tag in ("clean", "occluded", "masked", "alpha"):
+            base = work / f"plane_{seed}_{tag}"
+            shutil.rmtree(base, ignore_errors=True)
+            root = make_plane_scene(base / "scene")
+            if tag != "clean":
+                occlude(root, with_valid=tag == "masked", alpha=tag == "alpha", seed=seed)
+            t0 = time.perf_counter()
+            m = train(root, base / "run", preset="fast", iters=iters, overrides={**TINY, "seed": seed})
+            rows.append(f"| {seed} | {tag} | {m['eval']['psnr']:.2f} | {m['eval']['ssim']:.3f} | "
+                        f"{time.perf_counter() - t0:.1f} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
+def extract_rows(kinds: list[str], picks: list[float], work: Path) -> list[str]:
+    from test_valid import false_crack
+
+    from damagemap.evaluate import evaluate_files
+    from damagemap.extract import extract
+    from damagemap.synth import make_scene
+
+    rows = []
+    for kind in kinds:
+        clean = work / f"{kind}_0"
+        if not (clean / "gt.json").exists():
+            make_scene(clean, kind=kind, seed=0)
+        for pick in picks:
+            for with_valid in (False, True):
+                scene = work / f"{kind}_{pick}_{with_valid}"
+                shutil.rmtree(scene, ignore_errors=True)
+                shutil.rmtree(work / "out", ignore_errors=True)
+                false_crack(clean, scene, with_valid=with_valid, pick=pick)
+                t0 = time.perf_counter()
+                extract(scene, work / "out")
+                ev = evaluate_files(work / "out" / "cracks.json", clean / "gt.json")
+                rows.append(f"| {kind} 0 | {pick} | {'yes' if with_valid else 'no'} | {ev.found} | {ev.missed} | "
+                            f"{len(ev.false_ids)} | {100 * ev.median_abs_length_error_rel():.2f} | "
+                            f"{1000 * ev.median_abs_mean_width_error_m():.3f} | {time.perf_counter() - t0:.1f} |")
+                print(rows[-1], flush=True)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="occluder places (field part)")
+    ap.add_argument("--iters", type=int, default=300)
+    ap.add_argument("--kinds", nargs="+", default=["pier", "wall"])
+    ap.add_argument("--picks", nargs="+", type=float, default=[0.25, 0.5, 0.75], help="false-line places")
+    ap.add_argument("--skip-field", action="store_true")
+    ap.add_argument("--skip-extract", action="store_true")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_valid"))
+    a = ap.parse_args()
+    a.work.mkdir(parents=True, exist_ok=True)
+    if not a.skip_field:
+        print("| seed | training images | held-out PSNR dB | SSIM | s |\n|---|---|---|---|---|", flush=True)
+        field_rows(a.seeds, a.iters, a.work)
+    if not a.skip_extract:
+        print("\n| scene | line at | validity masks | found | missed | false | median length err % | "
+              "median width err mm | s |\n|---|---|---|---|---|---|---|---|---|", flush=True)
+        extract_rows(a.kinds, a.picks, a.work)
+
+
+if __name__ == "__main__":
+    main()

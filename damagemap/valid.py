@@ -1,0 +1,83 @@
+"""Which pixels of a photo count: validity masks and the alpha channel.
+
+A pixel is *valid* when it shows the scene: not a person walking past, the sky, the inspector's
+hand, or the black border an undistortion leaves. Two sources, combined by AND:
+
+- the frame's ``mask_path`` in transforms.json (nerfstudio's key and meaning, relative to the
+  json's folder): a one-channel image of the photo's size, 0 = ignore the pixel, anything else =
+  valid. It is not a crack mask (those live in ``masks/<stem>.png``, see :mod:`damagemap.scene`).
+- the photo's own alpha channel (RGBA, LA, or a palette with transparency): alpha < 128 = ignore.
+
+:func:`read_valid` gives (H, W) bool, or None when every pixel counts (no mask, no alpha or alpha
+opaque everywhere), so scenes without masks cost nothing downstream. Who reads it:
+
+- the field's ray batcher samples valid pixels only, and held-out PSNR / SSIM / MSE are computed
+  over them (:mod:`damagemap.field.trainer`);
+- the sparse depth prior detects SIFT features on valid pixels only (:mod:`damagemap.sfm.sparse_depth`);
+- fusion sets the depth of invalid pixels to NaN (:func:`without_invalid`): they make no point
+  and cast no vote (:mod:`damagemap.fusion.views`, :mod:`damagemap.fusion.stream`);
+- ``damagemap segment`` writes probability 0 there.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from damagemap.errors import InputError
+
+ALPHA_CUT = 128  # alpha below this (of 255) is transparent: the pixel does not count
+_ONE_CHANNEL = ("1", "L", "P", "I", "I;16", "I;16B", "I;16L", "F")
+_WITH_ALPHA = ("RGBA", "LA", "PA", "RGBa", "La")
+
+
+def read_mask_file(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool of a validity mask file (nonzero = valid); ``shape`` is its image's (H, W)."""
+    from damagemap.scene import open_image
+
+    path = Path(path)
+    img = open_image(path)
+    if img.mode not in _ONE_CHANNEL:
+        raise InputError(f"a validity mask must have one channel (0 = ignore the pixel), this one is {img.mode}", path)
+    arr = np.asarray(img)
+    if arr.shape != tuple(shape):
+        raise InputError(f"validity mask is {arr.shape[1]}x{arr.shape[0]}, its image is {shape[1]}x{shape[0]}", path)
+    return np.asarray(arr != 0) if arr.dtype != bool else arr.copy()
+
+
+def read_alpha(path: str | Path) -> np.ndarray | None:
+    """(H, W) uint8 alpha of an image file, or None when it has no alpha channel (a header read)."""
+    from damagemap.scene import image_mode, open_image
+
+    path = Path(path)
+    mode, transparency = image_mode(path)
+    if mode not in _WITH_ALPHA and not (mode == "P" and transparency):
+        return None
+    img = open_image(path)
+    return np.asarray((img if mode in _WITH_ALPHA else img.convert("RGBA")).getchannel("A"))
+
+
+def read_valid(image_path: str | Path, valid_path: str | Path | None, shape: tuple[int, int]) -> np.ndarray | None:
+    """(H, W) bool of the pixels that count, or None when all of them do (see the module docstring)."""
+    valid = None if valid_path is None else read_mask_file(valid_path, shape)
+    alpha = read_alpha(image_path)
+    if alpha is not None:
+        opaque = alpha >= ALPHA_CUT
+        valid = opaque if valid is None else valid & opaque
+    return None if valid is None or valid.all() else valid
+
+
+def frame_valid(frame) -> np.ndarray | None:
+    """:func:`read_valid` of a :class:`damagemap.scene.Frame` at its camera's size."""
+    shape = (frame.camera.height, frame.camera.width)
+    return read_valid(frame.image_path, frame.valid_path, shape)
+
+
+def without_invalid(depth: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """``depth`` with NaN (no surface) at the invalid pixels; the same array when all are valid."""
+    if valid is None:
+        return depth
+    out = np.array(depth, dtype=np.float32, copy=True)
+    out[~valid] = np.nan
+    return out
