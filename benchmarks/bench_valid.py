@@ -11,9 +11,14 @@ and without one (damagemap/valid.py).
    ``false_crack``: a line on the surface, far from the true cracks, as a segmenter marks a cable
    or a passer-by's edge), extracted without and with validity masks over it. Cracks found,
    missed and false against gt.json, and the median length / mean-width errors.
+3. **SfM.** The tiny sfm pier of ``tests/conftest.py`` (12 views at 320x240, 0.10 m markers) with
+   one 40x50 px poster pasted at a new place in every photo (``tests/test_valid.py``
+   ``carry_poster``: its features match between views but move against the scene): ``sfm`` on
+   the clean photos, on the poster photos, and on them with ``--valid-masks``. Registered images,
+   scale source, median rotation error and median position error / scene size against the truth.
 
     nice -n 5 .venv/bin/python benchmarks/bench_valid.py [--seeds 0 1 2] [--iters 300] \\
-        [--kinds pier wall] [--picks 0.25 0.5 0.75] [--work DIR]
+        [--kinds pier wall] [--picks 0.25 0.5 0.75] [--poster-seeds 0 1 2] [--work DIR]
 """
 
 from __future__ import annotations
@@ -81,13 +86,58 @@ def extract_rows(kinds: list[str], picks: list[float], work: Path) -> list[str]:
     return rows
 
 
+def sfm_rows(seeds: list[int], work: Path) -> list[str]:
+    import warnings
+
+    import numpy as np
+    from conftest import build_sfm_pier
+    from test_valid import carry_poster
+
+    from damagemap.errors import InputError
+    from damagemap.scene import load_scene
+    from damagemap.sfm.accuracy import pose_errors
+    from damagemap.sfm.pipeline import SfmOptions, sfm
+
+    root = work / "sfm_pier"
+    if not (root / "gt.json").exists():
+        build_sfm_pier(root)
+    true = {f.name: f for f in load_scene(root).frames}
+    rows = []
+    for seed in seeds:
+        photos = carry_poster(root / "images", work / f"poster_{seed}" / "photos", work / f"poster_{seed}" / "valid", seed)
+        runs = [("clean", root / "images", None), ("poster", photos, None),
+                ("poster, masked", photos, str(work / f"poster_{seed}" / "valid"))]
+        for tag, images, masks in runs[(1 if seed != seeds[0] else 0):]:
+            out = work / f"poster_{seed}" / tag.replace(", ", "_")
+            shutil.rmtree(out, ignore_errors=True)
+            t0 = time.perf_counter()
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    res = sfm(images, out, options=SfmOptions(marker_size_m=0.10, valid_masks=masks))
+            except InputError as err:
+                rows.append(f"| {seed} | {tag} | failed: {err} | | | | {time.perf_counter() - t0:.1f} |")
+                print(rows[-1], flush=True)
+                continue
+            est = load_scene(out)
+            e = pose_errors(np.array([f.camera.world_from_camera for f in est.frames]),
+                            np.array([true[f.name].camera.world_from_camera for f in est.frames]))
+            rows.append(f"| {seed} | {tag} | {res.registered}/12 | {res.poses.scale_source} | "
+                        f"{np.median(e['rotation_deg']):.2f} | {np.median(e['position']) / e['scene_size']:.4f} | "
+                        f"{time.perf_counter() - t0:.1f} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="occluder places (field part)")
     ap.add_argument("--iters", type=int, default=300)
     ap.add_argument("--kinds", nargs="+", default=["pier", "wall"])
     ap.add_argument("--picks", nargs="+", type=float, default=[0.25, 0.5, 0.75], help="false-line places")
+    ap.add_argument("--poster-seeds", nargs="+", type=int, default=[0, 1, 2], help="poster places (sfm part)")
     ap.add_argument("--skip-field", action="store_true")
+    ap.add_argument("--skip-sfm", action="store_true")
     ap.add_argument("--skip-extract", action="store_true")
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_valid"))
     a = ap.parse_args()
@@ -99,6 +149,10 @@ def main() -> None:
         print("\n| scene | line at | validity masks | found | missed | false | median length err % | "
               "median width err mm | s |\n|---|---|---|---|---|---|---|---|---|", flush=True)
         extract_rows(a.kinds, a.picks, a.work)
+    if not a.skip_sfm:
+        print("\n| poster seed | photos | registered | scale | median rotation err deg | median position err / size "
+              "| s |\n|---|---|---|---|---|---|---|", flush=True)
+        sfm_rows(a.poster_seeds, a.work)
 
 
 if __name__ == "__main__":

@@ -148,6 +148,10 @@ def sfm_cmd(
                                       "keeps it and warns (default: rebuild)."),
     colmap_log: bool = typer.Option(False, "--colmap-log", help="Print COLMAP's own log lines on stderr (off: "
                                                                 "damagemap reports each outcome itself)."),
+    valid_masks: Optional[Path] = typer.Option(None, "--valid-masks",
+                                               help="Folder of validity masks, <name>.png or <stem>.png, one channel, "
+                                                    "0 = ignore the pixel (a passer-by, the sky): no feature there, "
+                                                    "and every later stage ignores it too."),
 ) -> None:
     """Camera poses from photos (pycolmap SfM), metric scale from ArUco markers."""
     from damagemap.sfm.pipeline import SfmOptions, parse_intrinsics, sfm
@@ -156,7 +160,8 @@ def sfm_cmd(
         raise InputError(f"--matcher {matcher!r} / --mapper {mapper!r}: unknown choice")
     opts = SfmOptions(intrinsics=parse_intrinsics(intrinsics) if intrinsics else None, camera_model=camera_model,
                       matcher=matcher, mapper=mapper, num_threads=threads, marker_size_m=marker_size,  # type: ignore[arg-type]
-                      marker_dict=marker_dict, marker_up=marker_up, seed=seed, rebuild=rebuild, colmap_log=colmap_log)
+                      marker_dict=marker_dict, marker_up=marker_up, seed=seed, rebuild=rebuild, colmap_log=colmap_log,
+                      valid_masks=str(valid_masks) if valid_masks else None)
     with count_bars() as progress:
         result = sfm(images, out, options=opts, progress=progress)
     typer.echo(result.summary())

@@ -162,6 +162,15 @@ def _count_progress(progress: Progress | None, stage: str):
     return None if progress is None else (lambda done, total: progress(stage, done / max(total, 1)))
 
 
+def scene_summary(scene) -> dict:
+    """The scene's part of summary.json: where, how many images (and how many have pixels masked
+    out, :mod:`damagemap.valid`), units, scale and how the poses were made."""
+    from damagemap.valid import masked_frames
+
+    return {"scene": str(scene.root), "n_images": len(scene.frames), "n_masked_images": masked_frames(scene.frames),
+            "units": scene.units, "scale_source": scene.scale_source, **pose_provenance(scene.meta)}
+
+
 def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir, consensus: str,
                  rendered: dict | None = None) -> dict:
     """The settings recorded in cracks.json and summary.json; ``rendered`` the manifest of a depth
@@ -209,8 +218,7 @@ def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure
                   scalars={k: np.asarray(v)[sel] for k, v in scalars.items()}, comments=comments)
         write_cracks_json(stage / "cracks.json", cracks, units=units, scene=str(scene.root), params=settings)
         write_cracks_csv(stage / "cracks.csv", cracks, units=units)
-        summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
-                   "scale_source": scene.scale_source, **pose_provenance(scene.meta), "n_points": int(len(cloud.points)),
+        summary = {**scene_summary(scene), "n_points": int(len(cloud.points)),
                    "spacing_m": float(cloud.spacing_m), "n_crack_points": int(sel.sum()),
                    "n_cracks": len(cracks), "n_unsupported": result.unsupported, "n_ghosts": result.ghosts,
                    "n_linked": result.linked,

@@ -39,7 +39,6 @@ from pathlib import Path
 
 import numpy as np
 
-from damagemap.sfm.checks import pose_provenance
 
 #: scalars of cloud.ply and the bin fields they come from
 _SCALARS = {"crack_prob": ("prob", "f4"), "views": ("views", "i4"), "crack_id": (None, "i4"),
@@ -148,7 +147,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
     from damagemap.atomic import staged_dir, write_json
     from damagemap.export.ply import write_ply, write_ply_chunks
     from damagemap.export.tables import write_cracks_csv, write_cracks_json
-    from damagemap.extract import ExtractResult
+    from damagemap.extract import ExtractResult, scene_summary
     from damagemap.fusion.bins import fuse_binned
     from damagemap.fusion.budget import measure_bytes, release_memory
     from damagemap.measure import measure_cracks
@@ -206,8 +205,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
                              large=binned.large, scalars={k: kind for k, (_, kind) in _SCALARS.items()},
                              comments=comments)
             timings["write"] = round(time.perf_counter() - t0, 3)
-            summary = {"scene": str(scene.root), "n_images": len(scene.frames), "units": units,
-                       "scale_source": scene.scale_source, **pose_provenance(scene.meta), "n_points": binned.n_points,
+            summary = {**scene_summary(scene), "n_points": binned.n_points,
                        "spacing_m": float(binned.spacing_m), "n_crack_points": n_crack,
                        "n_cracks": len(cracks), "n_unsupported": dropped[0], "n_ghosts": dropped[1],
                        "n_linked": n_linked,

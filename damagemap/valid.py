@@ -74,6 +74,11 @@ def frame_valid(frame) -> np.ndarray | None:
     return read_valid(frame.image_path, frame.valid_path, shape)
 
 
+def masked_frames(frames) -> int:
+    """How many of ``frames`` have pixels that do not count (for summary.json)."""
+    return sum(frame_valid(f) is not None for f in frames)
+
+
 def without_invalid(depth: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
     """``depth`` with NaN (no surface) at the invalid pixels; the same array when all are valid."""
     if valid is None:

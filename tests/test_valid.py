@@ -285,10 +285,17 @@ def test_a_masked_false_crack_makes_no_crack(tiny_pier, tmp_path, max_memory_mb)
         out = tmp_path / f"out_{with_valid}"
         extract(scene, out, params=params)
         found[with_valid] = evaluate_files(out / "cracks.json", tiny_pier / "gt.json")
-        binned = "spatial_bins" in json.loads((out / "summary.json").read_text())
-        assert binned == (max_memory_mb is not None)
+        summary = json.loads((out / "summary.json").read_text())
+        assert ("spatial_bins" in summary) == (max_memory_mb is not None)
+        masked = sum("mask_path" in fr for fr in json.loads((scene / "transforms.json").read_text())["frames"])
+        assert summary["n_masked_images"] == masked and (masked >= 2) == with_valid
     assert found[False].missed == 0 and len(found[False].false_ids) == 1
     assert found[True].missed == 0 and found[True].false_ids == []
+    if max_memory_mb is None:  # the report says how many images had pixels masked out
+        from damagemap.export.report import write_report
+
+        html = Path(write_report(tmp_path / "out_True")).read_text()
+        assert f"images with pixels masked out</th><td>{masked}" in html.replace("\n", "")
 
 
 def test_views_have_no_depth_where_nothing_counts(tmp_path):
@@ -390,3 +397,81 @@ def test_undistortion_masks_the_border_it_invents(tmp_path):
     assert [f.valid_path.relative_to((tmp_path / "scene").resolve()).as_posix() for f in frames] == \
         ["valid/a.png", "valid/b.png"]
     assert np.array_equal(read_valid(frames[0].image_path, frames[0].valid_path, (60, 80)), a)
+
+
+def test_sfm_detects_no_feature_where_a_mask_is_zero(tiny_wall, tmp_path):
+    import PIL.Image  # noqa: F401  (before pycolmap, as damagemap.sfm.pipeline does)
+    import pycolmap
+
+    from damagemap.sfm.features import extract_features
+    from damagemap.sfm.inputs import find_valid_masks
+    from damagemap.sfm.options import SfmOptions
+    from damagemap.sfm.pipeline import _colmap_masks
+
+    folder = tiny_wall / "images"
+    names = sorted(p.name for p in folder.iterdir())[:2]
+    h, w = np.asarray(Image.open(folder / names[0])).shape[:2]
+    keep = np.full((h, w), 255, np.uint8)
+    keep[:, : w // 2] = 0
+    _save(tmp_path / "valid" / f"{Path(names[0]).stem}.png", keep)  # <stem>.png; the other photo has none
+    valid = find_valid_masks(tmp_path / "valid", folder, names)
+    assert list(valid) == [names[0]]
+    xs = {}
+    for with_masks in (False, True):
+        db = tmp_path / f"{with_masks}.db"
+        masks = _colmap_masks(valid, folder, names, tmp_path / "colmap_masks") if with_masks else None
+        extract_features(pycolmap, db, folder, names, SfmOptions(), False, lambda *a: None, masks)
+        database = pycolmap.Database.open(db)
+        xs[with_masks] = {im.name: database.read_keypoints(im.image_id)[:, 0] for im in database.read_all_images()}
+        database.close()
+    assert (xs[False][names[0]] < w // 2).sum() > 50  # features on both halves without the mask
+    assert len(xs[True][names[0]]) > 50 and xs[True][names[0]].min() >= w // 2 - 1
+    assert len(xs[True][names[1]]) == len(xs[False][names[1]])  # no mask: as before
+    with pytest.raises(InputError, match=r"no validity mask named like the photos"):
+        find_valid_masks(tmp_path, folder, names)
+    _save(tmp_path / "bad" / f"{names[1]}.png", np.zeros((h, w + 1), np.uint8))
+    with pytest.raises(InputError, match=r"validity mask is"):
+        find_valid_masks(tmp_path / "bad", folder, names)
+
+
+def test_sfm_with_a_poster_carried_past_recovers_the_poses_when_masked(tmp_path):
+    """The tiny sfm pier (12 views) with one poster pasted at a new place in every photo: its
+    features match between views but move against the scene. Unmasked, the global mapper builds
+    on it (median rotation error 111 deg, no marker seen twice; docs/benchmarks/valid.md); with
+    --valid-masks over it the poses come back metric. The scene's frames name their masks."""
+    from conftest import build_sfm_pier
+
+    from damagemap.sfm.accuracy import pose_errors
+    from damagemap.sfm.pipeline import SfmOptions, sfm
+
+    root = build_sfm_pier(tmp_path / "pier")
+    photos = carry_poster(root / "images", tmp_path / "photos", tmp_path / "valid")
+    with pytest.warns(UserWarning):  # the corner camera the rebuild leaves out
+        res = sfm(photos, tmp_path / "scene", options=SfmOptions(marker_size_m=0.10, valid_masks=str(tmp_path / "valid")))
+    assert res.registered >= 11 and res.poses.units == "m"
+    est, true = load_scene(tmp_path / "scene"), {f.name: f for f in load_scene(root).frames}
+    e = pose_errors(np.array([f.camera.world_from_camera for f in est.frames]),
+                    np.array([true[f.name].camera.world_from_camera for f in est.frames]))
+    assert np.median(e["rotation_deg"]) < 3.0 and abs(e["scale"] - 1.0) < 0.03, e["rotation_deg"]
+    for f in est.frames:
+        hole = np.asarray(Image.open(tmp_path / "valid" / f"{f.name}.png")) == 0
+        valid = read_valid(f.image_path, f.valid_path, hole.shape)
+        ys, xs = np.nonzero(hole)
+        assert not valid[int(ys.mean()), int(xs.mean())]  # the poster's middle, undistorted with the photo
+        assert valid.mean() > 0.9
+
+
+def carry_poster(src: Path, photos: Path, masks: Path, seed: int = 0) -> Path:
+    """``src``'s photos with one 40x50 px poster pasted at a random place in each, into ``photos``;
+    its validity masks (``<stem>.png``, 0 on the poster) into ``masks``."""
+    rng = np.random.default_rng(seed)
+    poster = np.kron(rng.integers(0, 255, (10, 8, 3)), np.ones((5, 5, 1))).astype(np.uint8)
+    for p in sorted(src.iterdir()):
+        img = np.asarray(Image.open(p)).copy()
+        y, x = rng.integers(0, img.shape[0] - 50), rng.integers(0, img.shape[1] - 40)
+        img[y:y + 50, x:x + 40] = poster
+        _save(photos / p.name, img)
+        keep = np.full(img.shape[:2], 255, np.uint8)
+        keep[y:y + 50, x:x + 40] = 0
+        _save(masks / f"{p.stem}.png", keep)
+    return photos

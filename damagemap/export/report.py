@@ -179,6 +179,7 @@ def _geometry(out_dir: Path):
 def _scene_section(summary: dict, cracks_doc: dict, units: str) -> str:
     facts = {"scene": summary.get("scene", cracks_doc.get("scene", "–")),
              "images": summary.get("n_images", "–"), "units": units,
+             **({"images with pixels masked out": summary["n_masked_images"]} if summary.get("n_masked_images") else {}),
              "scale source": summary.get("scale_source", "–"),
              **({"poses": summary["poses"]} if summary.get("poses") else {}),
              "points in cloud": summary.get("n_points", "–"), "cracks": len(cracks_doc["cracks"])}

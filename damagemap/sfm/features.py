@@ -16,8 +16,12 @@ from damagemap.sfm.inputs import image_sizes
 from damagemap.sfm.options import Progress, SfmOptions
 
 
-def extract_features(pycolmap, db: Path, folder: Path, names: list[str], opts: SfmOptions, mixed: bool, progress: Progress) -> None:
+def extract_features(pycolmap, db: Path, folder: Path, names: list[str], opts: SfmOptions, mixed: bool,
+                     progress: Progress, masks: Path | None = None) -> None:
+    """``masks``: a folder of ``<image name>.png`` (0 = no feature there), or None."""
     reader = pycolmap.ImageReaderOptions()
+    if masks is not None:
+        reader.mask_path = str(masks)
     if opts.intrinsics is not None:
         reader.camera_model = "PINHOLE"
         reader.camera_params = ",".join(repr(float(v)) for v in opts.intrinsics)

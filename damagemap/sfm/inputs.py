@@ -2,7 +2,8 @@
 
 ``list_images`` returns sorted names of readable images (PNG, JPEG, TIFF, BMP); ``image_sizes``
 groups them by (width, height) in pixels; ``parse_intrinsics`` reads ``fx,fy,cx,cy`` in pixels
-(pixel-corner origin) or takes them from a transforms.json. Bad input raises InputError.
+(pixel-corner origin) or takes them from a transforms.json; ``find_valid_masks`` pairs the photos
+with their validity masks (``--valid-masks``, :mod:`damagemap.valid`). Bad input raises InputError.
 """
 
 from __future__ import annotations
@@ -60,3 +61,25 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
     if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
         raise InputError(f"--intrinsics {text!r}: expected four finite numbers 'fx,fy,cx,cy' with fx, fy > 0")
     return vals  # type: ignore[return-value]
+
+
+def find_valid_masks(mask_dir: Path, folder: Path, names: list[str]) -> dict[str, Path]:
+    """Validity mask of each photo that has one in ``mask_dir``: ``<name>.png`` (COLMAP's naming,
+    ``012.jpg.png``) or ``<stem>.png`` (``012.png``). Each is checked (one channel, the photo's
+    size); a folder that holds a mask for none of the photos is an error."""
+    from damagemap.scene import image_size
+    from damagemap.valid import read_mask_file
+
+    if not mask_dir.is_dir():
+        raise InputError("validity mask folder not found", mask_dir)
+    found: dict[str, Path] = {}
+    for name in names:
+        for cand in (mask_dir / f"{name}.png", (mask_dir / name).with_suffix(".png")):
+            if cand.is_file():
+                read_mask_file(cand, image_size(folder / name))
+                found[name] = cand
+                break
+    if not found:
+        raise InputError(f"no validity mask named like the photos (<name>.png or <stem>.png, e.g. {names[0]}.png)",
+                         mask_dir)
+    return found

@@ -54,6 +54,10 @@ class SfmOptions:
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
         seed: random seed of the mapper (reproducible poses).
         max_runtime_s: wall-clock cap of the mapper, seconds.
+        valid_masks: folder of validity masks of the photos (``<name>.png`` or ``<stem>.png``, one
+            channel, 0 = ignore the pixel: a passer-by, the sky; :mod:`damagemap.valid`), or None.
+            No feature is detected where a mask is 0, and the scene's frames name their masks
+            (``mask_path``, copied into ``valid/``; undistorted with the images).
         colmap_log: print COLMAP's own log lines (INFO and up) on stderr. Off, only its fatal
             errors print: damagemap reports each outcome itself (``InputError`` when no model
             forms, warnings from the self-checks), and COLMAP's "Global mapping failed" lines
@@ -82,6 +86,7 @@ class SfmOptions:
     seed: int = 0
     max_runtime_s: float = 900.0
     colmap_log: bool = False
+    valid_masks: str | None = None
 
 
 @dataclass

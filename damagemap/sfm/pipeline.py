@@ -33,7 +33,7 @@ from pathlib import Path
 
 from damagemap.errors import InputError
 from damagemap.sfm.features import extract_features, match_features
-from damagemap.sfm.inputs import image_sizes, list_images, parse_intrinsics
+from damagemap.sfm.inputs import find_valid_masks, image_sizes, list_images, parse_intrinsics
 from damagemap.sfm.mapping import (MAX_MAPPER_DISAGREEMENT_DEG, bundle_adjust, map_images, mapper_agreement_deg,
                                    poses_from_reconstruction, retriangulate)
 from damagemap.sfm.options import Progress, SfmOptions, SfmResult, no_progress
@@ -60,22 +60,25 @@ def sfm(images: str | Path, out: str | Path, *, options: SfmOptions = SfmOptions
     if options.intrinsics is not None and len(sizes) > 1:
         raise InputError(f"--intrinsics needs images of one size, found {len(sizes)} sizes "
                          f"({', '.join(f'{w}x{h}' for w, h in sizes)})", folder)
+    valid = find_valid_masks(Path(options.valid_masks), folder, names) if options.valid_masks else {}
     level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 0 if options.colmap_log else 3  # glog: 0 INFO ... 3 FATAL
     try:
-        return _run(pycolmap, folder, out, names, sizes, options, progress)
+        return _run(pycolmap, folder, out, names, sizes, options, progress, valid)
     finally:
         pycolmap.logging.minloglevel = level
 
 
 def _run(pycolmap, folder: Path, out: Path, names: list[str], sizes, options: SfmOptions,
-         progress: Progress) -> SfmResult:
-    """The steps of :func:`sfm` once its inputs are checked and COLMAP's log level is set."""
+         progress: Progress, valid: dict[str, Path]) -> SfmResult:
+    """The steps of :func:`sfm` once its inputs are checked and COLMAP's log level is set;
+    ``valid``: the photos' validity masks by name."""
     pycolmap.set_random_seed(options.seed)  # RANSAC in matching/verification, not only the mapper
     with tempfile.TemporaryDirectory(prefix="damagemap-sfm-") as tmp:
         work = Path(tmp)
         db = work / "database.db"
-        extract_features(pycolmap, db, folder, names, options, len(sizes) > 1, progress)
+        colmap_masks = _colmap_masks(valid, folder, names, work / "masks") if valid else None
+        extract_features(pycolmap, db, folder, names, options, len(sizes) > 1, progress, colmap_masks)
         match_features(pycolmap, db, len(names), options, progress)
         rec, mapper, agreement, diverged = map_images(pycolmap, db, folder, work, len(names), options, progress)
         if rec is None or rec.num_reg_images() < 2:
@@ -92,6 +95,8 @@ def _run(pycolmap, folder: Path, out: Path, names: list[str], sizes, options: Sf
         mean_err, n_pts, n_reg = rec.compute_mean_reprojection_error(), rec.num_points3D(), rec.num_reg_images()
         image_dir = folder
         poses = poses_from_reconstruction(rec)
+        if valid:
+            poses = replace(poses, valid_paths=[valid.get(name) for name in poses.names])
         # the estimated camera before undistortion: masks or depth of the original photos need it
         estimated = {"model": poses.cameras[0].model, "fx": poses.cameras[0].fx, "fy": poses.cameras[0].fy,
                      "cx": poses.cameras[0].cx, "cy": poses.cameras[0].cy,
@@ -159,6 +164,23 @@ def _checked(pycolmap, rec, db: Path, folder: Path, work: Path, options: SfmOpti
         warnings.warn(f"{folder}: {check.describe()}; nothing contradicts the poses, but the scale at those "
                       "cameras is unchecked: more overlap between the views ties them", stacklevel=4)
     return rec, report
+
+
+def _colmap_masks(valid: dict[str, Path], folder: Path, names: list[str], dst: Path) -> Path:
+    """The masks as COLMAP reads them, ``dst/<image name>.png`` at 0 / 255 (every photo gets one:
+    all 255 where none was given)."""
+    import numpy as np
+    from PIL import Image
+
+    from damagemap.scene import image_size
+    from damagemap.valid import read_mask_file
+
+    for name in names:
+        shape = image_size(folder / name)
+        keep = read_mask_file(valid[name], shape) if name in valid else np.ones(shape, bool)
+        (dst / name).parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(keep.astype(np.uint8) * 255).save(dst / f"{name}.png")
+    return dst
 
 
 def _write(poses: PoseSet, out: Path, image_dir: Path) -> None:
