@@ -149,7 +149,7 @@ def sfm_cmd(
     colmap_log: bool = typer.Option(False, "--colmap-log", help="Print COLMAP's own log lines on stderr (off: "
                                                                 "damagemap reports each outcome itself)."),
     valid_masks: Optional[Path] = typer.Option(None, "--valid-masks",
-                                               help="Folder of validity masks, <name>.png or <stem>.png, one channel, "
+                                               help="Folder of validity masks, <name>.png or <stem>.png, grey, "
                                                     "0 = ignore the pixel (a passer-by, the sky): no feature there, "
                                                     "and every later stage ignores it too."),
 ) -> None:

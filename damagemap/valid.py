@@ -4,8 +4,8 @@ A pixel is *valid* when it shows the scene: not a person walking past, the sky, 
 hand, or the black border an undistortion leaves. Two sources, combined by AND:
 
 - the frame's ``mask_path`` in transforms.json (nerfstudio's key and meaning, relative to the
-  json's folder): a one-channel image of the photo's size, 0 = ignore the pixel, anything else =
-  valid. It is not a crack mask (those live in ``masks/<stem>.png``, see :mod:`damagemap.scene`).
+  json's folder): a grey image of the photo's size (one channel, or R = G = B), 0 = ignore the
+  pixel, anything else = valid. It is not a crack mask (those live in ``masks/<stem>.png``, see :mod:`damagemap.scene`).
 - the photo's own alpha channel (RGBA, LA, or a palette with transparency): alpha < 128 = ignore.
 
 :func:`read_valid` gives (H, W) bool, or None when every pixel counts (no mask, no alpha or alpha
@@ -28,22 +28,31 @@ import numpy as np
 from damagemap.errors import InputError
 
 ALPHA_CUT = 128  # alpha below this (of 255) is transparent: the pixel does not count
-_ONE_CHANNEL = ("1", "L", "P", "I", "I;16", "I;16B", "I;16L", "F")
+_ONE_CHANNEL = ("1", "L", "I", "I;16", "I;16B", "I;16L", "F")
 _WITH_ALPHA = ("RGBA", "LA", "PA", "RGBa", "La")
 
 
 def read_mask_file(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) bool of a validity mask file (nonzero = valid); ``shape`` is its image's (H, W)."""
+    """(H, W) bool of a validity mask file (nonzero = valid); ``shape`` is its image's (H, W).
+    One channel (a palette is read as its grey levels), or colour with R = G = B (masks saved by
+    tools that write RGB); an alpha channel of the mask itself is ignored."""
     from damagemap.scene import open_image
 
     path = Path(path)
     img = open_image(path)
-    if img.mode not in _ONE_CHANNEL:
-        raise InputError(f"a validity mask must have one channel (0 = ignore the pixel), this one is {img.mode}", path)
-    arr = np.asarray(img)
+    if img.mode == "P":
+        img = img.convert("L")
+    if img.mode in _ONE_CHANNEL:
+        arr = np.asarray(img)
+    else:
+        rgb = np.asarray(img.convert("RGB"))
+        if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
+            raise InputError(f"a validity mask must be grey (one channel, or R = G = B), this one is {img.mode} "
+                             "in colour", path)
+        arr = rgb[..., 0]
     if arr.shape != tuple(shape):
         raise InputError(f"validity mask is {arr.shape[1]}x{arr.shape[0]}, its image is {shape[1]}x{shape[0]}", path)
-    return np.asarray(arr != 0) if arr.dtype != bool else arr.copy()
+    return np.asarray(arr != 0)
 
 
 def read_alpha(path: str | Path) -> np.ndarray | None:

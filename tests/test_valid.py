@@ -70,10 +70,27 @@ def test_grey_alpha_and_palette_transparency_are_read(tmp_path):
     assert read_valid(tmp_path / "p.png", None, (2, 3)).tolist() == [[False, True, True], [True, True, False]]
 
 
+def test_grey_masks_in_any_form_read_alike(tmp_path):
+    keep = np.full((6, 8), 255, np.uint8)
+    keep[2:4, 1:5] = 0
+    image = _save(tmp_path / "i.png", np.zeros((6, 8, 3), np.uint8))
+    pal = Image.fromarray((keep > 0).astype(np.uint8), "P")
+    pal.putpalette([0, 0, 0, 255, 255, 255] + [0] * 762)
+    pal.save(tmp_path / "p.png")
+    forms = [_save(tmp_path / "l.png", keep), _save(tmp_path / "rgb.png", np.dstack([keep] * 3)),
+             _save(tmp_path / "la.png", np.dstack([keep, np.zeros_like(keep)]), "LA"),
+             _save(tmp_path / "i16.png", keep.astype(np.uint16) * 257), tmp_path / "p.png",
+             _save(tmp_path / "bw.png", keep > 0)]
+    for path in forms:
+        assert np.array_equal(read_valid(image, path, (6, 8)), keep > 0), path.name
+
+
 def test_bad_masks_name_their_file(tmp_path):
     image = _save(tmp_path / "i.png", np.zeros((6, 8, 3), np.uint8))
-    with pytest.raises(InputError, match=r"m\.png.*one channel"):
-        read_valid(image, _save(tmp_path / "m.png", np.zeros((6, 8, 3), np.uint8)), (6, 8))
+    colour = np.zeros((6, 8, 3), np.uint8)
+    colour[0, 0, 1] = 9
+    with pytest.raises(InputError, match=r"m\.png.*must be grey"):
+        read_valid(image, _save(tmp_path / "m.png", colour), (6, 8))
     with pytest.raises(InputError, match=r"s\.png.*validity mask is 4x6, its image is 8x6"):
         read_valid(image, _save(tmp_path / "s.png", np.zeros((6, 4), np.uint8)), (6, 8))
     (tmp_path / "bad.png").write_bytes(b"not a png")

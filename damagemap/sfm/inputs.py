@@ -65,7 +65,7 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
 
 def find_valid_masks(mask_dir: Path, folder: Path, names: list[str]) -> dict[str, Path]:
     """Validity mask of each photo that has one in ``mask_dir``: ``<name>.png`` (COLMAP's naming,
-    ``012.jpg.png``) or ``<stem>.png`` (``012.png``). Each is checked (one channel, the photo's
+    ``012.jpg.png``) or ``<stem>.png`` (``012.png``). Each is checked (grey, the photo's
     size); a folder that holds a mask for none of the photos is an error."""
     from damagemap.scene import image_size
     from damagemap.valid import read_mask_file

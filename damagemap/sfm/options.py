@@ -54,8 +54,8 @@ class SfmOptions:
         marker_up: also rotate the frame so the markers' normal is +z (markers on the ground).
         seed: random seed of the mapper (reproducible poses).
         max_runtime_s: wall-clock cap of the mapper, seconds.
-        valid_masks: folder of validity masks of the photos (``<name>.png`` or ``<stem>.png``, one
-            channel, 0 = ignore the pixel: a passer-by, the sky; :mod:`damagemap.valid`), or None.
+        valid_masks: folder of validity masks of the photos (``<name>.png`` or ``<stem>.png``, grey,
+            0 = ignore the pixel: a passer-by, the sky; :mod:`damagemap.valid`), or None.
             No feature is detected where a mask is 0, and the scene's frames name their masks
             (``mask_path``, copied into ``valid/``; undistorted with the images).
         colmap_log: print COLMAP's own log lines (INFO and up) on stderr. Off, only its fatal
