@@ -118,11 +118,14 @@ def import_cameras_cmd(
     out: Path = typer.Option(..., "--out", help="Scene folder to write (transforms.json)."),
     images: Optional[Path] = typer.Option(None, help="Folder the source's image names are relative to (guessed if omitted)."),
     copy_images: bool = typer.Option(False, "--copy-images", help="Copy the images into OUT/images."),
+    valid_masks: Optional[Path] = typer.Option(None, "--valid-masks",
+                                               help="Folder of the images' validity masks, <name>.png or <stem>.png, "
+                                                    "grey, 0 = ignore the pixel (a passer-by, the sky)."),
 ) -> None:
     """Convert camera poses a user already has into a damagemap scene folder."""
     from damagemap.sfm import import_cameras
 
-    poses = import_cameras(src, out, images=images, copy_images=copy_images)
+    poses = import_cameras(src, out, images=images, copy_images=copy_images, valid_masks=valid_masks)
     offset = "" if poses.world_offset is None else f", re-centred by {[round(v, 3) for v in poses.world_offset]}"
     typer.echo(f"{len(poses.cameras)} cameras -> {out / 'transforms.json'} (units: {poses.units}, "
                f"scale: {poses.scale_source}{offset})")

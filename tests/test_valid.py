@@ -492,3 +492,38 @@ def carry_poster(src: Path, photos: Path, masks: Path, seed: int = 0) -> Path:
         keep[y:y + 50, x:x + 40] = 0
         _save(masks / f"{p.stem}.png", keep)
     return photos
+
+
+def test_import_cameras_names_the_masks_of_a_colmap_model(tmp_path):
+    """A COLMAP model and COLMAP's mask folder (``<name>.png``) -> a scene whose frames name them;
+    a mask of the wrong size is a one-line error (exit 2) and nothing is written."""
+    import subprocess
+
+    from damagemap.cameras import Camera, look_at
+    from damagemap.sfm.colmap_io import write_colmap_model
+    from damagemap.sfm.poses import PoseSet
+
+    cams = [Camera(32, 24, 30.0, 30.0, 16.0, 12.0, look_at([np.cos(a), np.sin(a), 1.0], [0, 0, 0]))
+            for a in (0.0, 0.5, 1.0)]
+    names = ["a.jpg", "b.jpg", "c.jpg"]
+    write_colmap_model(tmp_path / "model", PoseSet(cams, names))
+    for name in names:
+        _save(tmp_path / "images" / name, np.full((24, 32, 3), 128, np.uint8))
+    keep = np.full((24, 32), 255, np.uint8)
+    keep[:6] = 0
+    _save(tmp_path / "masks" / "b.jpg.png", keep)  # COLMAP's naming; a and c have none
+    run = [sys.executable, "-m", "damagemap", "import-cameras", str(tmp_path / "model"), "--images",
+           str(tmp_path / "images")]
+    ok = subprocess.run(run + ["--out", str(tmp_path / "s"), "--valid-masks", str(tmp_path / "masks"), "--copy-images"],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    frames = load_scene(tmp_path / "s").frames
+    assert [f.valid_path is not None for f in frames] == [False, True, False]
+    assert frames[1].valid_path == (tmp_path / "s" / "valid" / "b.png").resolve()
+    assert np.array_equal(read_valid(frames[1].image_path, frames[1].valid_path, (24, 32)), keep > 0)
+    _save(tmp_path / "masks" / "b.jpg.png", keep[:, :30])
+    bad = subprocess.run(run + ["--out", str(tmp_path / "s2"), "--valid-masks", str(tmp_path / "masks")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    assert "b.jpg.png" in bad.stderr and "validity mask is 30x24" in bad.stderr
+    assert not (tmp_path / "s2").exists()

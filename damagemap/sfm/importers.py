@@ -61,15 +61,36 @@ def read_cameras(src: str | Path) -> tuple[PoseSet, Path | None, SourceKind]:
 
 
 def import_cameras(src: str | Path, out: str | Path, *, images: str | Path | None = None,
-                   copy_images: bool = False) -> PoseSet:
+                   copy_images: bool = False, valid_masks: str | Path | None = None) -> PoseSet:
     """Convert ``src`` to the scene folder ``out``; returns the poses written.
 
     ``images`` is the folder the source's image names are relative to (guessed when omitted:
     ``images/`` next to or above the source). Frames whose image is missing are kept.
+    ``valid_masks``: a folder of the images' validity masks (``<name>.png`` or ``<stem>.png``,
+    :mod:`damagemap.valid`; COLMAP's mask folders use the first), named in the scene.
     """
     poses, guessed, _ = read_cameras(src)
     image_dir = Path(images) if images is not None else guessed
     if images is not None and not image_dir.is_dir():
         raise InputError("image folder not found", image_dir)
+    if valid_masks is not None:
+        poses = with_valid_masks(poses, image_dir, Path(valid_masks))
     write_scene(poses, out, image_dir=image_dir, copy_images=copy_images)
     return poses
+
+
+def with_valid_masks(poses: PoseSet, image_dir: Path | None, mask_dir: Path) -> PoseSet:
+    """``poses`` with the validity masks in ``mask_dir`` of the images found in ``image_dir``."""
+    from dataclasses import replace
+
+    from damagemap.sfm.inputs import find_valid_masks
+    from damagemap.sfm.poses import _find_image
+
+    if image_dir is None:
+        raise InputError("validity masks need the images (give --images)", mask_dir)
+    found = {n: _find_image(image_dir, n) for n in poses.names}
+    resolved = {n: p.relative_to(image_dir).as_posix() for n, p in found.items() if p is not None}
+    masks = find_valid_masks(mask_dir, image_dir, list(resolved.values())) if resolved else {}
+    if not masks:
+        raise InputError("no validity mask for an image that was found", mask_dir)
+    return replace(poses, valid_paths=[masks.get(resolved.get(n, "")) for n in poses.names])
