@@ -11,8 +11,9 @@ hand, or the black border an undistortion leaves. Two sources, combined by AND:
 :func:`read_valid` gives (H, W) bool, or None when every pixel counts (no mask, no alpha or alpha
 opaque everywhere), so scenes without masks cost nothing downstream. Who reads it:
 
-- the field's ray batcher samples valid pixels only, and held-out PSNR / SSIM / MSE are computed
-  over them (:mod:`damagemap.field.trainer`);
+- the field's ray batcher samples valid pixels only, held-out PSNR / SSIM / MSE are computed
+  over them (:mod:`damagemap.field.trainer`), and so are ``auto``'s scene statistics (exposure,
+  whether every pixel sees a surface: :func:`damagemap.field.frame.analyse_scene`);
 - the sparse depth prior detects SIFT features on valid pixels only (:mod:`damagemap.sfm.sparse_depth`);
 - fusion sets the depth of invalid pixels to NaN (:func:`without_invalid`): they make no point
   and cast no vote (:mod:`damagemap.fusion.views`, :mod:`damagemap.fusion.stream`);

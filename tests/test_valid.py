@@ -527,3 +527,35 @@ def test_import_cameras_names_the_masks_of_a_colmap_model(tmp_path):
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
     assert "b.jpg.png" in bad.stderr and "validity mask is 30x24" in bad.stderr
     assert not (tmp_path / "s2").exists()
+
+
+def test_scene_statistics_look_at_valid_pixels_only(tmp_path):
+    """auto's statistics: a black occluder over most of half the views reads as varying exposure,
+    and no depth under it as an unbounded scene, unless the masks leave those pixels out."""
+    from damagemap.field.frame import analyse_scene
+    from damagemap.field.trainer import _load_images
+
+    root = make_plane_scene(tmp_path / "s")
+    data = json.loads((root / "transforms.json").read_text())
+    keep = np.full((H, W), 255, np.uint8)
+    keep[:, : W * 4 // 5] = 0
+    for k, fr in enumerate(data["frames"]):
+        if k % 2:
+            img = np.asarray(Image.open(root / fr["file_path"])).copy()
+            img[keep == 0] = 0
+            _save(root / fr["file_path"], img)
+            depth = np.load(root / "depth" / f"{k:03d}.npy")
+            depth[keep == 0] = np.nan
+            np.save(root / "depth" / f"{k:03d}.npy", depth)
+    (root / "transforms.json").write_text(json.dumps(data))
+    before = analyse_scene(load_scene(root), _load_images(load_scene(root))[0])
+    for k, fr in enumerate(data["frames"]):
+        if k % 2:
+            fr["mask_path"] = f"valid/{k:03d}.png"
+            _save(root / fr["mask_path"], keep)
+    (root / "transforms.json").write_text(json.dumps(data))
+    scene = load_scene(root)
+    images, valid = _load_images(scene)
+    after = analyse_scene(scene, images, valid=valid)
+    assert before.exposure_varies and not before.bounded
+    assert not after.exposure_varies and after.bounded

@@ -77,9 +77,20 @@ def focus_point(centers: np.ndarray, axes: np.ndarray) -> np.ndarray | None:
     return np.linalg.solve(a, b)
 
 
-def analyse_scene(scene, images: list[np.ndarray], *, stride: int = 8, max_views: int = 24) -> SceneStats:
-    """Measure ``scene`` (a :class:`damagemap.scene.Scene`) for the normalised frame and ``auto``."""
+def _median_brightness(img: np.ndarray, valid: np.ndarray | None) -> float:
+    """Median grey level (0..255) of an image's valid pixels; mid-grey when none is valid."""
+    grey = (img.reshape(-1, 3) if valid is None else img[valid]).mean(axis=1)
+    return float(np.median(grey)) if grey.size else 128.0
+
+
+def analyse_scene(scene, images: list[np.ndarray], *, stride: int = 8, max_views: int = 24,
+                  valid: list[np.ndarray | None] | None = None) -> SceneStats:
+    """Measure ``scene`` (a :class:`damagemap.scene.Scene`) for the normalised frame and ``auto``;
+    only the ``valid`` pixels ((H, W) bool per image, None = all; :mod:`damagemap.valid`) count."""
     from damagemap.scene import read_depth
+    from damagemap.valid import without_invalid
+
+    valid = valid or [None] * len(images)
 
     cams = scene.cameras
     centers = np.array([c.center for c in cams])
@@ -93,7 +104,10 @@ def analyse_scene(scene, images: list[np.ndarray], *, stride: int = 8, max_views
             continue
         depth = read_depth(path, (frame.camera.height, frame.camera.width))
         sub = depth[::stride, ::stride]
-        hit_all &= bool(np.isfinite(sub).all())
+        seen = np.ones(sub.shape, bool) if valid[i] is None else valid[i][::stride, ::stride]
+        hit_all &= bool(np.isfinite(sub[seen]).all())
+        depth = without_invalid(depth, valid[i])
+        sub = depth[::stride, ::stride]
         p, _ = frame.camera.depth_to_points(depth, stride=stride)
         pts.append(p)
         dists.append(np.linalg.norm(p - frame.camera.center, axis=1))
@@ -123,7 +137,7 @@ def analyse_scene(scene, images: list[np.ndarray], *, stride: int = 8, max_views
     scale = 1.0 / max(half, 1e-9)
     if bounded:
         near, far = max(0.0, near * 0.8), far * 1.2
-    means = np.array([np.median(img.reshape(-1, 3).mean(axis=1)) for img in images], dtype=np.float64)
+    means = np.array([_median_brightness(img, v) for img, v in zip(images, valid)], dtype=np.float64)
     exposure_varies = bool(np.std(np.log(np.maximum(means, 1.0))) > 0.25)
     return SceneStats(FieldFrame(center, scale), float(gsd * scale), (float(near * scale), float(far * scale)), bool(bounded),
                       exposure_varies, source)

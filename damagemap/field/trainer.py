@@ -157,11 +157,11 @@ def _check_trainable(scene, images: list[np.ndarray], valid: list[np.ndarray | N
         raise InputError("all cameras stand at the same place: no parallax to reconstruct depth", path)
 
 
-def resolve_config(scene, images, *, preset: str, iters: int | None, overrides: dict[str, Any]):
-    """Resolved config and scene statistics (the normalised frame)."""
+def resolve_config(scene, images, *, preset: str, iters: int | None, overrides: dict[str, Any], valid=None):
+    """Resolved config and scene statistics (the normalised frame); ``valid`` as :class:`RayBatcher`'s."""
     from damagemap.field.frame import analyse_scene
 
-    stats = analyse_scene(scene, images)
+    stats = analyse_scene(scene, images, valid=valid)
     cfg = preset_config(preset)
     if preset == "auto":
         cfg = FieldConfig(**{**preset_config("fast").to_dict(), **AUTO_BASE, "preset": "auto"})
@@ -284,7 +284,8 @@ def train(scene_dir: str | Path, out_dir: str | Path, *, preset: str = "auto", i
     scene = load_scene(scene_dir)
     images, valid = _load_images(scene)
     _check_trainable(scene, images, valid)
-    cfg, stats = resolve_config(scene, images, preset=preset, iters=iters, overrides=dict(overrides or {}))
+    cfg, stats = resolve_config(scene, images, preset=preset, iters=iters, overrides=dict(overrides or {}),
+                                valid=valid)
     payload = None
     if resume and (out_dir / CHECKPOINT).exists():
         payload = load_checkpoint(out_dir)
