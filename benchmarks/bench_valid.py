@@ -12,7 +12,7 @@ and without one (damagemap/valid.py).
    or a passer-by's edge), extracted without and with validity masks over it. Cracks found,
    missed and false against gt.json, and the median length / mean-width errors.
 3. **SfM.** The tiny sfm pier of ``tests/conftest.py`` (12 views at 320x240, 0.10 m markers) with
-   one 40x50 px poster pasted at a new place in every photo (``tests/test_valid.py``
+   one 40x50 px poster pasted at a new place in every photo (``tests/test_valid_sfm.py``
    ``carry_poster``: its features match between views but move against the scene): ``sfm`` on
    the clean photos, on the poster photos, and on them with ``--valid-masks``. Registered images,
    scale source, median rotation error and median position error / scene size against the truth.
@@ -91,7 +91,7 @@ def sfm_rows(seeds: list[int], work: Path) -> list[str]:
 
     import numpy as np
     from conftest import build_sfm_pier
-    from test_valid import carry_poster
+    from test_valid_sfm import carry_poster
 
     from damagemap.errors import InputError
     from damagemap.scene import load_scene
