@@ -70,7 +70,7 @@ def test_view_chunk_for_fits_the_cap():
     from damagemap.cameras import Camera
 
     cams = [Camera(1000, 500, 500.0, 500.0, 500.0, 250.0, np.eye(4))] * 10
-    assert view_chunk_for(cams, 11.0) == 2  # 1000 x 500 x 11 bytes = 5.5 MB a view
+    assert view_chunk_for(cams, 12.0) == 2  # 1000 x 500 x 12 bytes = 6 MB a view (BYTES_PER_PIXEL)
     assert view_chunk_for(cams, 1.0) == 1  # never less than one view
 
 

@@ -7,8 +7,8 @@ all in memory: a camera is a few hundred bytes), ``probs[i]`` / ``depths[i]`` / 
 and ``median_gsd()`` -- plus ``view_chunk``, which ``vote`` reads to visit the views in groups of
 that many (each view is then read once per vote instead of once per point chunk).
 
-Memory: ``view_chunk`` x one view's arrays (H x W x 11 bytes: float32 probability and depth,
-uint8 RGB) instead of V x that. The results are bitwise those of the in-memory ``ViewSet``:
+Memory: ``view_chunk`` x one view's arrays (H x W x 12 bytes: float32 probability and depth,
+uint8 RGB, the validity mask) instead of V x that. The results are bitwise those of the in-memory ``ViewSet``:
 the same readers produce the same arrays, and ``vote`` adds each point's views in the same order.
 
 :func:`view_chunk_for` turns a memory cap into a chunk size; :func:`evenly_spaced` picks ``k``
@@ -29,7 +29,9 @@ from damagemap.fusion.views import ViewSet, _as_probability
 from damagemap.scene import Scene, check_image_size, read_depth, read_image, read_probability_png
 from damagemap.valid import frame_valid, without_invalid
 
-BYTES_PER_PIXEL = 4 + 4 + 3  # probability float32 + depth float32 + RGB uint8
+#: probability float32 + depth float32 + RGB uint8 + the validity mask (bool; held by an in-memory
+#: ViewSet of a scene with masks, read with each depth map here)
+BYTES_PER_PIXEL = 4 + 4 + 3 + 1
 
 
 class _LazyList(Sequence):
