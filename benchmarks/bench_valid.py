@@ -16,9 +16,15 @@ and without one (damagemap/valid.py).
    ``carry_poster``: its features match between views but move against the scene): ``sfm`` on
    the clean photos, on the poster photos, and on them with ``--valid-masks``. Registered images,
    scale source, median rotation error and median position error / scene size against the truth.
+4. **Passers-by, the whole made-masks path.** A toy scene with a striped box in front of the
+   structure in ``--share`` of its training views (:mod:`damagemap.synth.occluders`), segmented
+   by STRNet and extracted on its depth maps (which see the box, as a depth sensor would), without
+   and with the validity masks; each box in one view (a passer-by) or in 4 consecutive ones
+   (``--persist``: someone who stood still); against the scene without boxes. Cracks found / missed / false,
+   median length and width errors, and the cloud's points off the true surface (> 5 mm).
 
     nice -n 5 .venv/bin/python benchmarks/bench_valid.py [--seeds 0 1 2] [--iters 300] \\
-        [--kinds pier wall] [--picks 0.25 0.5 0.75] [--poster-seeds 0 1 2] [--work DIR]
+        [--kinds pier wall] [--picks 0.25 0.5 0.75] [--poster-seeds 0 1 2] [--share 0.3] [--persist 1 4] [--work DIR]
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def field_rows(seeds: list[int], iters: int, work: Path) -> list[str]:
@@ -104,7 +111,8 @@ def sfm_rows(seeds: list[int], work: Path) -> list[str]:
     true = {f.name: f for f in load_scene(root).frames}
     rows = []
     for seed in seeds:
-        photos = carry_poster(root / "images", work / f"poster_{seed}" / "photos", work / f"poster_{seed}" / "valid", seed)
+        base = work / f"poster_{seed}"
+        photos = carry_poster(root / "images", base / "photos", base / "valid", seed)
         runs = [("clean", root / "images", None), ("poster", photos, None),
                 ("poster, masked", photos, str(work / f"poster_{seed}" / "valid"))]
         for tag, images, masks in runs[(1 if seed != seeds[0] else 0):]:
@@ -129,6 +137,45 @@ def sfm_rows(seeds: list[int], work: Path) -> list[str]:
     return rows
 
 
+def occluder_rows(kinds: list[str], share: float, persist: int, work: Path) -> list[str]:
+    import json
+
+    import numpy as np
+
+    from bench_distortion import surface_distance
+    from damagemap.evaluate import evaluate_files
+    from damagemap.export.ply import read_ply
+    from damagemap.extract import extract
+    from damagemap.segment.api import segment_folder
+    from damagemap.synth import make_scene
+    from damagemap.synth.occluders import add_occluders
+
+    rows = []
+    for kind in kinds:
+        clean = work / f"{kind}_0"
+        if not (clean / "gt.json").exists():
+            make_scene(clean, kind=kind, seed=0)
+        gt = json.loads((clean / "gt.json").read_text())
+        for tag in ("no passers-by", "passers-by", "passers-by, masked"):
+            scene = work / f"{kind}_occ_{tag.replace(', ', '_').replace(' ', '_')}"
+            shutil.rmtree(scene, ignore_errors=True)
+            shutil.copytree(clean, scene)
+            views = (add_occluders(scene, share=share, seed=0, with_masks=tag.endswith("masked"), persist=persist)
+                     if tag != "no passers-by" else [])
+            t0 = time.perf_counter()
+            segment_folder(scene, scene / "strnet")
+            extract(scene, work / "out", masks_dir=scene / "strnet")
+            ev = evaluate_files(work / "out" / "cracks.json", clean / "gt.json")
+            pts = read_ply(work / "out" / "cloud.ply")["points"]
+            off = float(np.mean(surface_distance(pts, gt) > 0.005))
+            rows.append(f"| {kind} 0 | {persist} | {tag} | {len(views)} | {ev.found} | {ev.missed} | "
+                        f"{len(ev.false_ids)} | {100 * ev.median_abs_length_error_rel():.2f} | "
+                        f"{1000 * ev.median_abs_mean_width_error_m():.3f} | {len(pts)} | {100 * off:.2f} | "
+                        f"{time.perf_counter() - t0:.1f} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="occluder places (field part)")
@@ -136,7 +183,10 @@ def main() -> None:
     ap.add_argument("--kinds", nargs="+", default=["pier", "wall"])
     ap.add_argument("--picks", nargs="+", type=float, default=[0.25, 0.5, 0.75], help="false-line places")
     ap.add_argument("--poster-seeds", nargs="+", type=int, default=[0, 1, 2], help="poster places (sfm part)")
+    ap.add_argument("--share", type=float, default=0.3, help="share of the views with a passer-by (part 4)")
+    ap.add_argument("--persist", nargs="+", type=int, default=[1, 4], help="views each passer-by stands for (part 4)")
     ap.add_argument("--skip-field", action="store_true")
+    ap.add_argument("--skip-occluders", action="store_true")
     ap.add_argument("--skip-sfm", action="store_true")
     ap.add_argument("--skip-extract", action="store_true")
     ap.add_argument("--work", type=Path, default=Path("/tmp/damagemap_valid"))
@@ -153,6 +203,12 @@ def main() -> None:
         print("\n| poster seed | photos | registered | scale | median rotation err deg | median position err / size "
               "| s |\n|---|---|---|---|---|---|---|", flush=True)
         sfm_rows(a.poster_seeds, a.work)
+    if not a.skip_occluders:
+        print("\n| scene | views a box stands | passers-by | views with a box | found | missed | false "
+              "| median length err % | median width err mm | cloud points | off the surface % | s |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+        for persist in a.persist:
+            occluder_rows(a.kinds, a.share, persist, a.work)
 
 
 if __name__ == "__main__":

@@ -216,6 +216,9 @@ def synth_cmd(
     test_views: int = typer.Option(5, "--test-views", help="Held-out views written to OUT/test."),
     gsd_mm: float = typer.Option(2.0, "--gsd-mm", help="Ground sampling distance on a fronto-parallel surface, mm/px."),
     stage: float = typer.Option(1.0, "--stage", help="Draw the cracks at this stage (0-1] of their growth: the middle share of each course, widths times it. A scene at --stage 0.8 is the earlier inspection of the same seed's scene (damagemap compare)."),
+    occluders: float = typer.Option(0.0, "--occluders", help="Share of the training views with a striped box in front of the structure (a passer-by), hidden by validity masks in valid/ (damagemap/synth/occluders.py)."),
+    occluders_persist: int = typer.Option(1, "--occluders-persist", help="Views each box stands for (consecutive views; > 1: someone who stood still)."),
+    occluder_masks: bool = typer.Option(True, "--occluder-masks/--no-occluder-masks", help="Name the validity masks in transforms.json (mask_path); off, valid/ is still written."),
 ) -> None:
     """Toy scene with exact ground truth: images, true crack masks, true depth, gt.json."""
     import json
@@ -231,6 +234,11 @@ def synth_cmd(
     with task_bar(f"synth {scene}", views + test_views) as bar:
         make_scene(out, kind=scene, seed=seed, views=views, size=(w, h), test_views=test_views, gsd_m=gsd_mm / 1000.0,
                    markers=markers, stage=stage, progress=bar.advance)
+    if occluders > 0:
+        from damagemap.synth.occluders import add_occluders
+
+        boxed = add_occluders(out, share=occluders, seed=seed, with_masks=occluder_masks, persist=occluders_persist)
+        typer.echo(f"passers-by in {len(boxed)} view(s); validity masks in {out / 'valid'}")
     echo_synth(json.loads((out / "gt.json").read_text(encoding="utf-8")), scene=scene, views=views,
                test_views=test_views, size=(w, h), gsd_mm=gsd_mm, seconds=time.perf_counter() - t0, out=out)
 

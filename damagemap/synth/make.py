@@ -10,6 +10,7 @@ for held-out views) and ``gt.json`` (cracks and markers in metres, see :func:`gr
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
@@ -47,7 +48,8 @@ def _check(kind: str, views: int, size: tuple[int, int], test_views: int, gsd_m:
 
 def _remove_stale_frames(out: Path, written: set[Path]) -> None:
     """Delete frame files (``NNNN.png`` / ``NNNN.npy`` in images/, masks/, depth/, also under
-    test/) left by an earlier, larger scene in ``out`` and not written this time."""
+    test/) left by an earlier, larger scene in ``out`` and not written this time, and the
+    passers-by an earlier run added (``occluders.json``, ``valid/``)."""
     import re
 
     pattern = re.compile(r"\d{4}\.(png|npy)")
@@ -57,6 +59,9 @@ def _remove_stale_frames(out: Path, written: set[Path]) -> None:
                 f.unlink()
     if "test/transforms.json" not in {str(p) for p in written} and (out / "test" / "transforms.json").exists():
         (out / "test" / "transforms.json").unlink()
+    if (out / "occluders.json").exists():  # passers-by of an earlier run (synth.occluders): the views are new
+        (out / "occluders.json").unlink()
+        shutil.rmtree(out / "valid", ignore_errors=True)
 
 
 def write_views(folder: Path, world: World, cameras: list[Camera], *, supersample: int,
