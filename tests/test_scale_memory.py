@@ -21,6 +21,7 @@ from damagemap.cameras import Camera, look_at
 from damagemap.fusion.budget import (BAND_SHARE, BIN_SHARE, BYTES_PER_POINT, VIEW_SHARE, WRITE_BYTES_PER_ROW,
                                      WRITE_SHARE, plan_memory)
 from damagemap.fusion.points import BAND_BYTES_PER_PIXEL, iter_view_samples, local_offset, points_from_depth
+from damagemap.fusion.stream import BYTES_PER_PIXEL
 from damagemap.fusion.views import ViewSet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +88,7 @@ def test_plan_memory_splits_the_cap(cap, w, h, n, stride):
     cams = [Camera(w, h, float(w), float(w), w / 2, h / 2, np.eye(4))] * n
     plan = plan_memory(cap, cams, stride=stride)
     cap_b = cap * 1e6
-    one_view = w * h * 11
+    one_view = w * h * BYTES_PER_PIXEL  # probability, depth, RGB and the validity mask
     assert 1 <= plan.view_cache <= n
     assert plan.view_cache == 1 or plan.view_cache * one_view <= VIEW_SHARE * cap_b
     width = -(-w // stride)
