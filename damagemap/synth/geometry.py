@@ -25,7 +25,7 @@ import numpy as np
 
 SKY, GROUND, STRUCTURE = -1, 0, 1
 FACES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
-_FACE_NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
+FACE_NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -153,5 +153,5 @@ def intersect(box: Box, ground_half_extent: float, origins: np.ndarray, dirs: np
             points[sel, k // 2] = hi[k // 2] if k % 2 == 0 else lo[k // 2]
     points[surface == GROUND, 2] = 0.0
     normals = np.zeros_like(points)
-    normals[~miss] = _FACE_NORMALS[face[~miss]]
+    normals[~miss] = FACE_NORMALS[face[~miss]]
     return Hits(t=t, surface=surface, face=face, points=points, normals=normals)

@@ -37,23 +37,6 @@ BASE_RGB = np.array([0.55, 0.55, 0.58])
 STRIPE_RGB = np.array([0.08, 0.08, 0.09])
 
 
-def _ray_box(lo: np.ndarray, hi: np.ndarray, origins: np.ndarray, dirs: np.ndarray):
-    """Slab test: entry distance ``t`` (N,) along ``dirs`` (inf where missed) and the unit normal
-    (N, 3) of the face entered."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / dirs
-        t1, t2 = (lo - origins) * inv, (hi - origins) * inv
-    near, far = np.minimum(t1, t2), np.maximum(t1, t2)
-    near = np.nan_to_num(near, nan=-np.inf)
-    far = np.nan_to_num(far, nan=np.inf)
-    t_in, t_out = near.max(axis=1), far.min(axis=1)
-    hit = (t_in <= t_out) & (t_in > 0)
-    axis = near.argmax(axis=1)
-    normal = np.zeros_like(dirs)
-    normal[np.arange(len(dirs)), axis] = -np.sign(dirs[np.arange(len(dirs)), axis])
-    return np.where(hit, t_in, np.inf), normal
-
-
 def _place(camera, depth: np.ndarray, rng: np.random.Generator,
            way: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """A box (lo, hi) in front of what ``camera`` sees at its image centre, ``way`` (a range of
@@ -96,6 +79,7 @@ def add_occluders(scene: str | Path, *, share: float = 0.3, seed: int = 0, with_
     from damagemap.atomic import write_json
     from damagemap.scene import load_scene, read_depth, read_image, read_probability_png, write_image, \
         write_probability_png
+    from damagemap.synth.geometry import FACE_NORMALS, Box, intersect_box
     from damagemap.synth.make import load_world
 
     scene = Path(scene)
@@ -119,13 +103,14 @@ def add_occluders(scene: str | Path, *, share: float = 0.3, seed: int = 0, with_
         if k == first:  # one that stands is near the structure, where the next views see it too
             lo, hi = _place(cam, depth, rng, (0.35, 0.6) if persist == 1 else (0.75, 0.9))
         origins, dirs = cam.rays(cam.pixel_centers().reshape(-1, 2))  # dirs: unit z-depth component
-        t, normals = _ray_box(lo, hi, origins, dirs)
+        t, face = intersect_box(Box(tuple(lo), tuple(hi)), origins, dirs)
         front = (t < np.nan_to_num(depth.ravel(), nan=np.inf)).reshape(depth.shape)
         if not front.any():
             continue
-        points = origins[front.ravel()] + dirs[front.ravel()] * t[front.ravel(), None]
+        hit = front.ravel()
+        points = origins[hit] + dirs[hit] * t[hit, None]
         rgb = read_image(frame.image_path).astype(np.float64) / 255.0
-        rgb[front] = _shade(points, normals[front.ravel()], lo, float(np.median(t[front.ravel()])) / cam.fx, world.sun)
+        rgb[front] = _shade(points, FACE_NORMALS[face[hit]], lo, float(np.median(t[hit])) / cam.fx, world.sun)
         write_image(frame.image_path, np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8))
         depth[front] = t.reshape(depth.shape)[front]
         np.save(sc.depth_path(frame), depth.astype(np.float32))
