@@ -26,7 +26,6 @@ scene folder. ``SfmOptions``, ``SfmResult``, ``parse_intrinsics``, ``list_images
 
 from __future__ import annotations
 
-import shutil
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -184,19 +183,9 @@ def _colmap_masks(valid: dict[str, Path], folder: Path, names: list[str], dst: P
 
 
 def _write(poses: PoseSet, out: Path, image_dir: Path) -> None:
-    """Write the scene folder: images (and validity masks) first into a staging folder, then
-    transforms.json last."""
+    """Write the scene folder: images (and validity masks) copied first into a staging folder,
+    then transforms.json last."""
     from damagemap.atomic import staged_dir
 
     with staged_dir(out) as stage:
-        for name in poses.names:
-            (stage / "images" / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(image_dir / name, stage / "images" / name)
-        valid = list(poses.valid_paths or [None] * len(poses.names))
-        for k, (name, src) in enumerate(zip(poses.names, valid)):  # validity masks: from the work folder too
-            if src is not None:
-                valid[k] = stage / "valid" / Path(name).with_suffix(".png")
-                valid[k].parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(src, valid[k])
-        write_scene(replace(poses, valid_paths=None if poses.valid_paths is None else valid), stage,
-                    image_dir=stage / "images")
+        write_scene(poses, stage, image_dir=image_dir, copy_images=True)

@@ -85,22 +85,24 @@ def add_occluders(scene: str | Path, *, share: float = 0.3, seed: int = 0, with_
     scene = Path(scene)
     if not 0.0 <= share <= 1.0:
         raise InputError(f"--occluders must be a share of the views in [0, 1], got {share}")
+    if persist < 1:
+        raise InputError(f"a passer-by must stand for at least 1 view, got {persist}")
     if (scene / "occluders.json").exists():
         raise InputError("the scene already has occluders", scene / "occluders.json")
     world = load_world(scene)
     sc = load_scene(scene)
-    if persist < 1:
-        raise InputError(f"a passer-by must stand for at least 1 view, got {persist}")
     rng = np.random.default_rng(seed + 104_729)
     data = json.loads((scene / "transforms.json").read_text(encoding="utf-8"))
     record = []
-    for k, first in ((k, g[0]) for g in _groups(len(sc.frames), share, persist, rng) for k in g):
+    views = [(k, k == group[0]) for group in _groups(len(sc.frames), share, persist, rng) for k in group]
+    for k, first in views:
         frame = sc.frames[k]
         cam = frame.camera
-        if sc.depth_path(frame) is None or sc.depth_path(frame).suffix != ".npy":
+        depth_path = sc.depth_path(frame)
+        if depth_path is None or depth_path.suffix != ".npy":
             raise InputError("occluders need the toy scene's depth/<name>.npy", scene / "depth")
-        depth = read_depth(sc.depth_path(frame), (cam.height, cam.width))
-        if k == first:  # one that stands is near the structure, where the next views see it too
+        depth = read_depth(depth_path, (cam.height, cam.width))
+        if first:  # one that stands is near the structure, where the next views see it too
             lo, hi = _place(cam, depth, rng, (0.35, 0.6) if persist == 1 else (0.75, 0.9))
         origins, dirs = cam.rays(cam.pixel_centers().reshape(-1, 2))  # dirs: unit z-depth component
         t, face = intersect_box(Box(tuple(lo), tuple(hi)), origins, dirs)
@@ -113,7 +115,7 @@ def add_occluders(scene: str | Path, *, share: float = 0.3, seed: int = 0, with_
         rgb[front] = _shade(points, FACE_NORMALS[face[hit]], lo, float(np.median(t[hit])) / cam.fx, world.sun)
         write_image(frame.image_path, np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8))
         depth[front] = t.reshape(depth.shape)[front]
-        np.save(sc.depth_path(frame), depth.astype(np.float32))
+        np.save(depth_path, depth.astype(np.float32))
         prob = read_probability_png(sc.mask_path(frame))
         prob[front] = 0.0
         write_probability_png(sc.mask_path(frame), prob)
