@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import math
 import sys
+import warnings
 from collections.abc import Sequence
 
 import typer
@@ -223,13 +224,21 @@ def echo_segment_eval(r: dict, *, threshold: float, tol: float, per_image: bool)
 
 # ---- errors and exit status ---------------------------------------------------------------------
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"damagemap: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def run_app(app: typer.Typer, argv: list[str] | None) -> None:
     """Run ``app`` and exit: 0 on success, 2 with one line on stderr for an InputError or a usage
     error, 1 with one line for a worker killed inside native code (:class:`NativeCrash`), the verb's
-    own status for ``typer.Exit``, 130 when aborted; other exceptions propagate."""
+    own status for ``typer.Exit``, 130 when aborted; other exceptions propagate. A warning the
+    library raises prints as one line, ``damagemap: warning: ...``, not Python's file, line and
+    source line."""
     try:
         # non-standalone: typer returns the status of typer.Exit and of Ctrl-C (130) instead of exiting
-        status = app(args=argv, standalone_mode=False)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            status = app(args=argv, standalone_mode=False)
     except InputError as err:
         print(f"damagemap: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 from types import SimpleNamespace
 
 import pytest
@@ -117,6 +118,11 @@ def _app() -> typer.Typer:
     def stop() -> None:
         raise typer.Exit(3)
 
+    @app.command("warn")
+    def warn() -> None:
+        warnings.warn("scene.json: 2 frames skipped")
+        typer.echo("done")
+
     @app.command("boom")
     def boom() -> None:
         raise ValueError("a bug")
@@ -128,6 +134,7 @@ def _app() -> typer.Typer:
     (["ok"], 0, ""),
     (["bad", "x.ply"], 2, "damagemap: error: x.ply: not a cloud\n"),
     (["stop"], 3, ""),
+    (["warn"], 0, "damagemap: warning: scene.json: 2 frames skipped\n"),
 ])
 def test_run_app_exit_statuses(argv, status, stderr, capsys):
     with pytest.raises(SystemExit) as exit_:
