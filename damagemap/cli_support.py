@@ -224,8 +224,16 @@ def echo_segment_eval(r: dict, *, threshold: float, tol: float, per_image: bool)
 
 # ---- errors and exit status ---------------------------------------------------------------------
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    print(f"damagemap: warning: {message}", file=sys.stderr if file is None else file)
+@contextlib.contextmanager
+def _one_line_warnings():
+    """Warnings formatted as ``damagemap: warning: MESSAGE`` (shown where Python shows them, so
+    that a caller recording them, pytest say, still does)."""
+    before = warnings.formatwarning
+    warnings.formatwarning = lambda message, *_args, **_kw: f"damagemap: warning: {message}\n"
+    try:
+        yield
+    finally:
+        warnings.formatwarning = before
 
 
 def run_app(app: typer.Typer, argv: list[str] | None) -> None:
@@ -236,8 +244,7 @@ def run_app(app: typer.Typer, argv: list[str] | None) -> None:
     source line."""
     try:
         # non-standalone: typer returns the status of typer.Exit and of Ctrl-C (130) instead of exiting
-        with warnings.catch_warnings():
-            warnings.showwarning = _show_warning
+        with _one_line_warnings():
             status = app(args=argv, standalone_mode=False)
     except InputError as err:
         print(f"damagemap: error: {err}", file=sys.stderr)

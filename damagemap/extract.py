@@ -87,6 +87,20 @@ def _warn_of_poses(scene) -> None:
         warnings.warn(f"{scene.root}: {note['pose_warning']} ({note['poses']})", stacklevel=3)
 
 
+def _warn_of_masks(scene, masks: Path, views) -> None:
+    """Say so when the masks look like 0/1 or inverted masks (:mod:`damagemap.crack_masks`): from
+    the loaded views, or, when they stream (``views`` None), by reading each mask once."""
+    from damagemap.crack_masks import mask_stats, warn_of_masks
+    from damagemap.scene import read_probability_png
+
+    if views is not None:
+        stats = [mask_stats(p) for p in views.probs]
+    else:
+        paths = [scene.mask_path(frame, masks) for frame in scene.frames]
+        stats = [mask_stats(read_probability_png(p)) for p in paths if p.exists()]
+    warn_of_masks(stats, masks)
+
+
 def select_frames(scene, max_views: int | None):
     """The scene with only ``max_views`` of its frames, evenly spaced (all when None)."""
     import dataclasses
@@ -127,6 +141,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
         from_field = run_dir is not None or rendered is not None
         measure_params = (measure_params or MeasureParams()).resolved(from_field=from_field)
         views = load_views(scene, masks_dir=masks, depth_dir=depth) if params.max_memory_mb is None else None
+        _warn_of_masks(scene, masks, views)
     if views is None:  # under a memory cap: views streamed, field depth rendered to disk, spatial bins
         from damagemap.extract_bins import extract_capped
 

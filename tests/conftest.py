@@ -60,6 +60,22 @@ def run_cli(argv, capsys):
     return exit_info.value.code, captured.out, captured.err
 
 
+@pytest.fixture
+def warnings_shown(monkeypatch):
+    """Warnings printed on stderr as Python prints them outside pytest (through
+    ``warnings.formatwarning``), instead of recorded by pytest."""
+    import sys
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        monkeypatch.setattr(warnings, "showwarning", show)
+        yield
+
+
 # ---- CloudCompare, the second PLY reader (installed by `make sysdeps`) -------------------------
 def cloudcompare_fields(ply_path: Path, work: Path) -> list[str] | None:
     """Column names CloudCompare's command-line loader keeps for ``ply_path`` (None if absent)."""

@@ -136,11 +136,30 @@ def _app() -> typer.Typer:
     (["stop"], 3, ""),
     (["warn"], 0, "damagemap: warning: scene.json: 2 frames skipped\n"),
 ])
-def test_run_app_exit_statuses(argv, status, stderr, capsys):
+def test_run_app_exit_statuses(argv, status, stderr, capsys, warnings_shown):
     with pytest.raises(SystemExit) as exit_:
         run_app(_app(), argv)
     assert exit_.value.code == status
     assert capsys.readouterr().err == stderr
+
+
+def test_a_warning_outside_pytest_is_one_line():
+    """As a user sees it: Python's own showwarning, no file, line or source line."""
+    import subprocess
+    import sys
+
+    code = ("import warnings, typer\n"
+            "from damagemap.cli_support import run_app\n"
+            "app = typer.Typer()\n"
+            "@app.command()\n"
+            "def go():\n"
+            "    warnings.warn('masks: inverted?')\n"
+            "@app.command()\n"
+            "def other():\n"
+            "    pass\n"
+            "run_app(app, ['go'])\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and run.stderr == "damagemap: warning: masks: inverted?\n", run.stderr
 
 
 def test_run_app_lets_bugs_through():

@@ -181,7 +181,9 @@ def read_masks(folder: str | Path, stems: list[str] | None = None) -> dict[str, 
 def segment_eval(pred: str | Path, true: str | Path, *, threshold: float = 0.5, tol_px: float = 2.0,
                  true_threshold: float = 0.5) -> dict:
     """Scores of the probability PNGs in ``pred`` against the true masks in ``true`` (by stem);
-    true pixels are those >= ``true_threshold``. Adds ``names`` to :func:`metrics.evaluate`."""
+    true pixels are those >= ``true_threshold`` (a 0/1 label marks them by its 1s,
+    :func:`damagemap.crack_masks.label_pixels`); masks that look like 0/1 or inverted ones warn. Adds ``names`` to :func:`metrics.evaluate`."""
+    from damagemap.crack_masks import label_pixels, mask_stats, warn_of_masks
     from damagemap.segment.metrics import evaluate
 
     preds = read_masks(pred)
@@ -192,7 +194,9 @@ def segment_eval(pred: str | Path, true: str | Path, *, threshold: float = 0.5, 
     for s in names:
         if preds[s].shape != trues[s].shape:
             raise InputError(f"{s}.png is {preds[s].shape[::-1]} but its true mask is {trues[s].shape[::-1]}", pred)
-    result = evaluate([preds[s] for s in names], [trues[s] >= true_threshold for s in names],
-                      threshold=threshold, tol_px=tol_px)
+    labels = [label_pixels(trues[s], true_threshold) for s in names]
+    warn_of_masks([mask_stats(preds[s]) for s in names], pred)
+    warn_of_masks([mask_stats(lab) for lab in labels], true, labels=True)
+    result = evaluate([preds[s] for s in names], labels, threshold=threshold, tol_px=tol_px)
     result["names"] = names
     return result

@@ -58,9 +58,14 @@ def list_pairs(folder: str | Path, *, stems: set[str] | None = None) -> list[tup
 
 
 def load_pairs(folder: str | Path, *, stems: set[str] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(RGB image, bool label) of each pair (:func:`list_pairs`); a 0/1 label is read as one
+    (:func:`damagemap.crack_masks.label_pixels`), and labels that look inverted warn."""
+    from damagemap.crack_masks import label_pixels, mask_stats, warn_of_masks
     from damagemap.scene import read_image, read_probability_png
 
-    return [(read_image(i), read_probability_png(m) > 0.5) for i, m in list_pairs(folder, stems=stems)]
+    pairs = [(read_image(i), label_pixels(read_probability_png(m))) for i, m in list_pairs(folder, stems=stems)]
+    warn_of_masks([mask_stats(lab) for _, lab in pairs], Path(folder) / "masks", labels=True)
+    return pairs
 
 
 def inpaint_cracks(image: np.ndarray, label: np.ndarray, *, grow_px: int = 4) -> np.ndarray:
@@ -303,6 +308,7 @@ def texture_backgrounds(folders, *, rng: np.random.Generator, max_images: int = 
 
 
 def load_pairs_one(image_path: Path, mask_path: Path):
+    from damagemap.crack_masks import label_pixels
     from damagemap.scene import read_image, read_probability_png
 
-    return read_image(image_path), read_probability_png(mask_path) > 0.02
+    return read_image(image_path), label_pixels(read_probability_png(mask_path), 0.02)
