@@ -87,10 +87,11 @@ def _warn_of_poses(scene) -> None:
         warnings.warn(f"{scene.root}: {note['pose_warning']} ({note['poses']})", stacklevel=3)
 
 
-def _warn_of_masks(scene, masks: Path, views) -> None:
-    """Say so when the masks look like 0/1 or inverted masks (:mod:`damagemap.crack_masks`): from
-    the loaded views, or, when they stream (``views`` None), by reading each mask once."""
-    from damagemap.crack_masks import mask_stats, warn_of_masks
+def _warn_of_masks(scene, masks: Path, views) -> list[str]:
+    """Say so, and return what was said, when the masks look like 0/1 or inverted masks
+    (:mod:`damagemap.crack_masks`): from the loaded views, or, when they stream (``views`` None),
+    by reading each mask once."""
+    from damagemap.crack_masks import mask_set_warnings, mask_stats, warn_of_masks
     from damagemap.scene import read_probability_png
 
     if views is not None:
@@ -99,6 +100,7 @@ def _warn_of_masks(scene, masks: Path, views) -> None:
         paths = [scene.mask_path(frame, masks) for frame in scene.frames]
         stats = [mask_stats(read_probability_png(p)) for p in paths if p.exists()]
     warn_of_masks(stats, masks)
+    return mask_set_warnings(stats, masks)
 
 
 def select_frames(scene, max_views: int | None):
@@ -141,11 +143,12 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
         from_field = run_dir is not None or rendered is not None
         measure_params = (measure_params or MeasureParams()).resolved(from_field=from_field)
         views = load_views(scene, masks_dir=masks, depth_dir=depth) if params.max_memory_mb is None else None
-        _warn_of_masks(scene, masks, views)
+        mask_warnings = _warn_of_masks(scene, masks, views)
     if views is None:  # under a memory cap: views streamed, field depth rendered to disk, spatial bins
         from damagemap.extract_bins import extract_capped
 
-        return extract_capped(scene, Path(out_dir), masks=masks, depth=depth, run_dir=run_dir, params=params,
+        return extract_capped(scene, Path(out_dir), masks=masks, mask_warnings=mask_warnings, depth=depth,
+                              run_dir=run_dir, params=params,
                               measure_params=measure_params, device=device, timings=timings, log=log,
                               progress=progress, rendered=rendered)
     if run_dir is not None:
@@ -164,7 +167,7 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
                 trunc_rel=params.consensus_trunc_rel, tol_rel=params.consensus_tol_rel,
                 progress=_progress(progress, "consensus")))
     settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
-                            rendered=rendered)
+                            rendered=rendered, mask_warnings=mask_warnings)
     return extract_views(scene, views, Path(out_dir), params=params, measure_params=measure_params, settings=settings,
                          timings=timings, log=log, progress=progress)
 
@@ -187,12 +190,13 @@ def scene_summary(scene) -> dict:
 
 
 def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir, consensus: str,
-                 rendered: dict | None = None) -> dict:
+                 rendered: dict | None = None, mask_warnings: list[str] = ()) -> dict:
     """The settings recorded in cracks.json and summary.json; ``rendered`` the manifest of a depth
-    folder rendered from a field (:func:`damagemap.field.field_depth_source`)."""
+    folder rendered from a field (:func:`damagemap.field.field_depth_source`); ``mask_warnings``
+    what :mod:`damagemap.crack_masks` said of the masks (shown by report.html)."""
     out = {"extract": asdict(params), "measure": asdict(measure_params),
            "depth_source": "field" if run_dir else "depth maps", "consensus": consensus,
-           "run": str(run_dir) if run_dir else None, "masks": str(masks)}
+           "run": str(run_dir) if run_dir else None, "masks": str(masks), "mask_warnings": list(mask_warnings)}
     if rendered is not None:
         out.update(depth_source="field (rendered)", run=rendered["run"],
                    rendered_depth={k: rendered.get(k) for k in ("depth_scale", "min_accumulation")})

@@ -46,7 +46,7 @@ _SCALARS = {"crack_prob": ("prob", "f4"), "views": ("views", "i4"), "crack_id": 
 
 
 def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run_dir, params, measure_params, device: str,
-                   timings: dict, log=None, progress=None, rendered: dict | None = None):
+                   timings: dict, log=None, progress=None, rendered: dict | None = None, mask_warnings: list[str] = ()):
     """Steps 0-4 of the module docstring; returns :class:`damagemap.extract.ExtractResult`."""
     from damagemap.extract import _progress, _timed, extract_views, run_settings
     from damagemap.fusion import load_views
@@ -68,7 +68,7 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
             depth = _prepare_depth(scene, masks, depth, tmp, run_dir=run_dir, consensus=consensus, params=params,
                                    device=device, timings=timings, log=log, progress=progress)
         settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
-                                rendered=rendered)
+                                rendered=rendered, mask_warnings=mask_warnings)
         views = stream_views(scene, masks_dir=masks, depth_dir=depth, view_chunk=1)
         mem = plan_memory(params.max_memory_mb, views.cameras, stride=params.stride)
         with _timed(timings, "plan bins", log):

@@ -2,7 +2,8 @@
 
 Contract:
     reads   ``OUT/cracks.json`` (required, DESIGN.md contract), ``OUT/summary.json`` (optional:
-            n_images, units, scale_source, poses, pose_warning, settings, timings_s as written by extract),
+            n_images, units, scale_source, poses, pose_warning, settings (its mask_warnings shown), timings_s
+            as written by extract),
             ``OUT/mesh.ply`` (optional, overview and per-crack area on the mesh) and
             ``OUT/cloud.ply`` (optional, overview when there is no mesh, close-ups).
     writes  ``OUT/report.html`` atomically (and ``OUT/report.pdf`` with ``pdf=True`` when Debian's
@@ -249,6 +250,8 @@ def write_report(out_dir: str | Path, *, scene_summary: dict | None = None, code
                                     ", and no code limit applies.</p>")
     if summary.get("pose_warning"):
         note += f'<p class="warn">Camera poses doubtful: {html.escape(summary["pose_warning"])}.</p>'
+    for warning in (summary.get("settings") or {}).get("mask_warnings") or []:
+        note += f'<p class="warn">Crack masks doubtful: {html.escape(warning)}.</p>'
     none = '<p class="nocracks">No cracks were found.</p>' if not cracks else ""
     src = ", ".join(sorted({p.name for p in sources if p is not None})) or "no geometry file"
     overview_imgs = "".join(_img(o, "overview render", "overview") for o in overviews)
