@@ -167,9 +167,10 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
                 trunc_rel=params.consensus_trunc_rel, tol_rel=params.consensus_tol_rel,
                 progress=_progress(progress, "consensus")))
     settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
-                            rendered=rendered, mask_warnings=mask_warnings)
+                            rendered=rendered)
+    checks = input_checks(views, mask_warnings, depth_of=run_dir or depth, from_field=from_field)
     return extract_views(scene, views, Path(out_dir), params=params, measure_params=measure_params, settings=settings,
-                         timings=timings, log=log, progress=progress)
+                         timings=timings, log=log, progress=progress, checks=checks)
 
 
 def _progress(progress: Progress | None, stage: str):
@@ -189,14 +190,30 @@ def scene_summary(scene) -> dict:
             "units": scene.units, "scale_source": scene.scale_source, **pose_provenance(scene.meta)}
 
 
+def input_checks(views, mask_warnings: list[str], *, depth_of, from_field: bool) -> dict:
+    """summary.json's ``input_checks``: how well the views' depth maps agree
+    (:mod:`damagemap.fusion.agreement`, warned of when they do not) and every warning about the
+    inputs, the masks' (:func:`_warn_of_masks`) included, for report.html."""
+    import warnings
+
+    from damagemap.fusion.agreement import depth_agreement
+
+    agreement = depth_agreement(views.depths, views.cameras)
+    said = list(mask_warnings)
+    depth_warning = agreement.warning(str(depth_of), field=from_field)
+    if depth_warning:
+        warnings.warn(depth_warning, stacklevel=3)
+        said.append(depth_warning)
+    return {"depth_agreement": agreement.as_dict(), "warnings": said}
+
+
 def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir, consensus: str,
-                 rendered: dict | None = None, mask_warnings: list[str] = ()) -> dict:
+                 rendered: dict | None = None) -> dict:
     """The settings recorded in cracks.json and summary.json; ``rendered`` the manifest of a depth
-    folder rendered from a field (:func:`damagemap.field.field_depth_source`); ``mask_warnings``
-    what :mod:`damagemap.crack_masks` said of the masks (shown by report.html)."""
+    folder rendered from a field (:func:`damagemap.field.field_depth_source`)."""
     out = {"extract": asdict(params), "measure": asdict(measure_params),
            "depth_source": "field" if run_dir else "depth maps", "consensus": consensus,
-           "run": str(run_dir) if run_dir else None, "masks": str(masks), "mask_warnings": list(mask_warnings)}
+           "run": str(run_dir) if run_dir else None, "masks": str(masks)}
     if rendered is not None:
         out.update(depth_source="field (rendered)", run=rendered["run"],
                    rendered_depth={k: rendered.get(k) for k in ("depth_scale", "min_accumulation")})
@@ -205,7 +222,7 @@ def run_settings(params: ExtractParams, measure_params, *, masks: Path, run_dir,
 
 def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure_params, settings: dict,
                   timings: dict, log: Log | None = None, progress: Progress | None = None,
-                  band_rows: int | None = None) -> ExtractResult:
+                  band_rows: int | None = None, checks: dict | None = None) -> ExtractResult:
     """Dense points, voting, measurement and outputs of views whose depth is ready, the cloud in memory."""
     from damagemap.atomic import staged_dir, write_json
     from damagemap.export.ply import write_ply
@@ -240,7 +257,7 @@ def extract_views(scene, views, out_dir: Path, *, params: ExtractParams, measure
         summary = {**scene_summary(scene), "n_points": int(len(cloud.points)),
                    "spacing_m": float(cloud.spacing_m), "n_crack_points": int(sel.sum()),
                    "n_cracks": len(cracks), "n_unsupported": result.unsupported, "n_ghosts": result.ghosts,
-                   "n_linked": result.linked,
+                   "n_linked": result.linked, "input_checks": checks or {},
                    "settings": settings, "timings_s": timings}
         write_json(stage / "summary.json", summary)
     return ExtractResult(Path(out_dir), int(len(cloud.points)), int(sel.sum()), cracks, units, timings,

@@ -48,7 +48,7 @@ _SCALARS = {"crack_prob": ("prob", "f4"), "views": ("views", "i4"), "crack_id": 
 def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run_dir, params, measure_params, device: str,
                    timings: dict, log=None, progress=None, rendered: dict | None = None, mask_warnings: list[str] = ()):
     """Steps 0-4 of the module docstring; returns :class:`damagemap.extract.ExtractResult`."""
-    from damagemap.extract import _progress, _timed, extract_views, run_settings
+    from damagemap.extract import _progress, _timed, extract_views, input_checks, run_settings
     from damagemap.fusion import load_views
     from damagemap.fusion.bins import plan_bins
     from damagemap.fusion.budget import hold_allocator, plan_memory
@@ -61,15 +61,17 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
     out_dir = Path(out_dir)
     work = out_dir.parent
     work.mkdir(parents=True, exist_ok=True)
-    tmp = None
+    tmp, given = None, depth  # the depth folder named in warnings (not the temporary one below)
     try:
         if run_dir is not None or consensus != "none":
             tmp = Path(tempfile.mkdtemp(prefix="damagemap-depth-", dir=work))
             depth = _prepare_depth(scene, masks, depth, tmp, run_dir=run_dir, consensus=consensus, params=params,
                                    device=device, timings=timings, log=log, progress=progress)
         settings = run_settings(params, measure_params, masks=masks, run_dir=run_dir, consensus=consensus,
-                                rendered=rendered, mask_warnings=mask_warnings)
+                                rendered=rendered)
         views = stream_views(scene, masks_dir=masks, depth_dir=depth, view_chunk=1)
+        checks = input_checks(views, mask_warnings, depth_of=run_dir or given,
+                              from_field=run_dir is not None or rendered is not None)
         mem = plan_memory(params.max_memory_mb, views.cameras, stride=params.stride)
         with _timed(timings, "plan bins", log):
             voxel_m = params.voxel_m if params.voxel_m is not None else default_voxel(views, params.stride)
@@ -81,10 +83,10 @@ def extract_capped(scene, out_dir: Path, *, masks: Path, depth: Path | None, run
             views = load_views(scene, masks_dir=masks, depth_dir=depth)
             return extract_views(scene, views, out_dir, params=params, measure_params=measure_params,
                                  settings=settings, timings=timings, log=log, progress=progress,
-                                 band_rows=mem.band_rows)
+                                 band_rows=mem.band_rows, checks=checks)
         views.set_cache(mem.view_cache)
         return _extract_binned(scene, views, plan, mem, out_dir, params=params, measure_params=measure_params,
-                               settings=settings, timings=timings, log=log, progress=progress)
+                               settings=settings, timings=timings, log=log, progress=progress, checks=checks)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -142,7 +144,7 @@ def _largest_grid_cells(cloud, prob: np.ndarray, params) -> int:
 
 
 def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_params, settings: dict, timings: dict,
-                    log=None, progress=None):
+                    log=None, progress=None, checks: dict | None = None):
     """Steps 2-4 of the module docstring."""
     from damagemap.atomic import staged_dir, write_json
     from damagemap.export.ply import write_ply, write_ply_chunks
@@ -208,7 +210,7 @@ def _extract_binned(scene, views, plan, mem, out_dir: Path, *, params, measure_p
             summary = {**scene_summary(scene), "n_points": binned.n_points,
                        "spacing_m": float(binned.spacing_m), "n_crack_points": n_crack,
                        "n_cracks": len(cracks), "n_unsupported": dropped[0], "n_ghosts": dropped[1],
-                       "n_linked": n_linked,
+                       "n_linked": n_linked, "input_checks": checks or {},
                        "settings": settings, "timings_s": timings,
                        "spatial_bins": {"bins": len(plan.boxes), "estimated_points": plan.est_points,
                                         "neighbourhood_points": n_nb, "measure_mb_estimate": round(need / 1e6, 1)}}

@@ -102,15 +102,13 @@ def test_extract_warns_of_0_1_and_inverted_masks_in_one_line(tiny_pier, tmp_path
     for key in ("zero_one", "zero_one capped"):
         assert len(said[key]) == 1 and said[key][0].startswith(f"damagemap: warning: {zero_one}: every mask holds")
     assert len(said["inverted"]) == 1 and "8 of 8 masks" in said["inverted"][0]
-    for key, lines in said.items():  # kept with the run's settings, for the report and cracks.json
-        out = tmp_path / key.replace(" ", "_")
-        kept = json.loads((out / "summary.json").read_text())["settings"]["mask_warnings"]
+    for key, lines in said.items():  # kept in summary.json, for the report
+        kept = json.loads((tmp_path / key.replace(" ", "_") / "summary.json").read_text())["input_checks"]["warnings"]
         assert kept == [line.removeprefix("damagemap: warning: ") for line in lines]
-        assert json.loads((out / "cracks.json").read_text())["params"]["mask_warnings"] == kept
     status, _, err = run_cli(["report", str(tmp_path / "zero_one")], capsys)
     assert status == 0, err
     page = (tmp_path / "zero_one" / "report.html").read_text()
-    assert page.count("Crack masks doubtful: ") == 1 and "binary masks saved as 0/1?" in page
+    assert page.count("Inputs doubtful: ") == 1 and "binary masks saved as 0/1?" in page
 
 
 def test_training_pairs_and_eval_read_0_1_labels(tmp_path, capsys, warnings_shown):

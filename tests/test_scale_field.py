@@ -57,6 +57,10 @@ def test_field_run_under_a_cap_is_the_in_memory_run(field_scene, tmp_path):
     assert ca == cb
     assert (tmp_path / "a" / "cracks.ply").read_bytes() == (tmp_path / "b" / "cracks.ply").read_bytes()
     assert not list(tmp_path.glob("damagemap-*"))  # the rendered depth and the bins are removed
+    checks = json.loads((tmp_path / "a" / "summary.json").read_text())["input_checks"]
+    assert checks == summary["input_checks"] and checks["depth_agreement"]["comparisons"] > 1000
+    # 100 steps leave the plane's field semi-transparent: its maps contradict in ~22 %, and the line names the run
+    assert len(checks["warnings"]) == 1 and checks["warnings"][0].startswith(f"{run}: the field's depth maps")
 
 
 def test_depth_rendered_once_is_measured_as_the_field_run(field_scene, tmp_path):

@@ -2,8 +2,8 @@
 
 Contract:
     reads   ``OUT/cracks.json`` (required, DESIGN.md contract), ``OUT/summary.json`` (optional:
-            n_images, units, scale_source, poses, pose_warning, settings (its mask_warnings shown), timings_s
-            as written by extract),
+            n_images, units, scale_source, poses, pose_warning, input_checks (its warnings shown),
+            settings, timings_s as written by extract),
             ``OUT/mesh.ply`` (optional, overview and per-crack area on the mesh) and
             ``OUT/cloud.ply`` (optional, overview when there is no mesh, close-ups).
     writes  ``OUT/report.html`` atomically (and ``OUT/report.pdf`` with ``pdf=True`` when Debian's
@@ -191,6 +191,11 @@ def _scene_section(summary: dict, cracks_doc: dict, units: str) -> str:
                                    f"{summary.get('n_ghosts', 0)} ghosts of a longer crack")
     if summary.get("n_linked"):
         facts["pieces linked"] = f"{summary['n_linked']} gap(s) bridged between pieces of one crack"
+    agreement = (summary.get("input_checks") or {}).get("depth_agreement") or {}
+    if agreement.get("contradicted") is not None:
+        facts["depth between views"] = (f"{agreement['agree']:.0%} of {agreement['comparisons']:,} comparisons "
+                                        f"agree, {agreement['contradicted']:.2%} contradict (one view sees "
+                                        f"past another's surface)")
     timings = summary.get("timings_s") or {}
     settings = summary.get("settings") or cracks_doc.get("params") or {}
     parts = [_kv_table(facts)]
@@ -250,8 +255,8 @@ def write_report(out_dir: str | Path, *, scene_summary: dict | None = None, code
                                     ", and no code limit applies.</p>")
     if summary.get("pose_warning"):
         note += f'<p class="warn">Camera poses doubtful: {html.escape(summary["pose_warning"])}.</p>'
-    for warning in (summary.get("settings") or {}).get("mask_warnings") or []:
-        note += f'<p class="warn">Crack masks doubtful: {html.escape(warning)}.</p>'
+    for warning in (summary.get("input_checks") or {}).get("warnings") or []:
+        note += f'<p class="warn">Inputs doubtful: {html.escape(warning)}.</p>'
     none = '<p class="nocracks">No cracks were found.</p>' if not cracks else ""
     src = ", ".join(sorted({p.name for p in sources if p is not None})) or "no geometry file"
     overview_imgs = "".join(_img(o, "overview render", "overview") for o in overviews)

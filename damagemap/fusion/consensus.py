@@ -230,7 +230,7 @@ def consensus_depths(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *,
     return Consensus(out, verts + offset, tris, voxel_m, trunc_m)
 
 
-def _neighbours(cameras: Sequence[Camera], k: int) -> list[np.ndarray]:
+def nearest_views(cameras: Sequence[Camera], k: int) -> list[np.ndarray]:
     """For each camera the ``k`` others whose optical axes are closest in angle (ties by distance)."""
     axes = np.array([c.optical_axis for c in cameras])
     centres = np.array([c.center for c in cameras])
@@ -240,6 +240,21 @@ def _neighbours(cameras: Sequence[Camera], k: int) -> list[np.ndarray]:
         score[i] = np.inf
         out.append(np.argsort(score)[: min(k, len(cameras) - 1)])
     return out
+
+
+def surface_at(points: np.ndarray, cam: Camera, depth: np.ndarray, *, pixels: bool = False):
+    """``(z, z_cam)`` of (N, 3) world ``points`` in one view: their z-depth in it, and its depth map at
+    the pixel each lands on (float32; 0 where a point is behind it, off its image, or lands on no
+    depth); with ``pixels``, also ``(rows, cols)`` of those pixels (clipped into the image)."""
+    uv, z = cam.project(points)
+    c, r = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+    inside = (z > 0) & (c >= 0) & (r >= 0) & (c < cam.width) & (r < cam.height)
+    zj = np.zeros(len(points), np.float32)
+    zj[inside] = depth[r[inside], c[inside]]
+    zj = np.where(np.isfinite(zj) & (zj > 0), zj, np.float32(0.0))
+    if not pixels:
+        return z, zj
+    return z, zj, (np.clip(r, 0, cam.height - 1), np.clip(c, 0, cam.width - 1))
 
 
 def filter_consistent(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *, tol_rel: float = 0.01,
@@ -253,19 +268,14 @@ def filter_consistent(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *
     if len(depths) != len(cameras):
         raise ValueError(f"{len(depths)} depth maps for {len(cameras)} cameras")
     valid = [_valid(z) for z in depths]
-    near = _neighbours(cameras, neighbours)
+    near = nearest_views(cameras, neighbours)
     out = []
     for i, cam in enumerate(cameras):
         pts, pix = cam.depth_to_points(valid[i])
         agree = np.zeros(len(pts), np.int32)
         seen_through = np.zeros(len(pts), np.int32)
         for j in near[i]:
-            cj = cameras[j]
-            uv, z = cj.project(pts)
-            c, r = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-            inside = (z > 0) & (c >= 0) & (r >= 0) & (c < cj.width) & (r < cj.height)
-            zj = np.zeros(len(pts), np.float32)
-            zj[inside] = valid[j][r[inside], c[inside]]
+            z, zj = surface_at(pts, cameras[j], valid[j])
             has = zj > 0
             tol = tol_rel * z
             agree += has & (np.abs(zj - z) <= tol)

@@ -1,0 +1,129 @@
+"""How well the views' depth maps agree with each other: a check of the depth that ``extract`` fuses.
+
+Depth maps from another tool (``extract --depth DIR``) can be in other units, at another scale than
+the poses, inverse depth, or paired with poses in OpenCV axes. Each map is then consistent with its
+own image, so nothing fails, but the views no longer put the surface at one place: the cloud
+thickens into one copy per view and the masks vote apart (false and split cracks).
+
+:func:`depth_agreement` measures it with the views' free space. Each view's depth is
+back-projected at about ``samples`` pixels (an even grid) and projected into its ``neighbours``
+views with the closest optical axes (:func:`damagemap.fusion.consensus.nearest_views`). Where a
+point lands on a pixel with depth ``z_j``, one comparison, the gap ``z_j - z`` to the point's own
+depth ``z`` is counted in *steps*: the depth change one pixel away in that view's map, at least its
+ground sampling distance, so a grazing surface is judged at its own resolution. Within one step the
+views agree; ``z_j`` more than one step short is an occlusion (that view sees something in front:
+another face, the structure before the ground), which says nothing; more than one step beyond is a
+contradiction: that view sees through where the point is. Consistent depth has next to none,
+however sparse the capture, since occlusions never count against it.
+
+Measured (``benchmarks/bench_input_checks.py``, docs/benchmarks/fusion.md, session 28): exact toy
+depth contradicts in 0.00-0.01 % of the comparisons, over piers and walls of 4 to 35 views; a
+trained field's depth 2.3-2.5 %; the pier's exact depth scaled by 1.01 / 1.02 / 1.05 / 0.95: 11 /
+20 / 27 / 40 %; in millimetres 48 %; inverse depth 36 %; poses in OpenCV axes 22 %. Already at 1.02
+the cloud holds 1.9 times the points and no true crack is matched. Over :data:`WARN_CONTRADICTED`
+``extract`` warns, and report.html says so. A field's depth can contradict too, where the field is
+still semi-transparent: a toy pier's field after 205 steps (24.0 dB held out) 21 %, after 1,894
+steps (26.1 dB) 2.5 %; the warning then says to train longer.
+
+Blind spot: a depth scale about each camera moves a plane seen square-on as one, so a wall hides
+small scale errors from this check (toy wall: x1.02 0.03 %, x0.98 1.0 %, x1.1 28 %).
+
+Memory: the sampled points of every view (``samples`` x 24 bytes each) and one depth map at a
+time; ``depths`` is read twice in order, so streamed views (:mod:`damagemap.fusion.stream`) load
+each map twice.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from damagemap.cameras import Camera
+
+#: share of contradicted comparisons above which the depth maps are called inconsistent
+WARN_CONTRADICTED = 0.05
+#: fewer comparisons than this say nothing
+MIN_SAMPLES = 200
+
+
+@dataclass(frozen=True)
+class DepthAgreement:
+    """Of the ``comparisons`` (a sampled point landing on a neighbour's depth), the share where the
+    neighbour's surface lies within one step of the point (``agree``), and the share where it lies
+    more than one step beyond it (``contradicted``: that view sees through where the point is);
+    both None with fewer than :data:`MIN_SAMPLES`. The rest are occluded. ``sampled``: the points
+    that had a neighbour to land in."""
+
+    agree: float | None
+    contradicted: float | None
+    comparisons: int
+    sampled: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def warning(self, where: str, *, field: bool = False) -> str | None:
+        """One line when over :data:`WARN_CONTRADICTED` of the comparisons contradict, or when
+        hardly any of many sampled points lands on another view's depth; else None. ``field``: the
+        depth was rendered from a trained field (``where`` its run), which the line then blames."""
+        if self.contradicted is None and self.sampled >= MIN_SAMPLES:
+            return (f"{where}: no view's depth lands on another view's surface ({self.comparisons} of "
+                    f"{self.sampled} sampled points): poses in another axis convention (OpenGL camera-to-world "
+                    f"expected), or views that do not overlap, so no crack is seen twice")
+        if self.contradicted is None or self.contradicted <= WARN_CONTRADICTED:
+            return None
+        if field:
+            return (f"{where}: the field's depth maps contradict each other: where one view's surface lands in "
+                    f"another, that view sees past it in {self.contradicted:.0%} of the cases (a trained toy field: "
+                    f"about 2.5 %). The field is undertrained or semi-transparent there: train it longer")
+        return (f"{where}: the views' depth maps contradict each other: where one view's surface lands in "
+                f"another, that view sees past it in {self.contradicted:.0%} of the cases (exact depth: under "
+                f"0.1 %, a trained field's: about 2 %). Depth in other units or at another scale than the poses, "
+                f"inverse depth, or poses in another axis convention?")
+
+
+def depth_agreement(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *, neighbours: int = 4,
+                    samples: int = 5000) -> DepthAgreement:
+    """:class:`DepthAgreement` of V (H, W) z-depth maps (NaN or <= 0 = none) and their cameras."""
+    from damagemap.fusion.consensus import nearest_views, surface_at
+
+    if len(depths) != len(cameras):
+        raise ValueError(f"{len(depths)} depth maps for {len(cameras)} cameras")
+    near = nearest_views(cameras, neighbours) if len(cameras) > 1 else [np.zeros(0, int)] * len(cameras)
+    points = []
+    for cam, depth in zip(cameras, depths):  # pass 1: each view's sample points
+        stride = max(1, math.ceil(math.sqrt(cam.width * cam.height / max(samples, 1))))
+        points.append(cam.depth_to_points(np.asarray(depth), stride=stride)[0])
+    asked = [[i for i in range(len(cameras)) if j in near[i]] for j in range(len(cameras))]
+    agree = beyond = landed = 0
+    for j, cam in enumerate(cameras):  # pass 2: each view's depth once, against the points sent to it
+        if not asked[j]:
+            continue
+        depth = np.asarray(depths[j], dtype=np.float32)
+        step = _depth_step(depth)
+        for i in asked[j]:
+            z, zj, (r, c) = surface_at(points[i], cam, depth, pixels=True)
+            has = zj > 0
+            gap = (zj[has] - z[has]) / np.fmax(step[r[has], c[has]], cam.ground_sampling_distance(z[has]))
+            landed += int(has.sum())
+            agree += int(np.count_nonzero(np.abs(gap) <= 1.0))
+            beyond += int(np.count_nonzero(gap > 1.0))
+    sampled = sum(len(points[i]) for i in range(len(points)) if len(near[i]))
+    if landed < MIN_SAMPLES:
+        return DepthAgreement(None, None, landed, sampled)
+    return DepthAgreement(agree / landed, beyond / landed, landed, sampled)
+
+
+def _depth_step(depth: np.ndarray) -> np.ndarray:
+    """(H, W) how much the depth changes one pixel away (the largest change to a 4-neighbour; NaN
+    where none has depth)."""
+    z = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+    step = np.full(z.shape, np.nan, np.float32)
+    for d in (np.abs(np.diff(z, axis=0)), np.abs(np.diff(z, axis=1))):
+        lo, hi = (step[:-1], step[1:]) if d.shape[0] < z.shape[0] else (step[:, :-1], step[:, 1:])
+        np.fmax(lo, d, out=lo)
+        np.fmax(hi, d, out=hi)
+    return step
