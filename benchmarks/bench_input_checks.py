@@ -112,7 +112,8 @@ def part_extract(work: Path) -> list[dict]:
     from damagemap.extract import extract
 
     pier = make(work, "pier 35 views")
-    print("\n| depth given to extract (pier 35 views, true masks) | found | false | points | contradicted % | warning |")
+    print("\n| depth given to extract (pier 35 views, true masks) | found | false | points | contradicted % "
+          "| warning |")
     print("|---|---|---|---|---|---|")
     rows = []
     for label in ("exact", "x 1.01", "x 1.02", "x 1.05", "x 1.1", "millimetres"):

@@ -91,7 +91,8 @@ def test_extract_warns_of_depth_in_millimetres_and_keeps_the_figures(tiny_pier, 
     for p in sorted((tiny_pier / "depth").glob("*.npy")):
         np.save(mm / p.name, (np.load(p) * 1000).astype(np.float32))
     said = {}
-    for key, extra in {"true": [], "mm": ["--depth", str(mm)], "mm capped": ["--depth", str(mm), "--max-memory-mb", "20"]}.items():
+    runs = {"true": [], "mm": ["--depth", str(mm)], "mm capped": ["--depth", str(mm), "--max-memory-mb", "20"]}
+    for key, extra in runs.items():
         out = tmp_path / key.replace(" ", "_")
         status, _, err = run_cli(["extract", str(tiny_pier), "--out", str(out), "--quality", "draft", *extra], capsys)
         assert status == 0, err
@@ -101,7 +102,8 @@ def test_extract_warns_of_depth_in_millimetres_and_keeps_the_figures(tiny_pier, 
         said[key + " contradicted"] = checks["depth_agreement"]["contradicted"]
     assert said["true"] == [] and said["true contradicted"] < 0.001
     for key in ("mm", "mm capped"):
-        assert len(said[key]) == 1 and said[key][0].startswith(f"damagemap: warning: {mm}: the views' depth maps contra")
+        assert len(said[key]) == 1
+        assert said[key][0].startswith(f"damagemap: warning: {mm}: the views' depth maps contradict")
         assert said[key + " contradicted"] > 0.2
     status, _, err = run_cli(["report", str(tmp_path / "mm")], capsys)
     assert status == 0, err

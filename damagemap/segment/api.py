@@ -182,7 +182,8 @@ def segment_eval(pred: str | Path, true: str | Path, *, threshold: float = 0.5, 
                  true_threshold: float = 0.5) -> dict:
     """Scores of the probability PNGs in ``pred`` against the true masks in ``true`` (by stem);
     true pixels are those >= ``true_threshold`` (a 0/1 label marks them by its 1s,
-    :func:`damagemap.crack_masks.label_pixels`); masks that look like 0/1 or inverted ones warn. Adds ``names`` to :func:`metrics.evaluate`."""
+    :func:`damagemap.crack_masks.label_pixels`); masks that look like 0/1 or inverted ones warn.
+    Adds ``names`` to :func:`metrics.evaluate`."""
     from damagemap.crack_masks import label_pixels, mask_stats, warn_of_masks
     from damagemap.segment.metrics import evaluate
 
