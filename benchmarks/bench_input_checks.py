@@ -60,10 +60,11 @@ def views_of(scene_dir: Path, depth_dir: Path | None = None):
     return cams, [read_depth(scene.depth_path(f, depth_dir), (f.camera.height, f.camera.width)) for f in scene.frames]
 
 
-def row(label: str, cams, depths) -> dict:
+def row(label: str, cams, depths, *, field: bool = False) -> dict:
     t0 = time.perf_counter()
     a = depth_agreement(depths, cams)
-    out = {"case": label, **a.as_dict(), "s": time.perf_counter() - t0, "warns": a.warning("d") is not None}
+    out = {"case": label, **a.as_dict(), "s": time.perf_counter() - t0,
+           "warns": a.warning("d", field=field) is not None}
     bad = "-" if a.contradicted is None else f"{a.contradicted * 100:.2f}"
     good = "-" if a.agree is None else f"{a.agree * 100:.1f}"
     print(f"| {label} | {bad} | {good} | {a.comparisons:,} | {a.sampled:,} | {out['s']:.2f} | "
@@ -95,7 +96,7 @@ def part_agreement(work: Path, field_run: Path | None, field_scene: Path | None)
 
         cams, _ = views_of(field_scene)
         depths, _ = render_depth_maps(run, cams)
-        rows.append(row(f"trained field ({run.name}), {field_scene.name}", cams, depths))
+        rows.append(row(f"trained field ({run.name}), {field_scene.name}", cams, depths, field=True))
     pier = make(work, "pier 35 views")
     cams, depths = views_of(pier)
     for label, fn in WRONG.items():

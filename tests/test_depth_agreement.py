@@ -74,6 +74,8 @@ def test_a_field_s_contradicting_depth_is_blamed_on_the_field():
     assert "train it longer" in a.warning("run", field=True) and "units" not in a.warning("run", field=True)
     assert "units" in a.warning("depth") and a.warning("depth").startswith("depth: the views' depth maps")
     assert DepthAgreement(0.8, 0.025, 149_392, 89_575).warning("run", field=True) is None
+    middling = DepthAgreement(0.77, 0.07, 144_526, 87_172)  # a field's cut is higher: 920 steps read 4.8 %
+    assert middling.warning("run", field=True) is None and middling.warning("depth") is not None
 
 
 def test_too_little_overlap_says_nothing(tiny_pier):

@@ -21,9 +21,10 @@ depth contradicts in 0.00-0.01 % of the comparisons, over piers and walls of 4 t
 trained field's depth 2.3-2.5 %; the pier's exact depth scaled by 1.01 / 1.02 / 1.05 / 0.95: 11 /
 20 / 27 / 40 %; in millimetres 48 %; inverse depth 36 %; poses in OpenCV axes 22 %. Already at 1.02
 the cloud holds 1.9 times the points and no true crack is matched. Over :data:`WARN_CONTRADICTED`
-``extract`` warns, and report.html says so. A field's depth can contradict too, where the field is
-still semi-transparent: a toy pier's field after 205 steps (24.0 dB held out) 21 %, after 1,894
-steps (26.1 dB) 2.5 %; the warning then says to train longer.
+``extract`` warns, and report.html says so. A field's depth contradicts too, where the field is
+still semi-transparent: toy pier fields after 205 / 920 / 1,770 (the demo's) / 1,894 steps 21 /
+4.8 / 3.0 / 2.5 %. For a field the cut is :data:`WARN_FIELD_CONTRADICTED`, and the warning says to
+train longer.
 
 Blind spot: a depth scale about each camera moves a plane seen square-on as one, so a wall hides
 small scale errors from this check (toy wall: x1.02 0.03 %, x0.98 1.0 %, x1.1 28 %).
@@ -43,8 +44,10 @@ import numpy as np
 
 from damagemap.cameras import Camera
 
-#: share of contradicted comparisons above which the depth maps are called inconsistent
+#: share of contradicted comparisons above which given depth maps are called inconsistent
 WARN_CONTRADICTED = 0.05
+#: the same for a field's rendered depth, which contradicts a little while it is semi-transparent
+WARN_FIELD_CONTRADICTED = 0.10
 #: fewer comparisons than this say nothing
 MIN_SAMPLES = 200
 
@@ -68,12 +71,13 @@ class DepthAgreement:
     def warning(self, where: str, *, field: bool = False) -> str | None:
         """One line when over :data:`WARN_CONTRADICTED` of the comparisons contradict, or when
         hardly any of many sampled points lands on another view's depth; else None. ``field``: the
-        depth was rendered from a trained field (``where`` its run), which the line then blames."""
+        depth was rendered from a trained field (``where`` its run): the cut is then
+        :data:`WARN_FIELD_CONTRADICTED`, and the line blames the field."""
         if self.contradicted is None and self.sampled >= MIN_SAMPLES:
             return (f"{where}: no view's depth lands on another view's surface ({self.comparisons} of "
                     f"{self.sampled} sampled points): poses in another axis convention (OpenGL camera-to-world "
                     f"expected), or views that do not overlap, so no crack is seen twice")
-        if self.contradicted is None or self.contradicted <= WARN_CONTRADICTED:
+        if self.contradicted is None or self.contradicted <= (WARN_FIELD_CONTRADICTED if field else WARN_CONTRADICTED):
             return None
         if field:
             return (f"{where}: the field's depth maps contradict each other: where one view's surface lands in "
