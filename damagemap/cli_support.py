@@ -70,19 +70,40 @@ def key_values(items: Sequence[str], option: str) -> dict[str, str]:
 # ---- progress bars ------------------------------------------------------------------------------
 
 @contextlib.contextmanager
+def _stage_tasks(columns, console):
+    """Yield ``task(stage, total) -> (bars, task id)``: one rich bar per stage, the display started
+    at the first stage, so a verb that fails before any prints nothing but its error line."""
+    from rich.progress import Progress
+
+    bars = Progress(*columns, console=console, transient=False)
+    tasks: dict[str, int] = {}
+
+    def task(stage: str, total) -> int:
+        if not tasks:
+            bars.start()
+        if stage not in tasks:
+            tasks[stage] = bars.add_task(stage, total=total)
+        return tasks[stage]
+
+    try:
+        yield bars, task
+    finally:
+        if tasks:
+            bars.stop()
+
+
+@contextlib.contextmanager
 def stage_bars(*, console=None):
     """Yield ``progress(stage, fraction)`` that draws one rich progress bar per stage (on stderr,
     or on the rich ``console`` given)."""
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
-    tasks: dict[str, int] = {}
-    with Progress(TextColumn("{task.description:<14}"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
-                  TimeElapsedColumn(), console=console or Console(stderr=True), transient=False) as bars:
+    columns = (TextColumn("{task.description:<14}"), BarColumn(), TextColumn("{task.percentage:>5.1f} %"),
+               TimeElapsedColumn())
+    with _stage_tasks(columns, console or Console(stderr=True)) as (bars, task):
         def progress(stage: str, fraction: float) -> None:
-            if stage not in tasks:
-                tasks[stage] = bars.add_task(stage, total=1.0)
-            bars.update(tasks[stage], completed=min(1.0, fraction))
+            bars.update(task(stage, 1.0), completed=min(1.0, fraction))
 
         yield progress
 
@@ -90,15 +111,13 @@ def stage_bars(*, console=None):
 @contextlib.contextmanager
 def count_bars(*, console=None):
     """Yield ``progress(stage, done, total)`` that draws one ``done/total`` bar per stage (sfm)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
-    tasks: dict[str, int] = {}
-    with Progress(TextColumn("{task.description:<18}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeElapsedColumn(), console=console, transient=False) as bars:
+    columns = (TextColumn("{task.description:<18}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TimeElapsedColumn())
+    with _stage_tasks(columns, console) as (bars, task):
         def progress(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                tasks[stage] = bars.add_task(stage, total=total)
-            bars.update(tasks[stage], completed=done, total=total)
+            bars.update(task(stage, total), completed=done, total=total)
 
         yield progress
 

@@ -133,12 +133,14 @@ def extract(scene_dir: str | Path, out_dir: str | Path, *, masks_dir: str | Path
         _warn_of_poses(scene)
         masks = Path(masks_dir) if masks_dir else scene.root / "masks"
         if not masks.is_dir():
-            raise InputError("masks folder not found (give --masks or run `damagemap segment`)", masks)
+            raise InputError("masks folder not found" if masks_dir else
+                             "no masks/ folder in the scene (give --masks, or run `damagemap segment`)", masks)
         depth, rendered = None, None
         if run_dir is None:
             depth = Path(depth_dir) if depth_dir else scene.root / "depth"
             if not depth.is_dir():
-                raise InputError("depth folder not found (give --depth, or --run with a trained field)", depth)
+                raise InputError("depth folder not found" if depth_dir else
+                                 "no depth/ folder in the scene (give --depth, or --run with a trained field)", depth)
             rendered = field_depth_source(depth)  # `damagemap render --depth` wrote it: a field's depth
         from_field = run_dir is not None or rendered is not None
         measure_params = (measure_params or MeasureParams()).resolved(from_field=from_field)

@@ -151,6 +151,20 @@ def test_empty_masks_give_zero_cracks_and_valid_outputs(tiny_pier, tmp_path, cap
     assert "0 cracks" in stdout
 
 
+def test_a_missing_masks_or_depth_folder_is_named_with_the_right_hint(tiny_pier, tmp_path, capsys):
+    """Given and missing: the folder named, no hint to give the option just given; defaulted: the hint."""
+    scene = _copy(tiny_pier, tmp_path)
+    cases = {("--depth", "truth"): "truth: depth folder not found\n",
+             ("--masks", "nope"): "nope: masks folder not found\n"}
+    for extra, said in cases.items():
+        code, _, err = run_cli(["extract", str(scene), "--out", str(tmp_path / "o"), *extra], capsys)
+        assert code == 2 and err == f"damagemap: error: {said}"  # one line: no empty progress block before it
+    shutil.rmtree(scene / "depth")
+    code, _, err = run_cli(["extract", str(scene), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "no depth/ folder in the scene (give --depth, or --run" in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_failed_run_keeps_previous_outputs(extracted, tiny_pier, tmp_path, capsys):
     out = tmp_path / "out"
     shutil.copytree(extracted, out)
