@@ -87,7 +87,9 @@ def mask_set_warnings(stats: list[MaskStats], folder: str | Path, *, labels: boo
     return out
 
 
-def warn_of_masks(stats: list[MaskStats], folder: str | Path, *, labels: bool = False) -> None:
-    """:func:`warnings.warn` each of :func:`mask_set_warnings`."""
-    for message in mask_set_warnings(stats, folder, labels=labels):
+def warn_of_masks(stats: list[MaskStats], folder: str | Path, *, labels: bool = False) -> list[str]:
+    """:func:`warnings.warn` each of :func:`mask_set_warnings`; returns them."""
+    said = mask_set_warnings(stats, folder, labels=labels)
+    for message in said:
         warnings.warn(message, stacklevel=3)
+    return said

@@ -91,7 +91,7 @@ def _warn_of_masks(scene, masks: Path, views) -> list[str]:
     """Say so, and return what was said, when the masks look like 0/1 or inverted masks
     (:mod:`damagemap.crack_masks`): from the loaded views, or, when they stream (``views`` None),
     by reading each mask once."""
-    from damagemap.crack_masks import mask_set_warnings, mask_stats, warn_of_masks
+    from damagemap.crack_masks import mask_stats, warn_of_masks
     from damagemap.scene import read_probability_png
 
     if views is not None:
@@ -99,8 +99,7 @@ def _warn_of_masks(scene, masks: Path, views) -> list[str]:
     else:
         paths = [scene.mask_path(frame, masks) for frame in scene.frames]
         stats = [mask_stats(read_probability_png(p)) for p in paths if p.exists()]
-    warn_of_masks(stats, masks)
-    return mask_set_warnings(stats, masks)
+    return warn_of_masks(stats, masks)
 
 
 def select_frames(scene, max_views: int | None):
