@@ -40,6 +40,7 @@ WRONG = {"x 1.01": lambda z: z * 1.01, "x 1.02": lambda z: z * 1.02, "x 1.05": l
          "x 2": lambda z: z * 2.0, "x 0.5": lambda z: z * 0.5, "millimetres": lambda z: z * 1000.0,
          "inverse depth": lambda z: 1.0 / z}
 WALL_WRONG = ("x 1.02", "x 0.98", "x 1.1", "millimetres")
+SPARSE_WRONG = ("x 0.5", "x 2", "millimetres")  # on the 12-view pier at 240x180
 OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
@@ -67,7 +68,8 @@ def row(label: str, cams, depths, *, field: bool = False) -> dict:
            "warns": a.warning("d", field=field) is not None}
     bad = "-" if a.contradicted is None else f"{a.contradicted * 100:.2f}"
     good = "-" if a.agree is None else f"{a.agree * 100:.1f}"
-    print(f"| {label} | {bad} | {good} | {a.comparisons:,} | {a.sampled:,} | {out['s']:.2f} | "
+    close = "-" if a.agree_close is None else f"{a.agree_close * 100:.1f}"
+    print(f"| {label} | {bad} | {good} | {close} | {a.comparisons:,} | {a.sampled:,} | {out['s']:.2f} | "
           f"{'yes' if out['warns'] else 'no'} |", flush=True)
     return out
 
@@ -82,8 +84,8 @@ def write_depth(scene_dir: Path, out: Path, fn) -> Path:
 def part_agreement(work: Path, field_run: Path | None, field_scene: Path | None) -> list[dict]:
     from damagemap.fusion.stream import evenly_spaced
 
-    print("| depth | contradicted % | agree % | comparisons | sampled points | s | warns |")
-    print("|---|---|---|---|---|---|---|")
+    print("| depth | contradicted % | agree % | agree %, axes within 50° | comparisons | sampled points | s | warns |")
+    print("|---|---|---|---|---|---|---|---|")
     rows = []
     for name in SCENES:
         cams, depths = views_of(make(work, name))
@@ -102,6 +104,9 @@ def part_agreement(work: Path, field_run: Path | None, field_scene: Path | None)
     for label, fn in WRONG.items():
         rows.append(row(f"pier 35, exact {label}", cams, [fn(d) for d in depths]))
     rows.append(row("pier 35, poses in OpenCV axes", [c.with_pose(c.world_from_camera @ OPENCV) for c in cams], depths))
+    cams, depths = views_of(make(work, "pier 12 views, 240x180"))
+    for label in SPARSE_WRONG:
+        rows.append(row(f"pier 12 at 240x180, exact {label}", cams, [WRONG[label](d) for d in depths]))
     cams, depths = views_of(make(work, "wall 35 views"))
     for label in WALL_WRONG:
         rows.append(row(f"wall 35, exact {label}", cams, [WRONG[label](d) for d in depths]))

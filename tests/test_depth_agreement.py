@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from damagemap.fusion.agreement import WARN_CONTRADICTED, depth_agreement
+from damagemap.fusion.agreement import WARN_AGREE_CLOSE, WARN_CONTRADICTED, depth_agreement
 from damagemap.scene import load_scene, read_depth
 from tests.conftest import run_cli
 
@@ -25,12 +25,27 @@ def test_exact_depth_agrees_and_a_wrong_depth_does_not(tiny_pier, tiny_wall):
     for scene in (tiny_pier, tiny_wall):
         cams, depths = _views(scene)
         good = depth_agreement(depths, cams)
-        assert good.contradicted < 0.001 and good.agree > 0.4 and good.warning("d") is None
+        assert good.contradicted < 0.001 and good.agree > 0.4 and good.agree_close > 0.4 and good.warning("d") is None
         assert good.comparisons > 10_000
-        scales = (1.02, 0.98, 1000.0) if scene == tiny_pier else (1.5, 1000.0)  # a wall hides 2 % (see the module)
+        scales = (1.02, 0.98, 0.5, 1000.0) if scene == tiny_pier else (1.5, 1000.0)  # a wall hides 2 % (the module)
         for wrong in [[d * k for d in depths] for k in scales] + [[1.0 / d for d in depths]]:
             bad = depth_agreement(wrong, cams)
-            assert bad.contradicted > WARN_CONTRADICTED and bad.warning("run/depth").startswith("run/depth: the views'")
+            assert bad.contradicted > WARN_CONTRADICTED or bad.agree_close < WARN_AGREE_CLOSE
+            assert bad.warning("run/depth").startswith("run/depth: the views' depth maps")
+
+
+def test_depth_halved_in_a_sparse_capture_reads_as_occlusion_but_views_that_look_alike_disagree(tiny_pier):
+    """Each point pulled halfway to its camera lies in front of the other views' surfaces: hardly a
+    contradiction, but between views within 50 degrees hardly an agreement either."""
+    from damagemap.fusion.agreement import DepthAgreement
+
+    cams, depths = _views(tiny_pier)
+    half = depth_agreement([d * 0.5 for d in depths], cams)
+    assert half.agree_close < 0.01 < depth_agreement(depths, cams).agree_close - 0.4 and half.warning("d")
+    # the 12-view pier at 240x180 (bench_input_checks.py): only 1.2 % contradict there, none of 806 agree
+    s1 = DepthAgreement(agree=0.005, contradicted=0.012, comparisons=3106, sampled=56363, agree_close=0.0,
+                        close_comparisons=806)
+    assert "of 806 comparisons between views that look the same way (axes within 50°), 0.0% agree" in s1.warning("d")
 
 
 def test_a_sparse_capture_is_not_called_inconsistent(tiny_pier):
