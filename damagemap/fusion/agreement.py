@@ -19,17 +19,21 @@ sparse capture puts each point in front of the other views' surfaces, which read
 so the share of agreeing comparisons between views that look the same way (optical axes within
 :data:`CLOSE_DEG`) is checked too: exact depth 28-99 %, such depth 0 %.
 
-Measured (``benchmarks/bench_input_checks.py``, docs/benchmarks/fusion.md, session 28): exact toy
-depth contradicts in 0.00-0.01 % of the comparisons, over piers and walls of 4 to 35 views; a
-trained field's depth 2.3-2.5 %; the pier's exact depth scaled by 1.01 / 1.02 / 1.05 / 0.95: 11 /
-20 / 27 / 40 %; in millimetres 48 %; inverse depth 36 %; poses in OpenCV axes 22 %. Already at 1.02
-the cloud holds 1.9 times the points and no true crack is matched. The 12-view pier at 240x180 with its depth halved: 1.2 % contradicted, 0.0 % of the
-comparisons between views that look alike agree (exact depth: 62 %). Over :data:`WARN_CONTRADICTED`
-contradicted, or under :data:`WARN_AGREE_CLOSE` agreeing between such views, ``extract`` warns,
-and report.html says so. A field's depth contradicts too, where the field is
-still semi-transparent: toy pier fields after 205 / 920 / 1,770 (the demo's) / 1,894 steps 21 /
-4.8 / 3.0 / 2.5 %. For a field the cut is :data:`WARN_FIELD_CONTRADICTED`, and the warning says to
-train longer.
+Measured (``benchmarks/bench_input_checks.py``, docs/benchmarks/fusion.md, session 28):
+
+- exact toy depth contradicts in 0.00-0.01 % of the comparisons, over piers and walls of 4 to 35
+  views;
+- the pier's exact depth scaled by 1.01 / 1.02 / 1.05 / 0.95: 11 / 20 / 27 / 40 %; in millimetres
+  48 %; inverse depth 36 %; poses in OpenCV axes 22 %. Already at 1.02 the cloud holds 1.9 times
+  the points and no true crack is matched;
+- the 12-view pier at 240x180 with its depth halved: 1.2 % contradicted, and 0.0 % of the
+  comparisons between views that look alike agree (exact depth: 62 %);
+- a field's depth contradicts too, where the field is still semi-transparent: toy pier fields
+  after 205 / 920 / 1,770 (the demo's) / 1,894 steps 21 / 4.8 / 3.0 / 2.5 %.
+
+Over :data:`WARN_CONTRADICTED` contradicted (:data:`WARN_FIELD_CONTRADICTED` for a field's depth,
+and the warning then says to train longer), or under :data:`WARN_AGREE_CLOSE` agreeing between
+views that look alike, ``extract`` warns, and report.html says so.
 
 Blind spot: a depth scale about each camera moves a plane seen square-on as one, so a wall hides
 small scale errors from this check (toy wall: x1.02 0.03 %, x0.98 1.0 %, x1.1 28 %).
