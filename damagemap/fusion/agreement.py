@@ -123,7 +123,10 @@ def depth_agreement(depths: Sequence[np.ndarray], cameras: Sequence[Camera], *, 
     for cam, depth in zip(cameras, depths):  # pass 1: each view's sample points
         stride = max(1, math.ceil(math.sqrt(cam.width * cam.height / max(samples, 1))))
         points.append(cam.depth_to_points(np.asarray(depth), stride=stride)[0])
-    asked = [[i for i in range(len(cameras)) if j in near[i]] for j in range(len(cameras))]
+    asked: list[list[int]] = [[] for _ in cameras]  # asked[j]: the views whose points land in view j
+    for i, views in enumerate(near):
+        for j in views:
+            asked[int(j)].append(i)
     axes = np.array([c.optical_axis for c in cameras]).reshape(-1, 3)
     close_cos = math.cos(math.radians(CLOSE_DEG))
     agree = beyond = landed = agree_close = landed_close = 0
